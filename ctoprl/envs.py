@@ -1,0 +1,60 @@
+"""Environment handling: checks user input, builds envs and maps actions to [-1, 1]."""
+
+from __future__ import annotations
+
+import difflib
+
+import gymnasium as gym
+import numpy as np
+
+from .config import ConfigError
+
+
+def check_env_id(env_id: str) -> None:
+    """Refuse an unknown env id with a one-line error that suggests close ids."""
+    if env_id in gym.registry:
+        return
+    close = difflib.get_close_matches(env_id, list(gym.registry.keys()), n=3, cutoff=0.6)
+    hint = f"; did you mean {', '.join(close)}?" if close else ""
+    raise ConfigError(f"unknown env id {env_id!r}{hint}")
+
+
+class ActionScaler:
+    """Maps the agent's actions in [-1, 1] onto the env's Box bounds."""
+
+    def __init__(self, space: gym.spaces.Box):
+        self.low = space.low.astype(np.float64)
+        self.high = space.high.astype(np.float64)
+        self.dtype = space.dtype
+
+    def to_env(self, action: np.ndarray) -> np.ndarray:
+        a = np.clip(action, -1.0, 1.0)
+        return (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(self.dtype)
+
+
+def make_env(env_id: str) -> gym.Env:
+    """Build one env and check it suits a TD3-family learner."""
+    check_env_id(env_id)
+    try:
+        env = gym.make(env_id)
+    except Exception as exc:  # noqa: BLE001 - e.g. a missing optional dependency
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"cannot create env {env_id!r}: {first}") from None
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box):
+        env.close()
+        raise ConfigError(f"env {env_id!r} has a {type(space).__name__} action space; "
+                          "ctoprl needs a continuous Box action space")
+    if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+        env.close()
+        raise ConfigError(f"env {env_id!r} has an unbounded action space; "
+                          "ctoprl needs finite action bounds")
+    if not isinstance(env.observation_space, gym.spaces.Box):
+        env = gym.wrappers.FlattenObservation(env)
+    return env
+
+
+def env_dims(env: gym.Env) -> tuple[int, int]:
+    obs_dim = int(np.prod(env.observation_space.shape))
+    act_dim = int(np.prod(env.action_space.shape))
+    return obs_dim, act_dim

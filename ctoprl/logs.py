@@ -1,0 +1,145 @@
+"""What a run writes (SPEC section 7): CSV logs, TensorBoard events, config and status."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+EVAL_COLUMNS = ("env_step", "return_mean", "return_std", "episodes", "wall_s")
+EPISODE_COLUMNS = ("episode", "env_step", "return", "length")
+TRAIN_COLUMNS = ("env_step", "critic_loss", "actor_loss", "q_mean", "steps_per_s")
+RUN_MARKERS = ("config.json", "status.json")
+
+
+def is_run_dir(path: Path) -> bool:
+    return any((path / m).exists() for m in RUN_MARKERS)
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2, sort_keys=False)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_status(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((Path(run_dir) / "status.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def versions() -> dict[str, str]:
+    import gymnasium
+    import mujoco
+    import numpy
+    import torch
+
+    from . import __version__
+
+    return {"ctoprl": __version__, "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__,
+            "numpy": numpy.__version__, "python": platform.python_version()}
+
+
+def git_revision() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=5)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, float):
+        return repr(value)  # round-trips exactly, so reruns compare byte for byte
+    return value
+
+
+class CsvLog:
+    """An append-only CSV file, flushed after every row."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...]):
+        self.path, self.columns = path, columns
+        new = not path.exists() or path.stat().st_size == 0
+        self.file = open(path, "a", newline="")
+        self.writer = csv.writer(self.file)
+        if new:
+            self.writer.writerow(columns)
+            self.file.flush()
+
+    def write(self, row: dict[str, Any]) -> None:
+        self.writer.writerow([_fmt(row.get(c, "")) for c in self.columns])
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+class RunLogger:
+    """All files of one agent's run folder."""
+
+    def __init__(self, run_dir: Path, controller_columns: tuple[str, ...],
+                 tensorboard: bool = True):
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.evals = CsvLog(self.run_dir / "evals.csv", EVAL_COLUMNS)
+        self.episodes = CsvLog(self.run_dir / "episodes.csv",
+                               EPISODE_COLUMNS + tuple(controller_columns))
+        self.train = CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS)
+        self.tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(self.run_dir / "tb"))
+
+    def write_config(self, config: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
+        data = {"config": config, "versions": versions(), "git_revision": git_revision(),
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        data.update(extra or {})
+        write_json_atomic(self.run_dir / "config.json", data)
+
+    def status(self, state: str, env_step: int, total_steps: int, message: str = "",
+               **extra: Any) -> None:
+        data = {"state": state, "env_step": env_step, "total_steps": total_steps,
+                "message": message, "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "pid": os.getpid()}
+        data.update(extra)
+        write_json_atomic(self.run_dir / "status.json", data)
+
+    def _scalars(self, prefix: str, row: dict[str, Any], step: int) -> None:
+        if self.tb is None:
+            return
+        for key, value in row.items():
+            if key != "env_step" and isinstance(value, (int, float)):
+                self.tb.add_scalar(f"{prefix}/{key}", value, step)
+
+    def log_eval(self, row: dict[str, Any]) -> None:
+        self.evals.write(row)
+        self._scalars("eval", row, row["env_step"])
+        if self.tb is not None:
+            self.tb.flush()
+
+    def log_episode(self, row: dict[str, Any]) -> None:
+        self.episodes.write(row)
+        self._scalars("episode", {k: v for k, v in row.items() if k != "episode"},
+                      row["env_step"])
+
+    def log_train(self, row: dict[str, Any]) -> None:
+        self.train.write(row)
+        self._scalars("train", row, row["env_step"])
+
+    def close(self) -> None:
+        for log in (self.evals, self.episodes, self.train):
+            log.close()
+        if self.tb is not None:
+            self.tb.close()

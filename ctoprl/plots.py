@@ -1,0 +1,65 @@
+"""Plots of one run folder: the learning curve and, for TOP learners, beta."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def read_csv(path: Path) -> dict[str, list[float]]:
+    columns: dict[str, list[float]] = {}
+    if not path.exists():
+        return columns
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            for key, value in row.items():
+                try:
+                    columns.setdefault(key, []).append(float(value))
+                except (TypeError, ValueError):
+                    columns.setdefault(key, []).append(float("nan"))
+    return columns
+
+
+def plot_run(run_dir: Path) -> list[Path]:
+    """Write ``learning_curve.png`` and (TOP learners) ``beta.png``; return their paths."""
+    run_dir = Path(run_dir)
+    written = []
+    evals = read_csv(run_dir / "evals.csv")
+    if evals.get("env_step"):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        x, y = evals["env_step"], evals["return_mean"]
+        std = evals.get("return_std", [0.0] * len(y))
+        ax.plot(x, y, marker="o", ms=3, label="evaluation (mean)")
+        ax.fill_between(x, [a - b for a, b in zip(y, std)], [a + b for a, b in zip(y, std)],
+                        alpha=0.25, label="± std over episodes")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("return")
+        ax.set_title(f"learning curve: {run_dir.name}")
+        ax.legend()
+        fig.tight_layout()
+        path = run_dir / "learning_curve.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    episodes = read_csv(run_dir / "episodes.csv")
+    if episodes.get("beta"):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.plot(episodes["env_step"], episodes["beta"], lw=0.8, alpha=0.6, label="beta played")
+        if "beta_bar" in episodes:
+            ax.plot(episodes["env_step"], episodes["beta_bar"], lw=1.6, label="beta_bar (centre)")
+        ax.axhline(0.0, color="grey", lw=0.5)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("beta")
+        ax.set_title(f"optimism trajectory: {run_dir.name}")
+        ax.legend()
+        fig.tight_layout()
+        path = run_dir / "beta.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    return written

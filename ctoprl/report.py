@@ -1,0 +1,986 @@
+"""Results report: the paper-style table, learning curves, beta plots and aggregates.
+
+:func:`write_report` reads every run folder below one or more results roots (a
+folder holding ``config.json`` and ``evals.csv`` or ``status.json``; SPEC section 7)
+and writes into the first root (or ``out``):
+
+- ``table.md``, ``table.tex``, ``table.csv``: SPEC section 5's table. Rows are tasks,
+  columns algorithms (cTOP, TOP-TD3, TD3, then others); a cell is the mean ± std
+  (population, ddof=0) across seeds of each seed's final evaluation score (or the
+  mean of its last ``last_k`` evaluations), with its number of seeds and env steps.
+  An entry is bold when mean + std >= the row's best mean. The paper's Table 1
+  (SPEC section 6) is printed beside it when the grid holds the paper's tasks.
+  A cell built from unfinished runs, fewer seeds than the fullest cell, or fewer
+  steps than the longest cell is marked with a dagger (md/tex, with a footnote)
+  and ``complete = false`` (csv); it is reported from the latest evaluations.
+- ``curves_<task>.png``: mean evaluation return ± std across seeds per algorithm.
+- ``beta_ctop_<task>.png``: cTOP's beta_bar, mean ± std across seeds.
+- ``arms_top-td3_<task>.png``: TOP-TD3's arm probabilities, mean ± std across seeds.
+- ``aggregate.md``, ``aggregate.csv``, ``aggregate.png``: IQM of normalised scores per
+  algorithm and the probability that cTOP improves on each other algorithm, with
+  95% stratified-bootstrap confidence intervals (:mod:`ctoprl.stats`).
+- ``compare.md``, ``compare.csv`` (two or more roots): the same cells side by side,
+  one column per root, and each root's difference from the first.
+
+Normalisation for the aggregates: a run's score is divided by ``|reference|`` of its
+task, where the reference is, in order of precedence, (1) a user value
+(``references``, keyed by env id or by task name without version, e.g. ``Hopper``);
+(2) the paper's TD3 score for the paper's tasks (so 1.0 = the paper's TD3);
+(3) this grid's TD3 mean; (4) the best mean of the task. Dividing by the absolute
+value keeps "higher is better" on tasks with negative returns. The aggregates use
+only the tasks on which every algorithm has a score, and are skipped (with a note)
+for an algorithm with fewer than ``MIN_AGGREGATE_RUNS`` runs there.
+
+Nothing is printed: :class:`ReportResult` carries the paths written and the text.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ctoprl import stats
+
+ALGO_ORDER = ("ctop", "top-td3", "td3")
+ALGO_LABELS = {"ctop": "cTOP", "top-td3": "TOP-TD3", "td3": "TD3"}
+PAPER_TASKS = ("Hopper", "Walker2d", "HalfCheetah")
+# SPEC section 6: paper Table 1, 1M steps, 5 seeds, -v2 tasks.
+PAPER_TABLE: dict[tuple[str, str], tuple[float, float]] = {
+    ("Hopper", "ctop"): (3630, 120),
+    ("Hopper", "top-td3"): (3695, 152),
+    ("Hopper", "td3"): (3367, 136),
+    ("Walker2d", "ctop"): (5672, 447),
+    ("Walker2d", "top-td3"): (5408, 87),
+    ("Walker2d", "td3"): (4529, 360),
+    ("HalfCheetah", "ctop"): (13148, 438),
+    ("HalfCheetah", "top-td3"): (13076, 357),
+    ("HalfCheetah", "td3"): (12321, 657),
+}
+PAPER_NOTE = "Paper: Table 1 of the cTOP paper (-v2 tasks, mujoco-py), 1M steps, 5 seeds."
+CSV_COLUMNS = ("task", "algo", "mean", "std", "seeds", "steps", "bold")
+MIN_AGGREGATE_RUNS = 3
+DAGGER = "†"
+
+
+class ReportError(ValueError):
+    """A user-facing problem with the report's input (missing root, no runs, bad option)."""
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+@dataclass
+class RunRecord:
+    """One run folder: its identity, status and evaluation curve."""
+
+    path: Path
+    algo: str
+    env: str
+    seed: int
+    state: str  # running, finished, failed, interrupted, or unknown without status.json
+    env_step: int  # progress reported by status.json (else the last evaluation's step)
+    total_steps: int | None
+    config: dict[str, Any]
+    eval_steps: np.ndarray  # sorted, one evaluation per env_step
+    eval_returns: np.ndarray
+
+    @property
+    def finished(self) -> bool:
+        return self.state == "finished"
+
+    @property
+    def last_eval_step(self) -> int | None:
+        return int(self.eval_steps[-1]) if self.eval_steps.size else None
+
+    def score(self, last_k: int = 1) -> float:
+        """Mean of the last ``last_k`` evaluations (fewer if fewer exist); NaN without any."""
+        if not self.eval_returns.size:
+            return math.nan
+        return float(np.mean(self.eval_returns[-last_k:]))
+
+    def episodes(self) -> dict[str, np.ndarray]:
+        """Columns of ``episodes.csv`` as float arrays (empty when the file is missing)."""
+        return read_csv_columns(self.path / "episodes.csv")
+
+
+def read_csv_columns(path: Path) -> dict[str, np.ndarray]:
+    """A numeric CSV as {column: float array}; blanks and non-numbers become NaN.
+
+    Rows with the wrong number of fields (a line being written by a live run) are skipped.
+    """
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    header = [h.strip() for h in rows[0]]
+    body = [r for r in rows[1:] if len(r) == len(header)]
+    return {name: np.array([_to_float(r[i]) for r in body]) for i, name in enumerate(header)}
+
+
+def _to_float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _load_evals(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluation steps and returns, sorted by step; a repeated step keeps its last row."""
+    cols = read_csv_columns(path)
+    steps, returns = cols.get("env_step"), cols.get("return_mean")
+    if steps is None or returns is None:
+        return np.empty(0, dtype=np.int64), np.empty(0)
+    ok = ~(np.isnan(steps) | np.isnan(returns))
+    steps, returns = steps[ok], returns[ok]
+    _, first_in_reversed = np.unique(steps[::-1], return_index=True)
+    keep = steps.size - 1 - first_in_reversed  # the last occurrence of each step, by step
+    return steps[keep].astype(np.int64), returns[keep]
+
+
+def _seed_from(cfg: Mapping[str, Any], folder: Path) -> int:
+    if isinstance(cfg.get("seed"), int):
+        return int(cfg["seed"])
+    m = re.fullmatch(r"seed_(\d+)", folder.name)
+    return int(m.group(1)) if m else -1
+
+
+def load_run(folder: Path) -> RunRecord | None:
+    """The run in ``folder``, or None when its config.json is not a run config."""
+    data = _read_json(folder / "config.json")
+    if data is None:
+        return None
+    cfg = data.get("config", data)
+    if not isinstance(cfg, dict) or not cfg.get("algo") or not cfg.get("env"):
+        return None
+    status = _read_json(folder / "status.json") or {}
+    steps, returns = _load_evals(folder / "evals.csv")
+    total = cfg.get("total_steps", status.get("total_steps"))
+    progress = status.get("env_step")
+    if not isinstance(progress, int):
+        progress = int(steps[-1]) if steps.size else 0
+    return RunRecord(
+        path=folder,
+        algo=str(cfg["algo"]).lower(),
+        env=str(cfg["env"]),
+        seed=_seed_from(cfg, folder),
+        state=str(status.get("state", "unknown")),
+        env_step=progress,
+        total_steps=int(total) if isinstance(total, int | float) else None,
+        config=cfg,
+        eval_steps=steps,
+        eval_returns=returns,
+    )
+
+
+def _is_run_folder(folder: Path) -> bool:
+    return (folder / "evals.csv").is_file() or (folder / "status.json").is_file()
+
+
+def _scan(root: Path) -> tuple[list[RunRecord], list[str]]:
+    """Run folders below root (none nested in another), with notes on what was skipped."""
+    runs: list[RunRecord] = []
+    notes: list[str] = []
+    taken: list[Path] = []
+    for cfg_path in sorted(root.rglob("config.json")):
+        folder = cfg_path.parent
+        if not _is_run_folder(folder) or any(folder.is_relative_to(t) for t in taken):
+            continue
+        run = load_run(folder)
+        if run is None:
+            notes.append(f"skipped {folder}: config.json is not a run configuration")
+            continue
+        taken.append(folder)
+        runs.append(run)
+    return _drop_duplicates(runs, notes), notes
+
+
+def _drop_duplicates(runs: list[RunRecord], notes: list[str]) -> list[RunRecord]:
+    """Keep one run per (env, algo, seed): the finished, furthest one, so no seed counts twice."""
+    best: dict[tuple[str, str, int], RunRecord] = {}
+    for run in runs:
+        key = (run.env, run.algo, run.seed)
+        other = best.get(key)
+        if other is None:
+            best[key] = run
+            continue
+        keep, drop = sorted([run, other], key=_run_rank, reverse=True)
+        best[key] = keep
+        notes.append(f"duplicate {key[0]}/{key[1]}/seed {key[2]}: using {keep.path}, "
+                     f"ignoring {drop.path}")
+    return [r for r in runs if best[(r.env, r.algo, r.seed)] is r]
+
+
+def _run_rank(run: RunRecord) -> tuple[bool, int, int]:
+    return run.finished, run.last_eval_step or -1, run.env_step
+
+
+def collect_runs(root: Path | str) -> list[RunRecord]:
+    """Every run folder found below ``root`` (by its config.json), one per env/algo/seed."""
+    return _scan(Path(root))[0]
+
+
+# ----------------------------------------------------------------------------- the table
+
+
+def task_name(env: str) -> str:
+    """The task without namespace and version: ``Hopper-v5`` -> ``Hopper``."""
+    return re.sub(r"-v\d+$", "", env.rsplit("/", 1)[-1])
+
+
+def is_paper_task(env: str) -> bool:
+    return task_name(env) in PAPER_TASKS
+
+
+def algo_label(algo: str) -> str:
+    return ALGO_LABELS.get(algo, algo)
+
+
+def _order_algos(algos: set[str]) -> list[str]:
+    known = [a for a in ALGO_ORDER if a in algos]
+    return known + sorted(algos - set(ALGO_ORDER))
+
+
+def _order_tasks(tasks: set[str]) -> list[str]:
+    """Paper tasks first, in the paper's order, then the others alphabetically."""
+    def key(env: str) -> tuple[int, str]:
+        name = task_name(env)
+        return (PAPER_TASKS.index(name) if name in PAPER_TASKS else len(PAPER_TASKS), env)
+    return sorted(tasks, key=key)
+
+
+@dataclass
+class Cell:
+    """One (task, algorithm) entry of the table."""
+
+    task: str
+    algo: str
+    runs: list[RunRecord]
+    scores: np.ndarray  # one per run that has an evaluation
+    bold: bool = False
+    reasons: list[str] = field(default_factory=list)  # why the cell is incomplete
+
+    @property
+    def seeds(self) -> int:
+        return int(self.scores.size)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.scores)) if self.seeds else math.nan
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.scores)) if self.seeds else math.nan  # ddof=0, as SPEC 5
+
+    @property
+    def steps(self) -> int | None:
+        """The env step of the scores: the earliest of the seeds' latest evaluations."""
+        last = [r.last_eval_step for r in self.runs if r.last_eval_step is not None]
+        return min(last) if last else None
+
+    @property
+    def complete(self) -> bool:
+        return not self.reasons
+
+    @property
+    def paper(self) -> tuple[float, float] | None:
+        return PAPER_TABLE.get((task_name(self.task), self.algo))
+
+
+@dataclass
+class ResultsTable:
+    tasks: list[str]
+    algos: list[str]
+    cells: dict[tuple[str, str], Cell]
+    last_k: int
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def show_paper(self) -> bool:
+        return any(is_paper_task(t) for t in self.tasks)
+
+    @property
+    def paper_algos(self) -> list[str]:
+        return [a for a in self.algos if a in ALGO_LABELS] if self.show_paper else []
+
+    def cell(self, task: str, algo: str) -> Cell:
+        return self.cells[(task, algo)]
+
+    def row(self, task: str) -> list[Cell]:
+        return [self.cells[(task, a)] for a in self.algos]
+
+
+def build_table(runs: Sequence[RunRecord], last_k: int = 1) -> ResultsTable:
+    """Group runs into cells, then apply the bolding rule and the partial-result marks."""
+    tasks = _order_tasks({r.env for r in runs})
+    algos = _order_algos({r.algo for r in runs})
+    cells = {}
+    for task in tasks:
+        for algo in algos:
+            group = sorted((r for r in runs if r.env == task and r.algo == algo),
+                           key=lambda r: r.seed)
+            scores = np.array([r.score(last_k) for r in group])
+            cells[(task, algo)] = Cell(task, algo, group, scores[~np.isnan(scores)])
+    table = ResultsTable(tasks, algos, cells, last_k)
+    for task in tasks:
+        _mark_bold(table.row(task))
+    _mark_partial(table)
+    return table
+
+
+def _mark_bold(row: Sequence[Cell]) -> None:
+    """Bold when the row's best mean lies within one of the entry's std (SPEC section 5)."""
+    scored = [c for c in row if c.seeds]
+    if not scored:
+        return
+    best = max(c.mean for c in scored)
+    slack = 1e-9 * max(1.0, abs(best))  # the best itself must stay bold under rounding
+    for c in scored:
+        c.bold = c.mean + c.std >= best - slack
+
+
+def _mark_partial(table: ResultsTable) -> None:
+    """Reasons a cell is incomplete: unfinished runs, fewer seeds or fewer steps than others."""
+    cells = [c for c in table.cells.values() if c.runs]
+    max_seeds = max((c.seeds for c in cells), default=0)
+    targets = [r.total_steps or 0 for c in cells for r in c.runs]
+    targets += [c.steps or 0 for c in cells]
+    target = max(targets, default=0)
+    for c in cells:
+        unfinished = [r.state for r in c.runs if not r.finished]
+        if unfinished:
+            states = ", ".join(sorted(set(unfinished)))
+            c.reasons.append(f"{len(unfinished)} of {len(c.runs)} seeds not finished ({states})")
+        without = len(c.runs) - c.seeds
+        if without:
+            c.reasons.append(f"{without} seed(s) without an evaluation yet")
+        if c.seeds < max_seeds:
+            c.reasons.append(f"{c.seeds} seeds where other cells have {max_seeds}")
+        if c.steps is not None and c.steps < target:
+            c.reasons.append(f"latest evaluation at {fmt_steps(c.steps)} of "
+                             f"{fmt_steps(target)} steps")
+
+
+# ----------------------------------------------------------------------------- formatting
+
+
+def fmt_steps(steps: int | None) -> str:
+    """Compact env steps: 1000000 -> 1M, 450000 -> 450k, 1500 -> 1.5k."""
+    if steps is None:
+        return "?"
+    for unit, size in (("M", 1_000_000), ("k", 1_000)):
+        if abs(steps) >= size:
+            return f"{steps / size:.3g}{unit}"
+    return str(steps)
+
+
+def _decimals(row_values: Sequence[float]) -> int:
+    """Digits after the point for a row, from its largest magnitude (3630 -> 0, 0.52 -> 3)."""
+    finite = [abs(v) for v in row_values if math.isfinite(v)]
+    top = max(finite, default=0.0)
+    return 0 if top >= 100 else 1 if top >= 10 else 2 if top >= 1 else 3
+
+
+def _row_decimals(table: ResultsTable, task: str) -> int:
+    values = [c.mean for c in table.row(task)]
+    values += [c.paper[0] for c in table.row(task) if c.paper and table.show_paper]
+    return _decimals(values)
+
+
+def _pm(mean: float, std: float, d: int, pm: str = "±") -> str:
+    return f"{mean:.{d}f} {pm} {std:.{d}f}"
+
+
+def _caption(table: ResultsTable) -> str:
+    what = ("each seed's final evaluation" if table.last_k == 1
+            else f"the mean of each seed's last {table.last_k} evaluations")
+    return (f"Evaluation return: mean ± std across seeds (population std, ddof=0) of {what}; "
+            "(n, steps) = seeds and env steps of the cell. "
+            "Bold: mean + std ≥ the row's best mean.")
+
+
+def _footnotes(table: ResultsTable) -> list[str]:
+    lines = []
+    for task in table.tasks:
+        for c in table.row(task):
+            if c.runs and c.reasons:
+                lines.append(f"{task}, {algo_label(c.algo)}: " + "; ".join(c.reasons) + ".")
+    return lines
+
+
+def _md_cell(c: Cell, d: int) -> str:
+    if not c.runs:
+        return "—"
+    mark = "" if c.complete else DAGGER
+    if not c.seeds:
+        return f"—{mark} (0, -)"
+    value = _pm(c.mean, c.std, d)
+    value = f"**{value}**" if c.bold else value
+    return f"{value}{mark} ({c.seeds}, {fmt_steps(c.steps)})"
+
+
+def _paper_cell(task: str, algo: str, d: int, pm: str = "±") -> str:
+    ref = PAPER_TABLE.get((task_name(task), algo))
+    return _pm(ref[0], ref[1], d, pm) if ref else "—"
+
+
+def render_markdown(table: ResultsTable) -> str:
+    """The table in Markdown, with caption, paper columns and footnotes."""
+    header = ["Task"] + [algo_label(a) for a in table.algos]
+    header += [f"{algo_label(a)} (paper)" for a in table.paper_algos]
+    lines = [_caption(table), "", "| " + " | ".join(header) + " |",
+             "|" + "---|" * len(header)]
+    for task in table.tasks:
+        d = _row_decimals(table, task)
+        cells = [task] + [_md_cell(c, d) for c in table.row(task)]
+        cells += [_paper_cell(task, a, d) for a in table.paper_algos]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    if table.show_paper:
+        lines.append(PAPER_NOTE)
+    lines += [f"{DAGGER} {n}" for n in _footnotes(table)]
+    lines += [f"Note: {n}" for n in table.notes]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _tex_escape(text: str) -> str:
+    return re.sub(r"([_&%#$])", r"\\\1", text)
+
+
+def _tex_cell(c: Cell, d: int) -> str:
+    if not c.runs:
+        return "--"
+    mark = "" if c.complete else r"$^\dagger$"
+    if not c.seeds:
+        return "--" + mark
+    value = _pm(c.mean, c.std, d, r"$\pm$")
+    value = rf"\textbf{{{value}}}" if c.bold else value
+    return rf"{value}{mark} {{\scriptsize ({c.seeds}, {fmt_steps(c.steps)})}}"
+
+
+def render_latex(table: ResultsTable) -> str:
+    """A booktabs tabular (needs ``\\usepackage{booktabs}``) with footnotes under it."""
+    header = ["Task"] + [algo_label(a) for a in table.algos]
+    header += [f"{algo_label(a)} (paper)" for a in table.paper_algos]
+    cols = "l" + "c" * (len(header) - 1)
+    lines = ["% requires \\usepackage{booktabs}", f"\\begin{{tabular}}{{{cols}}}", r"\toprule",
+             " & ".join(header) + r" \\", r"\midrule"]
+    for task in table.tasks:
+        d = _row_decimals(table, task)
+        cells = [_tex_escape(task)] + [_tex_cell(c, d) for c in table.row(task)]
+        cells += [_paper_cell(task, a, d, r"$\pm$") for a in table.paper_algos]
+        lines.append(" & ".join(cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    notes = [_caption(table)] + ([PAPER_NOTE] if table.show_paper else [])
+    notes += [f"$^\\dagger$ {n}" for n in _footnotes(table)]
+    lines += ["", r"{\footnotesize"] + [_tex_escape_text(n) + r"\\" for n in notes] + ["}"]
+    return "\n".join(lines) + "\n"
+
+
+def _tex_escape_text(text: str) -> str:
+    """Escape a footnote, keeping the dagger's math and turning ± / ≥ into LaTeX."""
+    text = re.sub(r"(?<!\\)([_&%#])", r"\\\1", text)
+    return text.replace("±", r"$\pm$").replace("≥", r"$\geq$")
+
+
+def table_csv_rows(table: ResultsTable) -> list[dict[str, Any]]:
+    """One row per cell: CSV_COLUMNS first, then complete, finished, target and paper values."""
+    rows = []
+    for task in table.tasks:
+        for c in table.row(task):
+            paper = c.paper if table.show_paper else None
+            rows.append({
+                "task": task, "algo": c.algo,
+                "mean": _num(c.mean), "std": _num(c.std), "seeds": c.seeds,
+                "steps": "" if c.steps is None else c.steps,
+                "bold": str(c.bold).lower(),
+                "complete": str(bool(c.runs) and c.complete).lower(),
+                "runs": len(c.runs),
+                "finished": sum(r.finished for r in c.runs),
+                "last_k": table.last_k,
+                "paper_mean": "" if paper is None else paper[0],
+                "paper_std": "" if paper is None else paper[1],
+                "note": "; ".join(c.reasons) if c.runs else "no runs",
+            })
+    return rows
+
+
+def _num(x: float) -> str:
+    return "" if not math.isfinite(x) else repr(float(x))
+
+
+def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(columns))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _csv_columns(rows: Sequence[Mapping[str, Any]], first: Sequence[str]) -> list[str]:
+    cols = list(first)
+    for row in rows:
+        cols += [k for k in row if k not in cols]
+    return cols
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def _slug(text: str) -> str:
+    """A file-name-safe form of a task id (``ALE/Pong-v5`` -> ``ALE_Pong-v5``)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text)
+
+
+def _new_axes(title: str, xlabel: str, ylabel: str) -> tuple[Any, Any]:
+    # Figure without pyplot: Agg rendering, and no global backend state is touched.
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.2), dpi=110, layout="constrained")
+    ax = fig.subplots()
+    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+    ax.grid(alpha=0.3)
+    return fig, ax
+
+
+def _save(fig: Any, path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    fig.savefig(path)
+    return path
+
+
+def _stack_on_union(curves: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, ...]:
+    """Align seeds on the union of their env steps: mean, std and count of seeds per step."""
+    steps = np.unique(np.concatenate([s for s, _ in curves]))
+    grid = np.full((len(curves), steps.size), np.nan)
+    for i, (s, v) in enumerate(curves):
+        grid[i, np.searchsorted(steps, s)] = v
+    count = (~np.isnan(grid)).sum(axis=0)
+    return steps, np.nanmean(grid, axis=0), np.nanstd(grid, axis=0), count
+
+
+def plot_curves(task: str, cells: Sequence[Cell], path: Path) -> Path:
+    """Mean evaluation return ± std per algorithm; dashed where not all seeds have reached."""
+    fig, ax = _new_axes(task, "env steps", "evaluation return")
+    for i, c in enumerate(cells):
+        curves = [(r.eval_steps, r.eval_returns) for r in c.runs if r.eval_steps.size]
+        if not curves:
+            continue
+        steps, mean, std, count = _stack_on_union(curves)
+        color = f"C{i}"
+        full = np.where(count == len(curves), mean, np.nan)
+        ax.plot(steps, mean, color=color, ls="--", alpha=0.6)
+        ax.plot(steps, full, color=color, label=f"{algo_label(c.algo)} (n={len(curves)})")
+        ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2)
+    ax.legend(loc="best")
+    return _save(fig, path)
+
+
+def _interp_on_grid(
+    series: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 300
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-seed series on one env-step grid, NaN outside each seed's own range."""
+    lo = min(float(s[0]) for s, _ in series)
+    hi = max(float(s[-1]) for s, _ in series)
+    grid = np.linspace(lo, hi, points)
+    values = np.full((len(series), points), np.nan)
+    for i, (s, v) in enumerate(series):
+        inside = (grid >= s[0]) & (grid <= s[-1])
+        values[i, inside] = np.interp(grid[inside], s, v)
+    return grid, values
+
+
+def _episode_series(runs: Sequence[RunRecord], column: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(env_step, value) per run for one episodes.csv column, sorted, NaNs dropped."""
+    series = []
+    for run in runs:
+        cols = run.episodes()
+        if column not in cols or "env_step" not in cols:
+            continue
+        s, v = cols["env_step"], cols[column]
+        ok = ~(np.isnan(s) | np.isnan(v))
+        order = np.argsort(s[ok], kind="stable")
+        if ok.sum():
+            series.append((s[ok][order], v[ok][order]))
+    return series
+
+
+def _band(ax: Any, grid: np.ndarray, values: np.ndarray, color: str, label: str) -> None:
+    mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
+    ax.plot(grid, mean, color=color, label=label)
+    ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2)
+
+
+def plot_ctop_beta(task: str, runs: Sequence[RunRecord], path: Path) -> Path | None:
+    """cTOP's beta_bar per seed (thin) and its mean ± std across seeds; None without data."""
+    series = _episode_series(runs, "beta_bar")
+    if not series:
+        return None
+    grid, values = _interp_on_grid(series)
+    fig, ax = _new_axes(f"{task}: cTOP beta_bar", "env steps", "beta_bar")
+    for row in values:
+        ax.plot(grid, row, color="C0", lw=0.6, alpha=0.35)
+    _band(ax, grid, values, "C0", f"mean ± std (n={len(series)})")
+    ax.axhline(0.0, color="k", lw=0.6, alpha=0.5)
+    ax.legend(loc="best")
+    return _save(fig, path)
+
+
+def _arm_values(runs: Sequence[RunRecord]) -> list[str]:
+    arms = runs[0].config.get("bandit_arms", "-1,0") if runs else "-1,0"
+    if isinstance(arms, str):
+        return [a.strip() for a in arms.split(",") if a.strip()]
+    return [str(a) for a in arms]
+
+
+def plot_top_arms(task: str, runs: Sequence[RunRecord], path: Path) -> Path | None:
+    """TOP-TD3's arm probabilities p_i, mean ± std across seeds; None without data."""
+    columns = sorted({c for r in runs for c in r.episodes() if re.fullmatch(r"p_\d+", c)},
+                     key=lambda c: int(c[2:]))
+    if not columns:
+        return None
+    arms = _arm_values(runs)
+    fig, ax = _new_axes(f"{task}: TOP-TD3 arm probabilities", "env steps", "probability")
+    for i, col in enumerate(columns):
+        series = _episode_series(runs, col)
+        if not series:
+            continue
+        grid, values = _interp_on_grid(series)
+        k = int(col[2:])
+        arm = f" (beta = {arms[k]})" if k < len(arms) else ""
+        _band(ax, grid, values, f"C{i}", f"p_{k}{arm}, n={len(series)}")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(loc="best")
+    return _save(fig, path)
+
+
+def write_figures(table: ResultsTable, out: Path) -> list[Path]:
+    """Learning curves per task, cTOP beta and TOP-TD3 arm plots where those runs exist."""
+    paths = []
+    for task in table.tasks:
+        slug = _slug(task)
+        paths.append(plot_curves(task, table.row(task), out / f"curves_{slug}.png"))
+        if "ctop" in table.algos:
+            p = plot_ctop_beta(task, table.cell(task, "ctop").runs, out / f"beta_ctop_{slug}.png")
+            paths += [p] if p else []
+        if "top-td3" in table.algos:
+            runs = table.cell(task, "top-td3").runs
+            p = plot_top_arms(task, runs, out / f"arms_top-td3_{slug}.png")
+            paths += [p] if p else []
+    return paths
+
+
+# ----------------------------------------------------------------------------- aggregates
+
+
+@dataclass
+class Aggregate:
+    """Normalised-score aggregates: IQM per algorithm and P(cTOP > other)."""
+
+    tasks: list[str]
+    references: dict[str, tuple[float, str]]  # task -> (reference, where it came from)
+    runs: dict[str, int]  # algo -> runs used
+    iqm: dict[str, stats.Estimate]
+    poi: dict[tuple[str, str], stats.Estimate]
+    confidence: float
+    reps: int
+    notes: list[str] = field(default_factory=list)
+
+
+def task_reference(
+    table: ResultsTable, task: str, references: Mapping[str, float] | None = None
+) -> tuple[float, str]:
+    """The normaliser of a task and its source (see the module docstring for the order)."""
+    references = references or {}
+    for key in (task, task_name(task)):
+        if key in references:
+            return float(references[key]), "given"
+    paper = PAPER_TABLE.get((task_name(task), "td3"))
+    if paper:
+        return float(paper[0]), "paper TD3"
+    if "td3" in table.algos and table.cell(task, "td3").seeds:
+        return table.cell(task, "td3").mean, "TD3 mean here"
+    best = max(c.mean for c in table.row(task) if c.seeds)
+    return best, "best mean here"
+
+
+def compute_aggregate(
+    table: ResultsTable,
+    references: Mapping[str, float] | None = None,
+    reps: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> Aggregate:
+    """IQM and probability of improvement over the tasks every algorithm has scores on."""
+    agg = Aggregate([], {}, {}, {}, {}, confidence, reps)
+    common = [t for t in table.tasks if all(c.seeds for c in table.row(t))]
+    left_out = [t for t in table.tasks if t not in common]
+    if left_out:
+        agg.notes.append("tasks without scores of every algorithm, left out: "
+                         + ", ".join(left_out))
+    for task in common:
+        ref, source = task_reference(table, task, references)
+        if not math.isfinite(ref) or ref == 0:
+            agg.notes.append(f"{task}: reference {ref} cannot normalise, left out")
+            continue
+        agg.tasks.append(task)
+        agg.references[task] = (ref, source)
+    norm = {a: [table.cell(t, a).scores / abs(agg.references[t][0]) for t in agg.tasks]
+            for a in table.algos}
+    agg.runs = {a: int(sum(s.size for s in norm[a])) for a in table.algos}
+    usable = [a for a in table.algos if agg.tasks and agg.runs[a] >= MIN_AGGREGATE_RUNS]
+    for a in table.algos:
+        if a not in usable:
+            agg.notes.append(f"{algo_label(a)}: {agg.runs[a]} runs on the common tasks, "
+                             f"fewer than {MIN_AGGREGATE_RUNS}: no aggregate")
+    for a in usable:
+        agg.iqm[a] = stats.iqm_ci(norm[a], reps, confidence, seed)
+    if "ctop" in usable:
+        for other in (a for a in usable if a != "ctop"):
+            agg.poi[("ctop", other)] = stats.probability_of_improvement_ci(
+                norm["ctop"], norm[other], reps, confidence, seed)
+    return agg
+
+
+def _pct(confidence: float) -> str:
+    return f"{100 * confidence:g}%"
+
+
+def render_aggregate_md(agg: Aggregate) -> str:
+    ci = f"{_pct(agg.confidence)} CI"
+    lines = ["Aggregate over runs x tasks (rliable): normalised score = score / |reference|; "
+             f"{ci}s from a stratified bootstrap ({agg.reps} replicates).", ""]
+    if agg.tasks:
+        lines += ["| Task | reference | source |", "|---|---|---|"]
+        lines += [f"| {t} | {agg.references[t][0]:.6g} | {agg.references[t][1]} |"
+                  for t in agg.tasks]
+        lines.append("")
+    if agg.iqm:
+        lines += [f"| Algorithm | IQM | {ci} | runs |", "|---|---|---|---|"]
+        lines += [f"| {algo_label(a)} | {e.value:.3f} | [{e.low:.3f}, {e.high:.3f}] | "
+                  f"{agg.runs[a]} |" for a, e in agg.iqm.items()]
+        lines.append("")
+    if agg.poi:
+        lines += [f"| Probability of improvement | estimate | {ci} |", "|---|---|---|"]
+        lines += [f"| P({algo_label(x)} > {algo_label(y)}) | {e.value:.3f} | "
+                  f"[{e.low:.3f}, {e.high:.3f}] |" for (x, y), e in agg.poi.items()]
+        lines.append("")
+    if not agg.iqm:
+        lines.append("Aggregates skipped: too few runs.")
+    lines += [f"Note: {n}" for n in agg.notes]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def aggregate_csv_rows(agg: Aggregate) -> list[dict[str, Any]]:
+    rows = [{"metric": "iqm", "algo": a, "other": "", "estimate": e.value, "ci_low": e.low,
+             "ci_high": e.high, "runs": agg.runs[a], "tasks": len(agg.tasks)}
+            for a, e in agg.iqm.items()]
+    rows += [{"metric": "probability_of_improvement", "algo": x, "other": y,
+              "estimate": e.value, "ci_low": e.low, "ci_high": e.high,
+              "runs": agg.runs[x], "tasks": len(agg.tasks)} for (x, y), e in agg.poi.items()]
+    return rows
+
+
+AGGREGATE_COLUMNS = ("metric", "algo", "other", "estimate", "ci_low", "ci_high", "runs", "tasks")
+
+
+def plot_aggregate(agg: Aggregate, path: Path) -> Path | None:
+    """IQM and P(cTOP > other) as points with CI bars; None when there is nothing to show."""
+    if not agg.iqm:
+        return None
+    from matplotlib.figure import Figure
+
+    panels = 2 if agg.poi else 1
+    fig = Figure(figsize=(4.2 * panels, 0.6 * max(len(agg.iqm), 2) + 1.4), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, panels))
+    _ci_panel(axes[0], {algo_label(a): e for a, e in agg.iqm.items()}, "IQM (normalised)")
+    if agg.poi:
+        labels = {f"P(cTOP > {algo_label(y)})": e for (_, y), e in agg.poi.items()}
+        _ci_panel(axes[1], labels, "probability of improvement")
+        axes[1].axvline(0.5, color="k", lw=0.6, ls="--")
+    return _save(fig, path)
+
+
+def _ci_panel(ax: Any, estimates: Mapping[str, stats.Estimate], xlabel: str) -> None:
+    ys = np.arange(len(estimates))[::-1]
+    for y, e in zip(ys, estimates.values(), strict=True):
+        ax.errorbar(e.value, y, xerr=[[e.value - e.low], [e.high - e.value]], fmt="o",
+                    capsize=4, color="C0")
+    ax.set_yticks(ys, list(estimates))
+    ax.set_xlabel(xlabel)
+    ax.grid(alpha=0.3, axis="x")
+
+
+# ----------------------------------------------------------------------------- comparison
+
+
+def _compare_cell(c: Cell | None, d: int) -> str:
+    if c is None or not c.runs:
+        return "—"
+    mark = "" if c.complete else DAGGER
+    if not c.seeds:
+        return f"—{mark}"
+    return f"{_pm(c.mean, c.std, d)}{mark} ({c.seeds}, {fmt_steps(c.steps)})"
+
+
+def _compare_keys(tables: Sequence[ResultsTable]) -> list[tuple[str, str]]:
+    tasks = _order_tasks({t for tab in tables for t in tab.tasks})
+    algos = _order_algos({a for tab in tables for a in tab.algos})
+    return [(t, a) for t in tasks for a in algos
+            if any(tab.cells.get((t, a)) and tab.cells[(t, a)].runs for tab in tables)]
+
+
+def _diff(c0: Cell | None, c: Cell | None) -> float:
+    if c0 is None or c is None or not c0.seeds or not c.seeds:
+        return math.nan
+    return c.mean - c0.mean
+
+
+def render_compare(tables: Sequence[ResultsTable], roots: Sequence[Path]) -> tuple[str, list]:
+    """Markdown and CSV rows of each cell per root, and each root's difference from root 1."""
+    keys = _compare_keys(tables)
+    n = len(tables)
+    header = ["Task", "Algorithm"] + [str(i + 1) for i in range(n)]
+    header += [f"Δ {i + 1}−1" for i in range(1, n)]
+    lines = ["Comparison: mean ± std across seeds (ddof=0), (n, steps); Δ = difference of means.",
+             ""] + [f"{i + 1}: {root}" for i, root in enumerate(roots)]
+    lines += ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = []
+    for task, algo in keys:
+        cs = [tab.cells.get((task, algo)) for tab in tables]
+        d = _decimals([c.mean for c in cs if c is not None])
+        diffs = [_diff(cs[0], c) for c in cs[1:]]
+        cells = [task, algo_label(algo)] + [_compare_cell(c, d) for c in cs]
+        cells += ["—" if math.isnan(x) else f"{x:+.{d}f}" for x in diffs]
+        lines.append("| " + " | ".join(cells) + " |")
+        rows.append(_compare_row(task, algo, cs, diffs))
+    lines.append("")
+    if any(c is not None and c.runs and not c.complete
+           for t, a in keys for c in (tab.cells.get((t, a)) for tab in tables)):
+        lines.append(f"{DAGGER} incomplete cell: see the footnotes of that root's table.")
+    return "\n".join(lines).rstrip() + "\n", rows
+
+
+def _compare_row(task: str, algo: str, cs: Sequence[Cell | None], diffs: Sequence[float]) -> dict:
+    row: dict[str, Any] = {"task": task, "algo": algo}
+    for i, c in enumerate(cs, start=1):
+        has = c is not None and c.runs
+        row[f"mean_{i}"] = _num(c.mean) if has else ""
+        row[f"std_{i}"] = _num(c.std) if has else ""
+        row[f"seeds_{i}"] = c.seeds if has else 0
+        row[f"steps_{i}"] = (c.steps if c.steps is not None else "") if has else ""
+        row[f"complete_{i}"] = str(bool(has) and c.complete).lower()
+    for i, x in enumerate(diffs, start=2):
+        row[f"diff_{i}"] = _num(x)
+    return row
+
+
+# ----------------------------------------------------------------------------- entry point
+
+
+@dataclass
+class ReportResult:
+    """What :func:`write_report` wrote, and the text to show."""
+
+    out: Path
+    paths: list[Path]
+    table_md: str
+    aggregate_md: str
+    compare_md: str | None = None
+    table: ResultsTable | None = None
+    aggregate: Aggregate | None = None
+
+    @property
+    def text(self) -> str:
+        """Table, aggregates and (with several roots) the comparison, for printing."""
+        parts = [self.table_md, self.aggregate_md] + ([self.compare_md] if self.compare_md else [])
+        return "\n".join(parts)
+
+
+def _table_for(root: Path, last_k: int) -> ResultsTable:
+    if not root.is_dir():
+        raise ReportError(f"results folder not found: {root}")
+    runs, notes = _scan(root)
+    if not runs:
+        raise ReportError(f"no run folders (config.json with evals.csv/status.json) under {root}")
+    table = build_table(runs, last_k)
+    table.notes += notes
+    return table
+
+
+def write_report(
+    roots: Sequence[Path | str] | Path | str,
+    out: Path | None = None,
+    last_k: int = 1,
+    *,
+    references: Mapping[str, float] | None = None,
+    bootstrap_reps: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+    plots: bool = True,
+) -> ReportResult:
+    """Write the table, figures and aggregates of ``roots[0]`` (and compare.* for more roots).
+
+    ``out`` defaults to the first root. ``references`` overrides the per-task normalisers of
+    the aggregates. Raises :class:`ReportError` for a missing root, a root without runs, or
+    ``last_k < 1``.
+    """
+    roots = [Path(roots)] if isinstance(roots, str | Path) else [Path(r) for r in roots]
+    if not roots:
+        raise ReportError("no results folder given")
+    if last_k < 1:
+        raise ReportError(f"last_k must be at least 1, got {last_k}")
+    tables = [_table_for(root, last_k) for root in roots]
+    out = Path(out) if out is not None else roots[0]
+    out.mkdir(parents=True, exist_ok=True)
+    table = tables[0]
+
+    table_md = render_markdown(table)
+    paths = [_write_text(out / "table.md", table_md),
+             _write_text(out / "table.tex", render_latex(table))]
+    rows = table_csv_rows(table)
+    _write_csv(out / "table.csv", rows, _csv_columns(rows, CSV_COLUMNS))
+    paths.append(out / "table.csv")
+
+    agg = compute_aggregate(table, references, bootstrap_reps, confidence, seed)
+    aggregate_md = render_aggregate_md(agg)
+    paths.append(_write_text(out / "aggregate.md", aggregate_md))
+    _write_csv(out / "aggregate.csv", aggregate_csv_rows(agg), AGGREGATE_COLUMNS)
+    paths.append(out / "aggregate.csv")
+
+    if plots:
+        paths += write_figures(table, out)
+        png = plot_aggregate(agg, out / "aggregate.png")
+        paths += [png] if png else []
+
+    compare_md = None
+    if len(tables) > 1:
+        compare_md, compare_rows = render_compare(tables, roots)
+        paths.append(_write_text(out / "compare.md", compare_md))
+        _write_csv(out / "compare.csv", compare_rows,
+                   _csv_columns(compare_rows, ("task", "algo")))
+        paths.append(out / "compare.csv")
+    return ReportResult(out, paths, table_md, aggregate_md, compare_md, table, agg)
+
+
+def _write_text(path: Path, text: str) -> Path:
+    path.write_text(text, encoding="utf-8")
+    return path

@@ -1,0 +1,451 @@
+"""The training loop: one loop for one agent or a stack of agents, any algorithm.
+
+Per env step, for every agent of the stack: pick an action (uniform during
+warm-up, else the actor plus Gaussian noise), step its env, store the
+transition, make one update once ``learning_starts`` transitions are stored
+(all agents at once, one compiled call), and at an episode's end ask its
+optimism controller for the next episode's beta. Evaluations run on separate
+env instances. Everything host-side (envs, controllers, counters, logs) lives
+here; the math lives in :mod:`ctoprl.learner`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .config import ConfigError, TrainConfig
+from .controllers import OptimismController, make_controller
+from .envs import ActionScaler, env_dims, make_env
+from .learner import LearnerSpec, init_agent_state, make_act_fn, make_update_fn
+from .logs import RunLogger, is_run_dir
+from .replay import StackedReplay
+
+RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
+             "final_model.pt", "learning_curve.png", "beta.png")
+DIVERGED_LOSS = 1e12
+
+
+class RunFailure(RuntimeError):
+    """An agent's run cannot go on (NaN observations, a diverging loss)."""
+
+
+# ---------------------------------------------------------------------------
+# Seeds: every random stream of an agent derives from its seed alone.
+
+STREAMS = ("init", "update", "explore", "controller", "env")
+
+
+def agent_seeds(seed: int) -> dict[str, int]:
+    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {name: int(c.generate_state(1, dtype=np.uint64)[0] >> 1)
+            for name, c in zip(STREAMS, children)}
+
+
+def eval_seed(seed: int, eval_index: int, episode: int) -> int:
+    """The reset seed of one evaluation episode: a function of the run seed alone."""
+    return int(np.random.SeedSequence([seed, 0xE7A1, eval_index, episode])
+               .generate_state(1)[0])
+
+
+def group_key(config: TrainConfig) -> tuple:
+    """Agents with equal keys share shapes, math and schedule, so they can share a stack."""
+    c = config
+    return (c.env, c.is_top, c.actor_hidden, c.critic_hidden, c.n_quantiles if c.is_top else 1,
+            c.gamma, c.tau, c.actor_lr, c.critic_lr, c.target_noise, c.target_noise_clip,
+            c.kappa, c.sigma_eps, c.batch_size, c.policy_delay, c.random_steps,
+            c.learning_starts, c.total_steps, c.buffer_size, c.exploration_noise,
+            c.eval_every, c.eval_episodes, c.log_every, c.compile, c.device, c.precision)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+# ---------------------------------------------------------------------------
+# Host-side state of one agent
+
+
+@dataclass
+class AgentRun:
+    config: TrainConfig
+    run_dir: Path
+    env: Any
+    eval_envs: list
+    scaler: ActionScaler
+    controller: OptimismController
+    explore_rng: np.random.Generator
+    update_gen: torch.Generator
+    logger: RunLogger | None = None
+    obs: np.ndarray | None = None
+    beta: float = 0.0
+    episode: int = 0
+    episode_return: float = 0.0
+    episode_length: int = 0
+    last_eval: float = float("nan")
+    active: bool = True
+    env_step: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
+    """Refuse a folder holding another run unless asked to overwrite it."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"output path {str(run_dir)!r} exists and is not a folder")
+    if run_dir.is_dir() and is_run_dir(run_dir):
+        if not overwrite:
+            raise ConfigError(f"output folder {str(run_dir)!r} already holds a run; "
+                              "pass --overwrite to replace it")
+        for name in RUN_FILES:
+            (run_dir / name).unlink(missing_ok=True)
+        shutil.rmtree(run_dir / "tb", ignore_errors=True)
+        shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------
+# The group trainer
+
+
+class GroupTrainer:
+    """Trains a stack of agents whose configs share :func:`group_key`."""
+
+    def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
+                 overwrite: bool = False, progress: bool = True,
+                 tensorboard: bool = True, write_plots: bool = False):
+        if not configs or len(configs) != len(run_dirs):
+            raise ValueError("one run folder per config")
+        self.configs = [c.resolved() for c in configs]
+        keys = {group_key(c) for c in self.configs}
+        if len(keys) != 1:
+            raise ConfigError("agents of one group must share env, shapes and schedule")
+        self.run_dirs = [Path(d) for d in run_dirs]
+        if len(set(self.run_dirs)) != len(self.run_dirs):
+            raise ConfigError("two agents of the group would write the same folder")
+        self.progress, self.tensorboard, self.write_plots = progress, tensorboard, write_plots
+        self.overwrite = overwrite
+        self.c0 = self.configs[0]
+        self.device = resolve_device(self.c0.device)
+        self._build()
+
+    # -- construction: all checks before anything is written --
+    def _build(self) -> None:
+        c0 = self.c0
+        probe = make_env(c0.env)  # checks the env id and its spaces
+        obs_dim, act_dim = env_dims(probe)
+        probe.close()
+        for d in self.run_dirs:
+            if d.exists() and is_run_dir(d) and not self.overwrite:
+                raise ConfigError(f"output folder {str(d)!r} already holds a run; "
+                                  "pass --overwrite to replace it")
+            if d.exists() and not d.is_dir():
+                raise ConfigError(f"output path {str(d)!r} exists and is not a folder")
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.spec = LearnerSpec.from_config(c0, obs_dim, act_dim)
+        self.capacity = min(c0.buffer_size, c0.total_steps)
+        self.agents: list[AgentRun] = []
+        init_gens = []
+        for config, run_dir in zip(self.configs, self.run_dirs):
+            seeds = agent_seeds(config.seed)
+            init_gens.append(torch.Generator().manual_seed(seeds["init"]))
+            env = make_env(config.env)
+            eval_envs = [make_env(config.env) for _ in range(config.eval_episodes)]
+            self.agents.append(AgentRun(
+                config=config, run_dir=run_dir, env=env, eval_envs=eval_envs,
+                scaler=ActionScaler(env.action_space),
+                controller=make_controller(config, np.random.default_rng(seeds["controller"])),
+                explore_rng=np.random.default_rng(seeds["explore"]),
+                update_gen=torch.Generator().manual_seed(seeds["update"]),
+                extra={"env_seed": seeds["env"]}))
+        self.state = init_agent_state(self.spec, init_gens, self.device)
+        self.replay = StackedReplay(len(self.agents), self.capacity, obs_dim, act_dim,
+                                    self.device)
+        self.update_fn = make_update_fn(self.spec, compile=c0.compile)
+        self.act_fn = make_act_fn(self.spec)
+        self.n_updates = 0
+        self.env_step = 0
+        self.eval_index = 0
+
+    @property
+    def n(self) -> int:
+        return len(self.agents)
+
+    def plan(self) -> str:
+        mem = StackedReplay.bytes_needed(self.n, self.capacity, self.obs_dim, self.act_dim)
+        algos = sorted({a.config.algo for a in self.agents})
+        return (f"group: {self.n} agent(s) [{', '.join(algos)}] on {self.c0.env}, "
+                f"{self.c0.total_steps} steps, device {self.device}, "
+                f"threads {torch.get_num_threads()}, replay {mem / 2**20:.0f} MiB")
+
+    # -- the loop --
+    def run(self) -> list[dict[str, Any]]:
+        self._t0 = time.perf_counter()
+        for d in self.run_dirs:
+            prepare_run_dir(d, self.overwrite)
+        for agent in self.agents:
+            agent.logger = RunLogger(agent.run_dir, agent.controller.columns, self.tensorboard)
+            agent.logger.write_config(agent.config.to_dict(),
+                                      {"obs_dim": self.obs_dim, "act_dim": self.act_dim})
+            agent.logger.status("running", 0, agent.config.total_steps)
+            agent.obs, _ = agent.env.reset(seed=agent.extra["env_seed"])
+            agent.beta = agent.controller.begin_episode()
+        try:
+            self._loop()
+        except KeyboardInterrupt:
+            self._finish_all("interrupted", "stopped by the user")
+            raise
+        except Exception as exc:
+            self._finish_all("failed", f"{type(exc).__name__}: {exc}")
+            raise
+        self._finish_all("finished", "")
+        return self.results()
+
+    def _loop(self) -> None:
+        c0 = self.c0
+        total = c0.total_steps
+        bar = None
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=total, initial=self.env_step, unit="step", dynamic_ncols=True,
+                       desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))} "
+                            f"{c0.env}")
+        metric_sums = torch.zeros(3, self.n, dtype=torch.float64)
+        counts = [0, 0]  # critic updates, actor updates in the current log interval
+        interval_start, interval_steps = time.perf_counter(), 0
+        betas = torch.zeros(self.n)
+        while self.env_step < total:
+            t = self.env_step
+            actions = self._actions(t)
+            next_obs = np.empty((self.n, self.obs_dim), dtype=np.float32)
+            rewards = np.zeros(self.n, dtype=np.float32)
+            terms = np.zeros(self.n, dtype=np.float32)
+            ended = []
+            for i, agent in enumerate(self.agents):
+                if not agent.active:
+                    next_obs[i] = agent.obs
+                    continue
+                o2, r, term, trunc, _ = agent.env.step(agent.scaler.to_env(actions[i]))
+                o2 = np.asarray(o2, dtype=np.float32).reshape(-1)
+                if not np.all(np.isfinite(o2)) or not math.isfinite(float(r)):
+                    self._fail(agent, f"env returned a non-finite observation or reward "
+                                      f"at env step {t + 1}")
+                    next_obs[i] = agent.obs
+                    continue
+                next_obs[i], rewards[i], terms[i] = o2, r, float(term)
+                agent.episode_return += float(r)
+                agent.episode_length += 1
+                if term or trunc:
+                    ended.append(i)
+            obs = np.stack([a.obs for a in self.agents])
+            self.replay.add(obs, actions, rewards, next_obs, terms)
+            self.env_step = t + 1
+            for agent in self.agents:
+                if agent.active:
+                    agent.env_step = self.env_step
+
+            # One update per env step once enough is stored; beta is the running episode's.
+            if self.replay.size >= c0.learning_starts:
+                for i, agent in enumerate(self.agents):
+                    betas[i] = agent.beta
+                metrics = self._update(betas)
+                metric_sums[0] += metrics["critic_loss"].double()
+                metric_sums[2] += metrics["q_mean"].double()
+                counts[0] += 1
+                if "actor_update" in metrics:
+                    metric_sums[1] += metrics["actor_loss"].double()
+                    counts[1] += 1
+
+            for i, agent in enumerate(self.agents):
+                if i in ended:
+                    self._end_episode(agent)
+                    next_obs[i], _ = agent.env.reset()
+                agent.obs = next_obs[i]
+
+            interval_steps += 1
+            if self.env_step % c0.log_every == 0 and counts[0] > 0:
+                now = time.perf_counter()
+                self._log_train(metric_sums, counts, interval_steps / (now - interval_start))
+                metric_sums.zero_()
+                counts = [0, 0]
+                interval_start, interval_steps = now, 0
+            if self.env_step % c0.eval_every == 0 or self.env_step == total:
+                self._evaluate()
+            if bar is not None and (self.env_step % 100 == 0 or self.env_step == total):
+                bar.update(self.env_step - bar.n)
+                bar.set_postfix(self._postfix(), refresh=False)
+            if not any(a.active for a in self.agents):
+                break
+        if bar is not None:
+            bar.close()
+
+    def _actions(self, t: int) -> np.ndarray:
+        if t < self.c0.random_steps:
+            return np.stack([a.explore_rng.uniform(-1.0, 1.0, self.act_dim)
+                             for a in self.agents]).astype(np.float32)
+        obs = torch.as_tensor(np.stack([a.obs for a in self.agents]), device=self.device)
+        mean = self.act_fn(self.state["actor"], obs).cpu().numpy()
+        noise = np.stack([a.explore_rng.normal(0.0, self.c0.exploration_noise, self.act_dim)
+                          for a in self.agents])
+        return np.clip(mean + noise, -1.0, 1.0).astype(np.float32)
+
+    def _update(self, betas: torch.Tensor) -> dict[str, torch.Tensor]:
+        gens = [a.update_gen for a in self.agents]
+        indices = self.replay.sample_indices(self.c0.batch_size, gens)
+        noise = torch.stack([torch.randn(self.c0.batch_size, self.act_dim, generator=g)
+                             for g in gens]).to(self.device)
+        batch = self.replay.gather(indices)
+        self.n_updates += 1
+        update_actor = self.n_updates % self.c0.policy_delay == 0
+        self.state, metrics = self.update_fn(self.state, batch, betas.to(self.device), noise,
+                                             update_actor)
+        metrics = {k: v.detach().cpu() for k, v in metrics.items()}
+        if update_actor:
+            metrics["actor_update"] = torch.ones(1)
+        return metrics
+
+    def _end_episode(self, agent: AgentRun) -> None:
+        if not agent.active:
+            return
+        agent.episode += 1
+        row = {"episode": agent.episode, "env_step": self.env_step,
+               "return": agent.episode_return, "length": agent.episode_length}
+        row.update(agent.controller.end_episode(agent.episode_return))
+        agent.logger.log_episode(row)
+        agent.episode_return, agent.episode_length = 0.0, 0
+        agent.beta = agent.controller.begin_episode()
+
+    def _log_train(self, sums: torch.Tensor, counts: list[int], steps_per_s: float) -> None:
+        critic = (sums[0] / counts[0]).tolist()
+        actor = (sums[1] / counts[1]).tolist() if counts[1] else [float("nan")] * self.n
+        q_mean = (sums[2] / counts[0]).tolist()
+        for i, agent in enumerate(self.agents):
+            if not agent.active:
+                continue
+            agent.logger.log_train({"env_step": self.env_step, "critic_loss": critic[i],
+                                    "actor_loss": actor[i], "q_mean": q_mean[i],
+                                    "steps_per_s": steps_per_s})
+            if not math.isfinite(critic[i]) or abs(critic[i]) > DIVERGED_LOSS:
+                self._fail(agent, f"critic loss diverged ({critic[i]:.3g}) "
+                                  f"at env step {self.env_step}")
+
+    # -- evaluation: every agent's episodes run side by side, one actor call per step --
+    def _evaluate(self) -> None:
+        self.eval_index += 1
+        scores = evaluate_policies(self.act_fn, self.state["actor"],
+                                   [a.eval_envs for a in self.agents],
+                                   [a.scaler for a in self.agents],
+                                   [a.config.seed for a in self.agents],
+                                   self.eval_index, self.device)
+        for agent, returns in zip(self.agents, scores):
+            if not agent.active:
+                continue
+            agent.last_eval = float(np.mean(returns))
+            agent.logger.log_eval({"env_step": self.env_step, "return_mean": agent.last_eval,
+                                   "return_std": float(np.std(returns)),
+                                   "episodes": len(returns),
+                                   "wall_s": time.perf_counter() - self._t0})
+            agent.logger.status("running", self.env_step, agent.config.total_steps,
+                                last_eval=agent.last_eval)
+
+    def _postfix(self) -> dict[str, str]:
+        scores = [a.last_eval for a in self.agents if math.isfinite(a.last_eval)]
+        post = {"eval": f"{np.mean(scores):.1f}" if scores else "-"}
+        if self.spec.kind == "top":
+            post["beta"] = f"{np.mean([a.beta for a in self.agents]):+.3f}"
+        if self.n > 1:
+            post["agents"] = str(sum(a.active for a in self.agents))
+        return post
+
+    def _fail(self, agent: AgentRun, message: str) -> None:
+        agent.active = False
+        agent.logger.status("failed", self.env_step, agent.config.total_steps, message)
+        print(f"ctoprl: run {agent.run_dir} failed: {message}", flush=True)
+
+    def _finish_all(self, state: str, message: str) -> None:
+        for i, agent in enumerate(self.agents):
+            if agent.logger is None:
+                continue
+            if agent.active:
+                if state == "finished":
+                    self._save_model(i, agent)
+                    if self.write_plots:
+                        from .plots import plot_run
+
+                        plot_run(agent.run_dir)
+                agent.logger.status(state, agent.env_step, agent.config.total_steps, message,
+                                    last_eval=agent.last_eval)
+            agent.logger.close()
+            agent.env.close()
+            for e in agent.eval_envs:
+                e.close()
+
+    def _save_model(self, i: int, agent: AgentRun) -> None:
+        from .checkpoint import save_model
+
+        save_model(agent.run_dir / "final_model.pt", self.spec, self.state, i, agent.config)
+
+    def results(self) -> list[dict[str, Any]]:
+        return [{"run_dir": str(a.run_dir), "algo": a.config.algo, "seed": a.config.seed,
+                 "env": a.config.env, "final_eval": a.last_eval,
+                 "state": "finished" if a.active else "failed"} for a in self.agents]
+
+
+def evaluate_policies(act_fn, actor, envs_per_agent: list[list], scalers: list[ActionScaler],
+                      seeds: list[int], eval_index: int,
+                      device: torch.device | str = "cpu") -> list[list[float]]:
+    """Deterministic-policy returns of every agent's eval episodes, all stepped together."""
+    n, k = len(envs_per_agent), len(envs_per_agent[0])
+    obs = np.stack([np.stack([np.asarray(env.reset(seed=eval_seed(seeds[i], eval_index, j))[0],
+                                         dtype=np.float32).reshape(-1)
+                              for j, env in enumerate(envs)])
+                    for i, envs in enumerate(envs_per_agent)])
+    returns = np.zeros((n, k))
+    done = np.zeros((n, k), dtype=bool)
+    while not done.all():
+        actions = act_fn(actor, torch.as_tensor(obs, device=device)).cpu().numpy()
+        for i in range(n):
+            for j in range(k):
+                if done[i, j]:
+                    continue
+                o2, r, term, trunc, _ = envs_per_agent[i][j].step(scalers[i].to_env(actions[i, j]))
+                returns[i, j] += float(r)
+                obs[i, j] = np.asarray(o2, dtype=np.float32).reshape(-1)
+                done[i, j] = term or trunc
+    return returns.tolist()
+
+
+# ---------------------------------------------------------------------------
+# Public entry points
+
+
+def set_threads(threads: int | None) -> None:
+    torch.set_num_threads(threads or os.cpu_count() or 1)
+
+
+def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
+          progress: bool = True, tensorboard: bool = True,
+          write_plots: bool = True) -> dict[str, Any]:
+    """Train one agent into the folder ``out``; returns its result summary."""
+    config = config.resolved()
+    set_threads(config.threads)
+    trainer = GroupTrainer([config], [Path(out)], overwrite=overwrite, progress=progress,
+                           tensorboard=tensorboard, write_plots=write_plots)
+    return trainer.run()[0]
+
+
+def train_group(configs: list[TrainConfig], run_dirs: list[Path], **kwargs) -> list[dict]:
+    """Train agents that share :func:`group_key` as one stack."""
+    set_threads(configs[0].threads)
+    return GroupTrainer(configs, run_dirs, **kwargs).run()
