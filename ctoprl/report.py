@@ -608,11 +608,12 @@ def _interp_on_grid(
     return grid, values
 
 
-def _episode_series(runs: Sequence[RunRecord], column: str) -> list[tuple[np.ndarray, np.ndarray]]:
+def _episode_series(
+    episodes: Sequence[Mapping[str, np.ndarray]], column: str
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """(env_step, value) per run for one episodes.csv column, sorted, NaNs dropped."""
     series = []
-    for run in runs:
-        cols = run.episodes()
+    for cols in episodes:
         if column not in cols or "env_step" not in cols:
             continue
         s, v = cols["env_step"], cols[column]
@@ -631,7 +632,7 @@ def _band(ax: Any, grid: np.ndarray, values: np.ndarray, color: str, label: str)
 
 def plot_ctop_beta(task: str, runs: Sequence[RunRecord], path: Path) -> Path | None:
     """cTOP's beta_bar per seed (thin) and its mean ± std across seeds; None without data."""
-    series = _episode_series(runs, "beta_bar")
+    series = _episode_series([r.episodes() for r in runs], "beta_bar")
     if not series:
         return None
     grid, values = _interp_on_grid(series)
@@ -653,14 +654,15 @@ def _arm_values(runs: Sequence[RunRecord]) -> list[str]:
 
 def plot_top_arms(task: str, runs: Sequence[RunRecord], path: Path) -> Path | None:
     """TOP-TD3's arm probabilities p_i, mean ± std across seeds; None without data."""
-    columns = sorted({c for r in runs for c in r.episodes() if re.fullmatch(r"p_\d+", c)},
+    episodes = [r.episodes() for r in runs]  # read each file once: they can be long
+    columns = sorted({c for cols in episodes for c in cols if re.fullmatch(r"p_\d+", c)},
                      key=lambda c: int(c[2:]))
     if not columns:
         return None
     arms = _arm_values(runs)
     fig, ax = _new_axes(f"{task}: TOP-TD3 arm probabilities", "env steps", "probability")
     for i, col in enumerate(columns):
-        series = _episode_series(runs, col)
+        series = _episode_series(episodes, col)
         if not series:
             continue
         grid, values = _interp_on_grid(series)
@@ -749,7 +751,7 @@ def compute_aggregate(
     usable = [a for a in table.algos if agg.tasks and agg.runs[a] >= MIN_AGGREGATE_RUNS]
     for a in table.algos:
         if a not in usable:
-            agg.notes.append(f"{algo_label(a)}: {agg.runs[a]} runs on the common tasks, "
+            agg.notes.append(f"{algo_label(a)}: runs on the common tasks {agg.runs[a]}, "
                              f"fewer than {MIN_AGGREGATE_RUNS}: no aggregate")
     for a in usable:
         agg.iqm[a] = stats.iqm_ci(norm[a], reps, confidence, seed)
@@ -768,7 +770,9 @@ def render_aggregate_md(agg: Aggregate) -> str:
     ci = f"{_pct(agg.confidence)} CI"
     lines = ["Aggregate over runs x tasks (rliable): normalised score = score / |reference|; "
              f"{ci}s from a stratified bootstrap ({agg.reps} replicates).", ""]
-    if agg.tasks:
+    if not agg.iqm:
+        lines.append("Aggregates skipped: too few runs.")
+    elif agg.tasks:
         lines += ["| Task | reference | source |", "|---|---|---|"]
         lines += [f"| {t} | {agg.references[t][0]:.6g} | {agg.references[t][1]} |"
                   for t in agg.tasks]
@@ -783,8 +787,6 @@ def render_aggregate_md(agg: Aggregate) -> str:
         lines += [f"| P({algo_label(x)} > {algo_label(y)}) | {e.value:.3f} | "
                   f"[{e.low:.3f}, {e.high:.3f}] |" for (x, y), e in agg.poi.items()]
         lines.append("")
-    if not agg.iqm:
-        lines.append("Aggregates skipped: too few runs.")
     lines += [f"Note: {n}" for n in agg.notes]
     return "\n".join(lines).rstrip() + "\n"
 

@@ -1,0 +1,183 @@
+"""The ``ctoprl`` command line, built from :class:`ctoprl.config.TrainConfig`.
+
+Every config field is an option (kebab case) whose help shows its default, so
+``ctoprl train --help`` lists every hyperparameter. Values layer as: the
+dataclass defaults, then ``--config FILE``, then options given on the line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import MISSING, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .config import ALGO_DEFAULTS, ALGOS, ConfigError, TrainConfig, kebab, load_config_file
+
+# Options with a list form on the command line (several agents in one run).
+LIST_OPTIONS = {"algo": "comma-separated list: several learners in one run",
+                "seed": "one seed; use --seeds for several"}
+
+
+def _field_type(annotation: str):
+    text = str(annotation)
+    if text.startswith("bool"):
+        return bool
+    if text.startswith("int"):
+        return int
+    if text.startswith("float"):
+        return float
+    return str
+
+
+def _default_text(name: str, default: Any) -> str:
+    if default is None and name in ALGO_DEFAULTS["td3"]:
+        per_algo = ", ".join(f"{a}: {ALGO_DEFAULTS[a][name]}" for a in ALGOS)
+        return f"per algorithm ({per_algo})"
+    return repr(default) if isinstance(default, str) else str(default)
+
+
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    """One option per TrainConfig field; unset options stay absent from the namespace."""
+    group = parser.add_argument_group("hyperparameters (SPEC defaults)")
+    for f in fields(TrainConfig):
+        default = f.default if f.default is not MISSING else None
+        help_text = f"{f.metadata.get('help', '')} [default: {_default_text(f.name, default)}]"
+        kind = _field_type(f.type)
+        flag = f"--{kebab(f.name)}"
+        if kind is bool:
+            group.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
+                               default=argparse.SUPPRESS, help=help_text)
+        elif f.name == "algo":
+            group.add_argument(flag, dest="algo", default=argparse.SUPPRESS,
+                               help=f"{help_text}; a comma-separated list trains several "
+                                    "learners in one process")
+        else:
+            optional = "None" in str(f.type)
+            group.add_argument(flag, dest=f.name, default=argparse.SUPPRESS,
+                               type=_optional(kind) if optional else kind, help=help_text,
+                               metavar=kind.__name__.upper())
+    parser.add_argument("--config", dest="config_file", default=None, metavar="FILE",
+                        help="YAML or JSON file of options (keys as the option names)")
+
+
+def _optional(kind):
+    def convert(text: str):
+        return None if str(text).lower() in ("none", "null", "") else kind(text)
+
+    convert.__name__ = kind.__name__
+    return convert
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """Dataclass defaults, then the config file, then the command line."""
+    values: dict[str, Any] = {}
+    if getattr(args, "config_file", None):
+        data = load_config_file(args.config_file)
+        TrainConfig.from_dict(data, source=f"config file {args.config_file!r}")  # checks keys
+        values.update({k.replace("-", "_"): v for k, v in data.items()})
+    names = {f.name for f in fields(TrainConfig)}
+    for name in names:
+        if name in vars(args):
+            values[name] = getattr(args, name)
+    return TrainConfig(**values)
+
+
+def _error(message: str) -> int:
+    print(f"ctoprl: error: {message}", file=sys.stderr)
+    return 2
+
+
+# ---------------------------------------------------------------------------
+# Subcommands
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from .runner import agent_dir, check_memory, make_jobs, parse_seeds, plan_text, run_jobs
+
+    base = config_from_args(args)
+    algos = [a.strip() for a in str(base.algo).split(",") if a.strip()]
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
+    configs = [replace(base, algo=a, seed=s).resolved() for a in algos for s in seeds]
+    from .envs import check_env_id, make_env
+
+    check_env_id(base.env)
+    make_env(base.env).close()
+    out = Path(args.out)
+    solo = len(configs) == 1
+    run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]
+    jobs = make_jobs(configs, run_dirs, args.processes)
+    processes = args.processes or len(jobs)
+    from .logs import is_run_dir
+
+    for d in run_dirs:
+        if d.exists() and not d.is_dir():
+            raise ConfigError(f"output path {str(d)!r} exists and is not a folder")
+        if d.is_dir() and is_run_dir(d) and not args.overwrite:
+            raise ConfigError(f"output folder {str(d)!r} already holds a run; "
+                              "pass --overwrite to replace it")
+    check_memory(jobs)
+    if not solo or args.verbose:
+        print(plan_text(jobs, processes), flush=True)
+    results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=args.overwrite)
+    for r in results:
+        print(f"{r['state']}: {r['algo']} seed {r['seed']} on {r['env']}: "
+              f"final evaluation {r['final_eval']:.1f}  ->  {r['run_dir']}")
+    return 0 if all(r["state"] == "finished" for r in results) else 1
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate_run
+
+    mean, std, returns = evaluate_run(Path(args.run_dir), episodes=args.episodes,
+                                      seed=args.seed, device=args.device)
+    print(f"{args.run_dir}: return {mean:.2f} ± {std:.2f} over {len(returns)} episode(s)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="ctoprl", description="cTOP, TOP-TD3 and TD3 for continuous control.")
+    parser.add_argument("--version", action="version", version=f"ctoprl {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    train = sub.add_parser("train", help="train one or several agents",
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    train.add_argument("--out", required=True, help="run folder (several agents: "
+                       "<out>/<env>/<algo>/seed_<n>/)")
+    train.add_argument("--seeds", default=None, help="several seeds in one process, e.g. 0-4")
+    train.add_argument("--overwrite", action="store_true",
+                       help="replace a run already in the output folder")
+    train.add_argument("--processes", type=int, default=None,
+                       help="worker processes (default: one per stack, at most one per core)")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--verbose", action="store_true", help="print the plan for one agent too")
+    add_config_options(train)
+    train.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("evaluate", help="evaluate a run's final parameters")
+    ev.add_argument("run_dir", help="a run folder holding final_model.pt")
+    ev.add_argument("--episodes", type=int, default=10, help="episodes to run")
+    ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
+    ev.add_argument("--device", default="cpu", help="cpu or cuda")
+    ev.set_defaults(func=cmd_evaluate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:
+        return _error(str(exc))
+    except KeyboardInterrupt:
+        print("ctoprl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

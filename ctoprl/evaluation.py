@@ -1,0 +1,37 @@
+"""Evaluation of saved parameters (``ctoprl evaluate``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .checkpoint import load_model
+from .config import ConfigError
+from .envs import ActionScaler, make_env
+from .learner import make_act_fn
+from .trainer import evaluate_policies
+
+
+def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0,
+                 device: str = "cpu") -> tuple[float, float, list[float]]:
+    """Mean and std of the deterministic policy's return over ``episodes`` episodes."""
+    path = Path(run_dir) / "final_model.pt"
+    if not path.is_file():
+        raise ConfigError(f"{str(run_dir)!r} holds no final_model.pt (is the run finished?)")
+    if episodes <= 0:
+        raise ConfigError(f"--episodes must be positive, got {episodes}")
+    try:
+        spec, data = load_model(path)
+    except Exception as exc:  # noqa: BLE001 - a corrupt file is a user-facing error
+        raise ConfigError(f"cannot read {str(path)!r}: {type(exc).__name__}") from None
+    env_id = data["config"]["env"]
+    envs = [make_env(env_id) for _ in range(episodes)]
+    actor = [p.to(device) for p in data["actor"]]
+    returns = evaluate_policies(make_act_fn(spec), actor, [envs],
+                                [ActionScaler(envs[0].action_space)], [seed], 0,
+                                torch.device(device))[0]
+    for env in envs:
+        env.close()
+    return float(np.mean(returns)), float(np.std(returns)), returns
