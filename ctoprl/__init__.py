@@ -1,6 +1,15 @@
 """ctoprl: cTOP, TOP-TD3 and TD3 for continuous control."""
 
+import os as _os
+
 __version__ = "0.1.0"
+
+# Keep torch.compile's kernels between runs (cold compiles take 15-45 s, cached ~5 s),
+# in one documented place unless the user chose another.
+_os.environ.setdefault(
+    "TORCHINDUCTOR_CACHE_DIR",
+    _os.path.join(_os.environ.get("XDG_CACHE_HOME", _os.path.expanduser("~/.cache")),
+                  "ctoprl", "inductor"))
 
 from .config import ConfigError, TrainConfig  # noqa: E402
 

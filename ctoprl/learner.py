@@ -172,8 +172,11 @@ def critic_losses(spec: LearnerSpec, critic: Params, state: AgentState,
                 + losses.mse_per_agent(q2.squeeze(-1), y))
     else:
         taus = losses.quantile_midpoints(spec.n_quantiles, q1.dtype, q1.device)
-        loss = (losses.quantile_huber_loss(q1, y, taus, spec.kappa)
-                + losses.quantile_huber_loss(q2, y, taus, spec.kappa))
+        loss1, grad1 = losses.quantile_huber_loss_and_grad(q1, y, taus, spec.kappa)
+        loss2, grad2 = losses.quantile_huber_loss_and_grad(q2, y, taus, spec.kappa)
+        # A surrogate with the loss's value and, w.r.t. the critics, its exact gradient.
+        surrogate = ((q1 * grad1).flatten(1).sum(dim=1) + (q2 * grad2).flatten(1).sum(dim=1))
+        loss = surrogate + (loss1 + loss2 - surrogate).detach()
     q_mean = 0.5 * (q1 + q2).detach().flatten(1).mean(dim=1)
     return loss, q_mean
 

@@ -36,6 +36,25 @@ def quantile_huber_loss(pred: torch.Tensor, target: torch.Tensor, taus: torch.Te
     return per_pair.mean(dim=-1).sum(dim=-1).mean(dim=-1)
 
 
+@torch.no_grad()
+def quantile_huber_loss_and_grad(pred: torch.Tensor, target: torch.Tensor, taus: torch.Tensor,
+                                 kappa: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """The quantile Huber loss ``[...]`` and its analytic gradient w.r.t. ``pred``.
+
+    dL/dq_bi = -1/(B M kappa) sum_j |tau_i - 1{u_bij < 0}| clamp(u_bij, -kappa, kappa),
+    u = y_j - q_i (the indicator's derivative is zero almost everywhere). One pass
+    over the ``[B, N, M]`` grid yields both, so nothing of that size is kept for a
+    backward pass: autograd through :func:`quantile_huber_loss` saves several
+    grid-sized temporaries and was the largest kernel of the TOP update.
+    """
+    batch, n_targets = pred.shape[-2], target.shape[-1]
+    u = target.unsqueeze(-2) - pred.unsqueeze(-1)
+    weight = (taus.unsqueeze(-1) - (u < 0).to(u.dtype)).abs()
+    loss = (weight * huber(u, kappa)).sum(dim=(-1, -2)).mean(dim=-1) / (kappa * n_targets)
+    grad = -(weight * u.clamp(-kappa, kappa)).sum(dim=-1) / (batch * n_targets * kappa)
+    return loss, grad
+
+
 def belief(q1: torch.Tensor, q2: torch.Tensor, beta: torch.Tensor,
            sigma_eps: float = 1e-4) -> torch.Tensor:
     """Z~ = mu + beta * sigma per quantile, from the two critics' quantiles.
