@@ -1,0 +1,276 @@
+"""The command line (``ctoprl.cli.main``): user errors, options, config files, train/evaluate."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import MISSING, fields
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from ctoprl.cli import main
+from ctoprl.config import TrainConfig
+
+# A tiny, fast run on Pendulum (200-step episodes): 60 env steps, one eval episode.
+TINY = ["--env", "Pendulum-v1", "--algo", "td3", "--total-steps", "60", "--random-steps", "30",
+        "--learning-starts", "30", "--batch-size", "8", "--actor-hidden", "8",
+        "--critic-hidden", "8", "--eval-every", "60", "--eval-episodes", "1", "--no-compile",
+        "--threads", "1", "--no-progress"]
+
+
+@pytest.fixture(autouse=True)
+def restore_threads():
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+# --------------------------------------------------------------------------- test envs
+class UnboundedEnv(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, dtype=np.float32), 0.0, False, False, {}
+
+
+class NaNAfterEnv(gym.Env):
+    """10-step episodes; the instance's 65th step (over all its episodes) returns NaNs."""
+
+    observation_space = gym.spaces.Box(-10.0, 10.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    NAN_AT = 65
+
+    def __init__(self):
+        self.steps = 0
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([0.0, 1.0], dtype=np.float32), {}
+
+    def step(self, action):
+        self.steps += 1
+        self.t += 1
+        obs = np.array([self.t / 10, 1.0], dtype=np.float32)
+        if self.steps >= self.NAN_AT:
+            obs[:] = np.nan
+        return obs, 1.0, self.t >= 10, False, {}
+
+
+UNBOUNDED_ID, NAN_ID = "CtoprlTestUnbounded-v0", "CtoprlTestNaN-v0"
+if UNBOUNDED_ID not in gym.registry:
+    gym.register(UNBOUNDED_ID, entry_point=UnboundedEnv)
+if NAN_ID not in gym.registry:
+    gym.register(NAN_ID, entry_point=NaNAfterEnv)
+
+
+# --------------------------------------------------------------------------- helpers
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def expect_user_error(capsys, argv: list[str], *fragments: str) -> str:
+    """Exit code 2 and one line ``ctoprl: error: ...`` on stderr containing ``fragments``."""
+    capsys.readouterr()
+    rc = main(argv)
+    captured = capsys.readouterr()
+    assert rc == 2, (rc, captured.err)
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("ctoprl: error: "), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+def read_lines(path: Path) -> list[list[str]]:
+    return [line.split(",") for line in path.read_text().splitlines()]
+
+
+# --------------------------------------------------------------------------- user errors
+BAD_INPUTS = {
+    "unknown env": (["--env", "Hoper-v5"], ["unknown env id 'Hoper-v5'", "Hopper-v5"]),
+    "unknown algo": (["--algo", "td4"], ["td4"]),
+    "one unknown algo of a list": (["--algo", "td3,sac"], ["sac"]),
+    "discrete actions": (["--env", "CartPole-v1"], ["CartPole-v1", "Discrete"]),
+    "unbounded actions": (["--env", UNBOUNDED_ID], ["unbounded"]),
+    "zero steps": (["--total-steps", "0"], ["--total-steps"]),
+    "negative steps": (["--total-steps", "-5"], ["--total-steps", "-5"]),
+    "zero batch": (["--batch-size", "0"], ["--batch-size"]),
+    "batch above learning starts": (["--batch-size", "64", "--learning-starts", "32"],
+                                    ["--batch-size 64", "--learning-starts 32"]),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_INPUTS))
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, name):
+    extra, fragments = BAD_INPUTS[name]
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), *TINY, "--total-steps", "100", *extra]
+    expect_user_error(capsys, argv, *fragments)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("suffix", ["yaml", "json"])
+def test_unknown_option_in_config_file(tmp_path, capsys, suffix):
+    path = tmp_path / f"conf.{suffix}"
+    data = {"total_steps": 100, "batch_sise": 8}
+    path.write_text(json.dumps(data) if suffix == "json" else
+                    "total_steps: 100\nbatch_sise: 8\n")
+    out = tmp_path / "run"
+    expect_user_error(capsys, ["train", "--out", str(out), *TINY, "--config", str(path)],
+                      "batch_sise", str(path))
+    assert not out.exists()
+
+
+def test_wrongly_typed_value_in_config_file(tmp_path, capsys):
+    path = tmp_path / "conf.yaml"
+    path.write_text('n_quantiles: "many"\n')  # not among TINY's options
+    out = tmp_path / "run"
+    expect_user_error(capsys, ["train", "--out", str(out), *TINY, "--config", str(path)],
+                      "quantiles")
+    assert not out.exists()
+
+
+def test_missing_config_file(tmp_path, capsys):
+    out = tmp_path / "run"
+    expect_user_error(capsys, ["train", "--out", str(out), "--config",
+                               str(tmp_path / "nope.yaml")], "nope.yaml")
+    assert not out.exists()
+
+
+def test_existing_run_is_refused_and_left_untouched(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--out", str(out), *TINY]) == 0
+    before = snapshot(out)
+    assert "config.json" in before and "final_model.pt" in before
+    # same config, and another one: both refused without --overwrite
+    expect_user_error(capsys, ["train", "--out", str(out), *TINY], "--overwrite")
+    expect_user_error(capsys, ["train", "--out", str(out), *TINY, "--seed", "3"],
+                      "--overwrite")
+    assert snapshot(out) == before
+    # --overwrite replaces it
+    assert main(["train", "--out", str(out), *TINY, "--seed", "3", "--overwrite"]) == 0
+    assert json.loads((out / "config.json").read_text())["config"]["seed"] == 3
+
+
+# --------------------------------------------------------------------------- --help
+def _expected_default(name: str, default) -> list[str]:
+    per = {"random_steps": (25000, 25000, 25000), "learning_starts": (25000, 1000, 1000),
+           "actor_hidden": ("256,256", "256,256,256", "256,256,256"),
+           "critic_hidden": ("256,256", "256,256,256", "256,256,256")}
+    if default is None and name in per:  # filled in per algorithm (SPEC sections 2, 3)
+        return ["per algorithm"] + [f"{a}: {v}" for a, v in
+                                    zip(("td3", "top-td3", "ctop"), per[name])]
+    if isinstance(default, str):
+        return [f"[default: '{default}']"]
+    return [f"[default: {default}]"]
+
+
+def test_help_lists_every_option_with_its_default(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    squeezed = "".join(text.split())  # help is wrapped at spaces and hyphens
+    # split the help into one chunk per option, so that each default is found at its option
+    chunks = dict(re.findall(r"(--[a-z0-9-]+)\s+(?:[A-Z]+\s+)?(.*?)(?=\n\s+--|\Z)", text,
+                             flags=re.S))
+    for f in fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        assert flag in text, flag
+        default = f.default if f.default is not MISSING else None
+        for expected in _expected_default(f.name, default):
+            assert "".join(expected.split()) in squeezed, (flag, expected)
+            own = "".join(chunks.get(flag, "").split())
+            if f.type != "bool":
+                assert "".join(expected.split()) in own, (flag, expected, own)
+    for literal in ("[default: 1000000]", "[default: 256]", "[default: 0.005]",
+                    "[default: 'Hopper-v5']", "[default: 'ctop']", "--no-compile"):
+        assert "".join(literal.split()) in squeezed, literal
+
+
+# --------------------------------------------------------------------------- config files
+@pytest.mark.parametrize("suffix", ["yaml", "json"])
+def test_config_file_applied_and_overridden(tmp_path, suffix):
+    data = {"algo": "ctop", "env": "Pendulum-v1", "total_steps": 60, "random-steps": 30,
+            "learning_starts": 30, "batch_size": 8, "actor-hidden": "8", "critic_hidden": "8",
+            "n_quantiles": 3, "eval_every": 60, "eval_episodes": 1, "gamma": 0.95,
+            "seed": 7, "beta_init": 0.25, "compile": False, "threads": 1}
+    path = tmp_path / f"conf.{suffix}"
+    if suffix == "json":
+        path.write_text(json.dumps(data))
+    else:
+        path.write_text("".join(f"{k}: {json.dumps(v)}\n" for k, v in data.items()))
+    out = tmp_path / "run"
+    rc = main(["train", "--out", str(out), "--config", str(path), "--gamma", "0.9",
+               "--seed", "11", "--no-progress"])
+    assert rc == 0
+    config = json.loads((out / "config.json").read_text())["config"]
+    # from the file
+    assert config["algo"] == "ctop" and config["total_steps"] == 60
+    assert config["random_steps"] == 30 and config["learning_starts"] == 30
+    assert config["batch_size"] == 8 and config["n_quantiles"] == 3
+    assert str(config["actor_hidden"]) == "8" and config["compile"] is False
+    assert float(config["beta_init"]) == 0.25
+    # overridden on the command line
+    assert config["gamma"] == 0.9 and config["seed"] == 11
+    # untouched defaults
+    assert config["tau"] == 0.005 and config["spsa_lr"] == 0.1
+    rows = read_lines(out / "episodes.csv")
+    assert rows[0][:5] == ["episode", "env_step", "return", "length", "beta"]
+
+
+# --------------------------------------------------------------------------- train, evaluate
+def test_train_then_evaluate(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--out", str(out), *TINY, "--algo", "top-td3",
+                 "--n-quantiles", "3"]) == 0
+    printed = capsys.readouterr().out
+    assert "finished" in printed and str(out) in printed
+    assert json.loads((out / "status.json").read_text())["state"] == "finished"
+    assert main(["evaluate", str(out), "--episodes", "2"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    match = re.search(r"return (-?[\d.]+) ± ([\d.]+) over 2 episode", line)
+    assert match, line
+    assert math.isfinite(float(match.group(1))) and -3300 < float(match.group(1)) <= 0
+
+
+def test_evaluate_without_model_is_a_user_error(tmp_path, capsys):
+    expect_user_error(capsys, ["evaluate", str(tmp_path)], "final_model.pt")
+
+
+# --------------------------------------------------------------------------- NaN env
+def test_nan_observation_fails_the_run_and_keeps_its_logs(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), "--env", NAN_ID, "--algo", "ctop",
+            "--total-steps", "200", "--random-steps", "50", "--learning-starts", "20",
+            "--batch-size", "8", "--actor-hidden", "8", "--critic-hidden", "8",
+            "--n-quantiles", "3", "--eval-every", "20", "--eval-episodes", "1",
+            "--no-compile", "--threads", "1", "--no-progress"]
+    rc = main(argv)
+    assert rc == 1  # the run failed: not a usage error
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "failed"
+    assert "non-finite" in status["message"] and "65" in status["message"]
+    assert status["env_step"] in (64, 65)  # the last good step (or the failing one)
+    # evaluations at steps 20, 40, 60 and the six 10-step episodes before the NaN are kept
+    evals = read_lines(out / "evals.csv")
+    assert [r[0] for r in evals[1:]] == ["20", "40", "60"]
+    episodes = read_lines(out / "episodes.csv")
+    assert [r[1] for r in episodes[1:]] == ["10", "20", "30", "40", "50", "60"]
+    assert all(r[2] == "10.0" for r in episodes[1:])
+    assert not (out / "final_model.pt").exists()
