@@ -84,18 +84,84 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return TrainConfig(**values)
 
 
-def _error(message: str) -> int:
+def explicit_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The options a user set (config file, then command line), and only those."""
+    values: dict[str, Any] = {}
+    if getattr(args, "config_file", None):
+        data = load_config_file(args.config_file)
+        TrainConfig.from_dict(data, source=f"config file {args.config_file!r}")  # checks keys
+        values.update({k.replace("-", "_"): v for k, v in data.items()})
+    for f in fields(TrainConfig):
+        if f.name in vars(args):
+            values[f.name] = getattr(args, f.name)
+    return values
+
+
+def _error(message: str, code: int = 2) -> int:
     print(f"ctoprl: error: {message}", file=sys.stderr)
-    return 2
+    return code
 
 
 # ---------------------------------------------------------------------------
 # Subcommands
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from .runner import agent_dir, check_memory, make_jobs, parse_seeds, plan_text, run_jobs
+def _print_results(results: list[dict]) -> int:
+    for r in results:
+        print(f"{r['state']}: {r['algo']} seed {r['seed']} on {r['env']}: "
+              f"final evaluation {r['final_eval']:.1f}  ->  {r['run_dir']}")
+    return 0 if all(r["state"] == "finished" for r in results) else 1
 
+
+def cmd_resume(args: argparse.Namespace) -> int:
+    """``train --resume RUN_DIR``: go on from the checkpoints of a solo or multi-agent run."""
+    from .runner import check_memory, parse_seeds, plan_text, resume_jobs, run_configs, run_jobs
+
+    run = Path(args.resume)
+    if args.overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other")
+    if args.out is not None and Path(args.out).resolve() != run.resolve():
+        raise ConfigError("--out names another folder than --resume; leave --out out")
+    if not run.is_dir():
+        raise ConfigError(f"run folder {str(run)!r} does not exist")
+    changes = explicit_options(args)
+    saved = run_configs(run)[1]
+    algos = changes.pop("algo", None)
+    if algos is not None:
+        want = sorted({a.strip() for a in str(algos).split(",") if a.strip()})
+        have = sorted({c.algo for c in saved})
+        if want != have:
+            raise ConfigError(f"cannot resume {str(run)!r}: --algo {','.join(want)} is not "
+                              f"the run's ({','.join(have)})")
+    seed = changes.pop("seed", None)
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else (
+        [seed] if seed is not None else None)
+    if seeds is not None and sorted(set(seeds)) != sorted({c.seed for c in saved}):
+        raise ConfigError(f"cannot resume {str(run)!r}: the seeds {sorted(set(seeds))} are "
+                          f"not the run's ({sorted({c.seed for c in saved})})")
+    jobs, processes = resume_jobs(run, changes, args.processes)
+    check_memory(jobs)
+    if len(saved) > 1 or args.verbose:
+        print(plan_text(jobs, processes), flush=True)
+    results = run_jobs(jobs, processes, progress=not args.no_progress, resume=True)
+    return _print_results(results)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from .runner import (
+        agent_dir,
+        check_memory,
+        make_jobs,
+        parse_seeds,
+        plan_text,
+        run_jobs,
+        write_manifest,
+    )
+
+    if args.resume is not None:
+        return cmd_resume(args)
+    if args.out is None:
+        raise ConfigError("the following arguments are required: --out (or --resume RUN_DIR)")
     base = config_from_args(args)
     algos = [a.strip() for a in str(base.algo).split(",") if a.strip()]
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
@@ -120,11 +186,40 @@ def cmd_train(args: argparse.Namespace) -> int:
     check_memory(jobs)
     if not solo or args.verbose:
         print(plan_text(jobs, processes), flush=True)
+    if not solo:  # what `train --resume` and `status` need to find the agents again
+        write_manifest(out, jobs, processes)
     results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=args.overwrite)
-    for r in results:
-        print(f"{r['state']}: {r['algo']} seed {r['seed']} on {r['env']}: "
-              f"final evaluation {r['final_eval']:.1f}  ->  {r['run_dir']}")
-    return 0 if all(r["state"] == "finished" for r in results) else 1
+    return _print_results(results)
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    """Per agent: state, env steps done, last evaluation score and last checkpoint."""
+    from .checkpoint import list_checkpoints
+    from .logs import effective_state, read_status
+    from .runner import run_agent_dirs
+
+    run = Path(args.run_dir)
+    if not run.is_dir():
+        raise ConfigError(f"run folder {str(run)!r} does not exist")
+    rows = [("agent", "state", "env steps", "last eval", "last checkpoint", "message")]
+    for d in run_agent_dirs(run):
+        status = read_status(d) or {}
+        state = effective_state(status) if status else "not started"
+        steps = (f"{status.get('env_step', 0)}/{status.get('total_steps', '?')}"
+                 if status else "-")
+        last = status.get("last_eval")
+        score = f"{last:.1f}" if isinstance(last, (int, float)) and last == last else "-"
+        found = list_checkpoints(d)
+        ckpt = f"step {found[0][0]}" if found else "-"
+        label = "." if d == run else str(d.relative_to(run)) if d.is_relative_to(run) else str(d)
+        message = str(status.get("message") or "")
+        if state == "interrupted" and status.get("state") == "running":
+            message = message or f"process {status.get('pid')} is gone"
+        rows.append((label, state, steps, score, ckpt, message))
+    widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]) - 1)]
+    for r in rows:
+        print("  ".join(v.ljust(w) for v, w in zip(r, widths)) + "  " + r[-1])
+    return 0
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -146,8 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train one or several agents",
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    train.add_argument("--out", required=True, help="run folder (several agents: "
+    train.add_argument("--out", default=None, help="run folder (several agents: "
                        "<out>/<env>/<algo>/seed_<n>/)")
+    train.add_argument("--resume", default=None, metavar="RUN_DIR",
+                       help="go on from the checkpoints of the run in RUN_DIR (a solo or a "
+                            "multi-agent --out folder); options may only raise --total-steps")
     train.add_argument("--seeds", default=None, help="several seeds in one process, e.g. 0-4")
     train.add_argument("--overwrite", action="store_true",
                        help="replace a run already in the output folder")
@@ -164,16 +262,30 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     ev.add_argument("--device", default="cpu", help="cpu or cuda")
     ev.set_defaults(func=cmd_evaluate)
+
+    st = sub.add_parser("status", help="state, steps, score and checkpoint of a run's agents")
+    st.add_argument("run_dir", help="a run folder (solo, or the --out of a multi-agent run)")
+    st.set_defaults(func=cmd_status)
+
+    from .report_cli import add_report_parser
+    from .sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
+    add_report_parser(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .trainer import OutputError
+
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
         return _error(str(exc))
+    except OutputError as exc:
+        return _error(str(exc), 1)
     except KeyboardInterrupt:
         print("ctoprl: interrupted", file=sys.stderr)
         return 130

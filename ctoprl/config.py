@@ -95,6 +95,12 @@ class TrainConfig:
     eval_every: int = field(default=5000, metadata={"help": "env steps between evaluations"})
     eval_episodes: int = field(default=10, metadata={"help": "episodes per evaluation"})
     log_every: int = field(default=1000, metadata={"help": "env steps between train.csv rows"})
+    checkpoint_every: int = field(
+        default=50_000,
+        metadata={"help": "env steps between checkpoints (also one at the end); each writes "
+                          "only the replay data of its interval: < 2%% of training time up to "
+                          "~1000 steps/s with 5 agents (bench/checkpoint_cost.py)"},
+    )
 
     # --- execution ---
     compile: bool = field(default=True, metadata={"help": "torch.compile the update"})
@@ -125,7 +131,8 @@ class TrainConfig:
 
     def validate(self) -> None:
         positive = ("total_steps", "batch_size", "buffer_size", "eval_every", "eval_episodes",
-                    "log_every", "policy_delay", "n_quantiles", "feedback_window")
+                    "log_every", "policy_delay", "n_quantiles", "feedback_window",
+                    "checkpoint_every")
         for name in positive:
             value = getattr(self, name)
             if value is None or value <= 0:
@@ -167,13 +174,42 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "config") -> TrainConfig:
         known = {f.name for f in fields(cls)}
+        types = {f.name: str(f.type) for f in fields(cls)}
         normalised = {}
         for key, value in data.items():
             name = key.replace("-", "_")
             if name not in known:
                 raise ConfigError(f"unknown option {key!r} in {source}")
-            normalised[name] = value
+            normalised[name] = _coerce(name, value, types[name], source)
         return cls(**normalised)
+
+
+def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
+    """A config-file value converted to its field's type, or a one-line ConfigError."""
+    if value is None and "None" in annotation:
+        return None
+    kind = annotation.split("|")[0].strip()
+    bad = ConfigError(f"option {name!r} in {source} must be {kind}, got {value!r}")
+    if kind == "bool":
+        if isinstance(value, bool):
+            return value
+        if str(value).lower() in ("true", "yes", "1", "false", "no", "0"):
+            return str(value).lower() in ("true", "yes", "1")
+        raise bad
+    if kind == "int":
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise bad from None
+        if isinstance(value, bool) or not number.is_integer():
+            raise bad
+        return int(number)
+    if kind == "float":
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise bad from None
+    return str(value)
 
 
 # Algorithm-dependent defaults (SPEC sections 2 and 3).

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import platform
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -37,6 +39,44 @@ def read_status(run_dir: Path) -> dict[str, Any] | None:
         return None
 
 
+def process_start(pid: int) -> int | None:
+    """The start time of a process in clock ticks since boot (Linux), to tell pid reuse."""
+    try:
+        with open(f"/proc/{int(pid)}/stat") as f:
+            stat = f.read()
+        return int(stat.rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def pid_alive(pid: int | None, start: int | None = None) -> bool:
+    """Whether process ``pid`` (started at ``start``, when known) still runs on this host."""
+    if not pid:
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        pass  # exists, owned by someone else
+    if start is not None:
+        now = process_start(int(pid))
+        if now is not None and now != start:
+            return False  # the pid was reused by another process
+    return True
+
+
+def effective_state(status: dict[str, Any] | None) -> str:
+    """The state of a run: a "running" status whose process is gone reads "interrupted"."""
+    if not status:
+        return "unknown"
+    state = str(status.get("state", "unknown"))
+    if state == "running" and status.get("host", socket.gethostname()) == socket.gethostname():
+        if not pid_alive(status.get("pid"), status.get("pid_start")):
+            return "interrupted"
+    return state
+
+
 def versions() -> dict[str, str]:
     import gymnasium
     import mujoco
@@ -66,10 +106,20 @@ def _fmt(value: Any) -> Any:
 
 
 class CsvLog:
-    """An append-only CSV file, flushed after every row."""
+    """An append-only CSV file, flushed after every row.
 
-    def __init__(self, path: Path, columns: tuple[str, ...]):
+    ``truncate_to`` (a resume): the file is first cut back to that byte offset, the
+    position recorded by the checkpoint, so rows written after it are dropped.
+    """
+
+    def __init__(self, path: Path, columns: tuple[str, ...], truncate_to: int | None = None):
         self.path, self.columns = path, columns
+        if truncate_to is not None:
+            size = path.stat().st_size if path.exists() else -1
+            if size < truncate_to:
+                raise LogPositionError(f"{str(path)!r} is shorter ({max(size, 0)} bytes) than "
+                                       f"the checkpoint records ({truncate_to} bytes)")
+            os.truncate(path, truncate_to)
         new = not path.exists() or path.stat().st_size == 0
         self.file = open(path, "a", newline="")
         self.writer = csv.writer(self.file)
@@ -81,26 +131,47 @@ class CsvLog:
         self.writer.writerow([_fmt(row.get(c, "")) for c in self.columns])
         self.file.flush()
 
+    def sync(self) -> int:
+        """Flush to disk (fsync) and return the file's size: its position for a checkpoint."""
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        return self.file.tell()
+
     def close(self) -> None:
         self.file.close()
+
+
+class LogPositionError(ValueError):
+    """A log file does not match the checkpoint being resumed."""
 
 
 class RunLogger:
     """All files of one agent's run folder."""
 
     def __init__(self, run_dir: Path, controller_columns: tuple[str, ...],
-                 tensorboard: bool = True):
+                 tensorboard: bool = True, positions: dict[str, int] | None = None,
+                 purge_step: int | None = None):
+        """``positions`` (a resume): the CSV offsets of a checkpoint (see :meth:`positions`);
+        ``purge_step``: TensorBoard drops the earlier events from this step on."""
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.evals = CsvLog(self.run_dir / "evals.csv", EVAL_COLUMNS)
+        pos = positions or {}
+        self.evals = CsvLog(self.run_dir / "evals.csv", EVAL_COLUMNS, pos.get("evals"))
         self.episodes = CsvLog(self.run_dir / "episodes.csv",
-                               EPISODE_COLUMNS + tuple(controller_columns))
-        self.train = CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS)
+                               EPISODE_COLUMNS + tuple(controller_columns), pos.get("episodes"))
+        self.train = CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS, pos.get("train"))
         self.tb = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self.tb = SummaryWriter(str(self.run_dir / "tb"))
+            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=purge_step)
+
+    def positions(self) -> dict[str, int]:
+        """Flush every CSV to disk and return their byte offsets (stored in a checkpoint)."""
+        if self.tb is not None:
+            self.tb.flush()
+        return {"evals": self.evals.sync(), "episodes": self.episodes.sync(),
+                "train": self.train.sync()}
 
     def write_config(self, config: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
         data = {"config": config, "versions": versions(), "git_revision": git_revision(),
@@ -108,12 +179,28 @@ class RunLogger:
         data.update(extra or {})
         write_json_atomic(self.run_dir / "config.json", data)
 
+    def note_resume(self, config: dict[str, Any], env_step: int) -> None:
+        """Record a resume in config.json (with the config, whose total_steps may be larger)."""
+        path = self.run_dir / "config.json"
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            data = {"versions": versions(), "git_revision": git_revision()}
+        data["config"] = config
+        data.setdefault("resumed", []).append(
+            {"env_step": env_step, "at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+             "versions": versions(), "git_revision": git_revision()})
+        write_json_atomic(path, data)
+
     def status(self, state: str, env_step: int, total_steps: int, message: str = "",
                **extra: Any) -> None:
         data = {"state": state, "env_step": env_step, "total_steps": total_steps,
                 "message": message, "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "pid": os.getpid()}
-        data.update(extra)
+                "pid": os.getpid(), "pid_start": process_start(os.getpid()),
+                "host": socket.gethostname()}
+        # Strict JSON has no NaN: a score not yet measured is null.
+        data.update({k: None if isinstance(v, float) and not math.isfinite(v) else v
+                     for k, v in extra.items()})
         write_json_atomic(self.run_dir / "status.json", data)
 
     def _scalars(self, prefix: str, row: dict[str, Any], step: int) -> None:

@@ -8,8 +8,12 @@ after another in each worker.
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
+import signal
+import sys
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -136,22 +140,181 @@ def check_memory(jobs: list[Job]) -> None:
                           "fewer agents at once")
 
 
-def _run_job(job: Job, progress: bool, overwrite: bool) -> list[dict]:
+def _run_job(job: Job, progress: bool, overwrite: bool, resume: bool = False) -> list[dict]:
     configs = [replace(c, threads=job.threads) for c in job.configs]
+    if resume:
+        action = resume_action(job)
+        if action == "skip":
+            return [_finished_result(c, d) for c, d in zip(configs, job.run_dirs)]
+        if action == "start":
+            print(f"ctoprl: no checkpoint yet for [{job.label}]: starting it from the "
+                  "beginning", flush=True)
+            resume, overwrite = False, True
     return train_group(configs, job.run_dirs, overwrite=overwrite, progress=progress,
-                       write_plots=True)
+                       write_plots=True, resume=resume)
+
+
+def _finished_result(config: TrainConfig, run_dir: Path) -> dict:
+    from .logs import read_status
+
+    last = (read_status(run_dir) or {}).get("last_eval")
+    return {"run_dir": str(run_dir), "algo": config.algo, "seed": config.seed,
+            "env": config.env, "final_eval": float("nan") if last is None else float(last),
+            "state": "finished"}
+
+
+def _die_with_parent() -> None:
+    """Pool workers end when the main process is killed (Linux), so a killed run does not
+    leave orphans writing its folders while it is resumed."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def run_jobs(jobs: list[Job], processes: int, progress: bool = True,
-             overwrite: bool = False) -> list[dict]:
-    """Train every job: in this process when there is one worker, else in a pool."""
+             overwrite: bool = False, resume: bool = False) -> list[dict]:
+    """Train every job: in this process when there is one worker, else in a pool.
+
+    ``resume``: every agent goes on from its checkpoints (see :class:`GroupTrainer`)."""
     workers = min(processes, len(jobs))
     if workers <= 1:
         results = []
         for job in jobs:
-            results += _run_job(job, progress, overwrite)
+            results += _run_job(job, progress, overwrite, resume)
         return results
     ctx = mp.get_context("spawn")  # fresh interpreters: no forked torch thread pools
-    with ctx.Pool(workers) as pool:
-        parts = pool.starmap(_run_job, [(job, progress, overwrite) for job in jobs])
+    with ctx.Pool(workers, initializer=_die_with_parent) as pool:
+        parts = pool.starmap(_run_job, [(job, progress, overwrite, resume) for job in jobs])
     return [r for part in parts for r in part]
+
+
+# ---------------------------------------------------------------------------
+# The manifest of a multi-agent run: <out>/run.json lists its agents and stacks
+
+MANIFEST = "run.json"
+MANIFEST_FORMAT = "ctoprl-run-1"
+
+
+def write_manifest(out: Path, jobs: list[Job], processes: int) -> None:
+    """``<out>/run.json``: the agents' folders (relative), their resolved configs and the
+    stacks they train in, so that a resume finds every agent, even one not started yet."""
+    from .logs import write_json_atomic
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    agents, configs, stacks = [], [], []
+    for job in jobs:
+        stacks.append({"agents": list(range(len(agents), len(agents) + len(job.run_dirs))),
+                       "threads": job.threads})
+        agents += [os.path.relpath(d, out) for d in job.run_dirs]
+        configs += [replace(c, threads=job.threads).to_dict() for c in job.configs]
+    data = {"format": MANIFEST_FORMAT, "agents": agents, "configs": configs, "jobs": stacks,
+            "processes": processes, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    write_json_atomic(out / MANIFEST, data)
+
+
+def read_manifest(out: Path) -> dict | None:
+    """The manifest of a multi-agent run folder, or None where there is none."""
+    path = Path(out) / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        if data.get("format") != MANIFEST_FORMAT:
+            raise ValueError("unknown format")
+        if len(data["configs"]) != len(data["agents"]):
+            raise ValueError("one config per agent expected")
+        for j in data["jobs"]:
+            [data["agents"][i] for i in j["agents"]]
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        raise ConfigError(f"cannot read {str(path)!r}: {exc}") from None
+    return data
+
+
+def run_agent_dirs(run_dir: Path) -> list[Path]:
+    """The agents' folders of a run folder: a solo run's own, or a multi-agent run's."""
+    run_dir = Path(run_dir)
+    manifest = read_manifest(run_dir)
+    if manifest is not None:
+        return [run_dir / a for a in manifest["agents"]]
+    if (run_dir / "config.json").is_file() or (run_dir / "status.json").is_file():
+        return [run_dir]
+    found = sorted(p.parent for p in run_dir.glob("*/*/seed_*/config.json"))
+    if found:
+        return found
+    raise ConfigError(f"{str(run_dir)!r} holds no run (no config.json, status.json or "
+                      f"{MANIFEST})")
+
+
+def load_run_config(run_dir: Path, fallback: dict | None = None) -> TrainConfig:
+    """The resolved config of an agent's run: its config.json, else ``fallback`` (the
+    manifest's entry of an agent whose training has not started)."""
+    path = Path(run_dir) / "config.json"
+    try:
+        if not path.is_file() and fallback is not None:
+            return TrainConfig.from_dict(fallback, source=MANIFEST).resolved()
+        data = json.loads(path.read_text())["config"]
+        return TrainConfig.from_dict(data, source=str(path)).resolved()
+    except ConfigError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"cannot read the run's config {str(path)!r}: {exc}") from None
+
+
+def run_configs(run_dir: Path) -> tuple[list[Path], list[TrainConfig], dict | None]:
+    """The agents' folders and resolved configs of a run folder, and its manifest."""
+    manifest = read_manifest(Path(run_dir))
+    dirs = run_agent_dirs(run_dir)
+    fallbacks = manifest["configs"] if manifest else [None] * len(dirs)
+    return dirs, [load_run_config(d, f) for d, f in zip(dirs, fallbacks)], manifest
+
+
+def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
+                ) -> tuple[list[Job], int]:
+    """The jobs of a run folder to resume, with ``changes`` (options given again) applied.
+
+    The agents keep their stacks and threads (from run.json); ``changes`` may only raise
+    ``total_steps`` (or set ``threads``); anything else that differs is a ConfigError."""
+    from .checkpoint import check_resume_config
+
+    run_dir = Path(run_dir)
+    dirs, saved, manifest = run_configs(run_dir)
+    configs = []
+    for d, old in zip(dirs, saved):
+        new = replace(old, **changes).resolved() if changes else old
+        check_resume_config(old.to_dict(), new, d)
+        configs.append(new)
+    if manifest is not None:
+        jobs = [Job([configs[i] for i in j["agents"]], [dirs[i] for i in j["agents"]],
+                    int(changes.get("threads") or j.get("threads") or 1))
+                for j in manifest["jobs"]]
+        procs = processes or int(manifest.get("processes") or len(jobs))
+        if configs != saved:  # a longer run: the manifest follows
+            write_manifest(run_dir, jobs, procs)
+    else:
+        jobs = make_jobs(configs, dirs, processes)
+        procs = processes or len(jobs)
+    return jobs, procs
+
+
+def resume_action(job: Job) -> str:
+    """How ``run_jobs(resume=True)`` treats a job: "resume" from its checkpoints, "skip"
+    (every agent finished at its total_steps), or "start" (no checkpoint written yet:
+    a job not started, or killed before or during its first checkpoint)."""
+    from .checkpoint import list_checkpoints
+    from .logs import read_status
+
+    found = [list_checkpoints(d) for d in job.run_dirs]
+    statuses = [read_status(d) or {} for d in job.run_dirs]
+    if all(st.get("state") == "finished" and st.get("env_step") == c.total_steps
+           and f and f[0][0] == c.total_steps
+           for st, c, f in zip(statuses, job.configs, found)):
+        return "skip"
+    if any(not f for f in found) and all(len(f) <= 1 for f in found):
+        return "start"
+    return "resume"

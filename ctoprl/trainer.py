@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,10 @@ DIVERGED_LOSS = 1e12
 
 class RunFailure(RuntimeError):
     """An agent's run cannot go on (NaN observations, a diverging loss)."""
+
+
+class OutputError(RuntimeError):
+    """The run's files cannot be written (a full or read-only disk): the run stops, failed."""
 
 
 # ---------------------------------------------------------------------------
@@ -63,7 +68,8 @@ def group_key(config: TrainConfig) -> tuple:
             c.gamma, c.tau, c.actor_lr, c.critic_lr, c.target_noise, c.target_noise_clip,
             c.kappa, c.sigma_eps, c.batch_size, c.policy_delay, c.random_steps,
             c.learning_starts, c.total_steps, c.buffer_size, c.exploration_noise,
-            c.eval_every, c.eval_episodes, c.log_every, c.compile, c.device, c.precision)
+            c.eval_every, c.eval_episodes, c.log_every, c.compile, c.device, c.precision,
+            c.checkpoint_every)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -98,6 +104,15 @@ class AgentRun:
     active: bool = True
     env_step: int = 0
     extra: dict = field(default_factory=dict)
+    # The training env's last reset ({"seed": s} or {"rng": np_random state before it})
+    # and the env actions played since: enough to rebuild the env exactly on a resume.
+    env_reset: dict = field(default_factory=dict)
+    env_actions: list = field(default_factory=list)
+
+
+def flat_obs(obs) -> np.ndarray:
+    """Observations as the agent sees them: flat float32 (MuJoCo returns float64)."""
+    return np.asarray(obs, dtype=np.float32).reshape(-1)
 
 
 def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
@@ -123,9 +138,16 @@ class GroupTrainer:
 
     def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
                  overwrite: bool = False, progress: bool = True,
-                 tensorboard: bool = True, write_plots: bool = False):
+                 tensorboard: bool = True, write_plots: bool = False, resume: bool = False):
+        """``resume``: restore every agent from its checkpoint at the newest env step all
+        of them hold (ConfigError if one has none, or if a config differs from its run's
+        in anything but a larger ``total_steps``) and go on from there."""
         if not configs or len(configs) != len(run_dirs):
             raise ValueError("one run folder per config")
+        if resume and overwrite:
+            raise ConfigError("--resume and --overwrite exclude each other")
+        self.resume = resume
+        self.resume_info: dict[str, Any] | None = None
         self.configs = [c.resolved() for c in configs]
         keys = {group_key(c) for c in self.configs}
         if len(keys) != 1:
@@ -146,11 +168,13 @@ class GroupTrainer:
         obs_dim, act_dim = env_dims(probe)
         probe.close()
         for d in self.run_dirs:
-            if d.exists() and is_run_dir(d) and not self.overwrite:
+            if d.exists() and is_run_dir(d) and not self.overwrite and not self.resume:
                 raise ConfigError(f"output folder {str(d)!r} already holds a run; "
-                                  "pass --overwrite to replace it")
+                                  "pass --overwrite to replace it (or --resume it)")
             if d.exists() and not d.is_dir():
                 raise ConfigError(f"output path {str(d)!r} exists and is not a folder")
+        if self.resume:
+            self._check_not_running()
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.spec = LearnerSpec.from_config(c0, obs_dim, act_dim)
         self.capacity = min(c0.buffer_size, c0.total_steps)
@@ -176,6 +200,22 @@ class GroupTrainer:
         self.n_updates = 0
         self.env_step = 0
         self.eval_index = 0
+        if self.resume:
+            from .checkpoint import group_checkpoints, restore_group
+
+            step, payloads = group_checkpoints(self.run_dirs)
+            restore_group(self, step, payloads)
+            del payloads
+
+    def _check_not_running(self) -> None:
+        from .logs import effective_state, read_status
+
+        for d in self.run_dirs:
+            status = read_status(d)
+            if (effective_state(status) == "running" and status
+                    and int(status.get("pid", 0)) != os.getpid()):
+                raise ConfigError(f"run {str(d)!r} is still running (pid {status['pid']}); "
+                                  "stop it before resuming")
 
     @property
     def n(self) -> int:
@@ -191,6 +231,28 @@ class GroupTrainer:
     # -- the loop --
     def run(self) -> list[dict[str, Any]]:
         self._t0 = time.perf_counter()
+        try:
+            if self.resume_info is not None:
+                self._reopen()
+            else:
+                self._start()
+            self._loop()
+        except KeyboardInterrupt:
+            self._finish_all("interrupted", "stopped by the user")
+            raise
+        except OSError as exc:  # a full or unwritable output disk
+            self._finish_all("failed", f"cannot write the run's files: {exc}")
+            raise OutputError(f"cannot write the run's files: {exc}") from exc
+        except Exception as exc:
+            self._finish_all("failed", f"{type(exc).__name__}: {exc}")
+            raise
+        try:
+            self._finish_all("finished", "")
+        except OSError as exc:  # the final checkpoint is written: a resume finishes it
+            raise OutputError(f"cannot write the run's final files: {exc}") from exc
+        return self.results()
+
+    def _start(self) -> None:
         for d in self.run_dirs:
             prepare_run_dir(d, self.overwrite)
         for agent in self.agents:
@@ -198,18 +260,44 @@ class GroupTrainer:
             agent.logger.write_config(agent.config.to_dict(),
                                       {"obs_dim": self.obs_dim, "act_dim": self.act_dim})
             agent.logger.status("running", 0, agent.config.total_steps)
-            agent.obs, _ = agent.env.reset(seed=agent.extra["env_seed"])
+            agent.env_reset, agent.env_actions = {"seed": agent.extra["env_seed"]}, []
+            agent.obs = flat_obs(agent.env.reset(seed=agent.extra["env_seed"])[0])
             agent.beta = agent.controller.begin_episode()
-        try:
-            self._loop()
-        except KeyboardInterrupt:
-            self._finish_all("interrupted", "stopped by the user")
-            raise
-        except Exception as exc:
-            self._finish_all("failed", f"{type(exc).__name__}: {exc}")
-            raise
-        self._finish_all("finished", "")
-        return self.results()
+
+    def _reopen(self) -> None:
+        """A resume: cut the logs back to the checkpoint and go on writing them."""
+        from .checkpoint import prune_checkpoints
+        from .logs import LogPositionError
+
+        info = self.resume_info
+        step = info["step"]
+        self._t0 -= info["wall_s"]
+        for agent, positions in zip(self.agents, info["positions"]):
+            prune_checkpoints(agent.run_dir, newer_than=step, capacity=self.replay.capacity)
+            try:
+                agent.logger = RunLogger(agent.run_dir, agent.controller.columns,
+                                         self.tensorboard, positions=positions,
+                                         purge_step=step + 1)
+            except LogPositionError as exc:
+                raise ConfigError(f"cannot resume {str(agent.run_dir)!r}: {exc}") from None
+            agent.logger.note_resume(agent.config.to_dict(), step)
+            if agent.active:
+                agent.logger.status("running", agent.env_step, agent.config.total_steps,
+                                    last_eval=agent.last_eval, checkpoint_step=step)
+
+    def _checkpoint(self, metric_sums: torch.Tensor, counts: list[int]) -> None:
+        """Write every agent's checkpoint of this env step, then drop the old ones."""
+        from .checkpoint import prune_checkpoints, write_agent_checkpoint
+
+        positions = [a.logger.positions() for a in self.agents]
+        wall_s = time.perf_counter() - self._t0
+        for i in range(self.n):
+            write_agent_checkpoint(self, i, positions[i], metric_sums, counts, wall_s)
+        for agent in self.agents:  # only once all members hold the new step
+            prune_checkpoints(agent.run_dir, capacity=self.replay.capacity)
+            if agent.active:
+                agent.logger.status("running", agent.env_step, agent.config.total_steps,
+                                    last_eval=agent.last_eval, checkpoint_step=self.env_step)
 
     def _loop(self) -> None:
         c0 = self.c0
@@ -223,6 +311,9 @@ class GroupTrainer:
                             f"{c0.env}")
         metric_sums = torch.zeros(3, self.n, dtype=torch.float64)
         counts = [0, 0]  # critic updates, actor updates in the current log interval
+        if self.resume_info is not None:  # the log interval in progress at the checkpoint
+            metric_sums = self.resume_info["metric_sums"].clone()
+            counts = list(self.resume_info["counts"])
         interval_start, interval_steps = time.perf_counter(), 0
         betas = torch.zeros(self.n)
         while self.env_step < total:
@@ -236,7 +327,9 @@ class GroupTrainer:
                 if not agent.active:
                     next_obs[i] = agent.obs
                     continue
-                o2, r, term, trunc, _ = agent.env.step(agent.scaler.to_env(actions[i]))
+                env_action = agent.scaler.to_env(actions[i])
+                agent.env_actions.append(env_action)
+                o2, r, term, trunc, _ = agent.env.step(env_action)
                 o2 = np.asarray(o2, dtype=np.float32).reshape(-1)
                 if not np.all(np.isfinite(o2)) or not math.isfinite(float(r)):
                     self._fail(agent, f"env returned a non-finite observation or reward "
@@ -270,7 +363,9 @@ class GroupTrainer:
             for i, agent in enumerate(self.agents):
                 if i in ended:
                     self._end_episode(agent)
-                    next_obs[i], _ = agent.env.reset()
+                    agent.env_reset = {"rng": agent.env.unwrapped.np_random.bit_generator.state}
+                    agent.env_actions = []
+                    next_obs[i] = flat_obs(agent.env.reset()[0])
                 agent.obs = next_obs[i]
 
             interval_steps += 1
@@ -282,6 +377,8 @@ class GroupTrainer:
                 interval_start, interval_steps = now, 0
             if self.env_step % c0.eval_every == 0 or self.env_step == total:
                 self._evaluate()
+            if self.env_step % c0.checkpoint_every == 0 or self.env_step == total:
+                self._checkpoint(metric_sums, counts)
             if bar is not None and (self.env_step % 100 == 0 or self.env_step == total):
                 bar.update(self.env_step - bar.n)
                 bar.set_postfix(self._postfix(), refresh=False)
@@ -384,9 +481,19 @@ class GroupTrainer:
                         from .plots import plot_run
 
                         plot_run(agent.run_dir)
-                agent.logger.status(state, agent.env_step, agent.config.total_steps, message,
-                                    last_eval=agent.last_eval)
-            agent.logger.close()
+                try:
+                    agent.logger.status(state, agent.env_step, agent.config.total_steps,
+                                        message, last_eval=agent.last_eval)
+                except OSError as exc:
+                    if state == "finished":
+                        raise
+                    print(f"ctoprl: cannot write the status of {agent.run_dir}: {exc}",
+                          file=sys.stderr, flush=True)
+            try:
+                agent.logger.close()
+            except OSError:
+                if state == "finished":
+                    raise
             agent.env.close()
             for e in agent.eval_envs:
                 e.close()
@@ -436,12 +543,15 @@ def set_threads(threads: int | None) -> None:
 
 def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
           progress: bool = True, tensorboard: bool = True,
-          write_plots: bool = True) -> dict[str, Any]:
-    """Train one agent into the folder ``out``; returns its result summary."""
+          write_plots: bool = True, resume: bool = False) -> dict[str, Any]:
+    """Train one agent into the folder ``out``; returns its result summary.
+
+    ``resume``: go on from the run's newest valid checkpoint in ``out`` (the config must
+    be the run's, but ``total_steps`` may be raised to extend it)."""
     config = config.resolved()
     set_threads(config.threads)
     trainer = GroupTrainer([config], [Path(out)], overwrite=overwrite, progress=progress,
-                           tensorboard=tensorboard, write_plots=write_plots)
+                           tensorboard=tensorboard, write_plots=write_plots, resume=resume)
     return trainer.run()[0]
 
 
