@@ -1,0 +1,76 @@
+"""``ctoprl report``: the paper-style table, plots and aggregates of one or more sweeps.
+
+A thin command over :func:`ctoprl.report.write_report`: it prints the table (and, for two
+or more results folders, their comparison) and writes the files into the first folder
+(or ``--out``). A problem with the input is one line ``ctoprl: error: ...``, exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _reference(text: str) -> tuple[str, float]:
+    task, sep, value = text.partition("=")
+    try:
+        if not sep or not task.strip():
+            raise ValueError
+        return task.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected TASK=SCORE (e.g. Hopper=3367), got {text!r}") from None
+
+
+def add_report_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "report", help="results table, learning curves, beta plots and aggregates of sweeps",
+        description="Write table.md/.tex/.csv, curves_<task>.png, beta and arm plots and "
+                    "aggregate.md/.csv/.png of the runs below RESULTS (the first folder, or "
+                    "--out), and print the table. With two or more folders, also "
+                    "compare.md/.csv: the same cells side by side, with each folder's "
+                    "difference from the first.")
+    p.add_argument("roots", nargs="+", metavar="RESULTS",
+                   help="results folders (e.g. the --out of a sweep)")
+    p.add_argument("--out", default=None, help="where to write [default: the first RESULTS]")
+    p.add_argument("--last-k", type=int, default=1,
+                   help="score of a seed: mean of its last k evaluations [default: 1, the "
+                        "final one]")
+    p.add_argument("--bootstrap-reps", type=int, default=2000,
+                   help="stratified-bootstrap replicates of the aggregates' confidence "
+                        "intervals [default: 2000]")
+    p.add_argument("--confidence", type=float, default=0.95,
+                   help="level of the confidence intervals [default: 0.95]")
+    p.add_argument("--reference", type=_reference, action="append", default=None,
+                   metavar="TASK=SCORE",
+                   help="normaliser of a task's scores in the aggregates (repeatable) "
+                        "[default: the paper's TD3 score, else this grid's TD3 mean]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap [default: 0]")
+    p.add_argument("--no-plots", action="store_true", help="tables only, no figures")
+    p.set_defaults(func=cmd_report)
+    return p
+
+
+def _error(message: str) -> int:
+    print(f"ctoprl: error: {message}", file=sys.stderr)
+    return 2
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .report import ReportError, write_report
+
+    if args.bootstrap_reps < 1:
+        return _error(f"--bootstrap-reps must be at least 1, got {args.bootstrap_reps}")
+    if not 0.0 < args.confidence < 1.0:
+        return _error(f"--confidence must lie in (0, 1), got {args.confidence}")
+    try:
+        result = write_report(args.roots, out=args.out, last_k=args.last_k,
+                              references=dict(args.reference) if args.reference else None,
+                              bootstrap_reps=args.bootstrap_reps, confidence=args.confidence,
+                              seed=args.seed, plots=not args.no_plots)
+    except ReportError as exc:
+        return _error(str(exc))
+    print(result.text)
+    names = ", ".join(p.name for p in result.paths)
+    print(f"report: wrote {len(result.paths)} file(s) to {result.out}: {names}")
+    return 0
