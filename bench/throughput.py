@@ -149,10 +149,13 @@ def main() -> None:
                         help="which cases: td3, top-td3, ctop, group, sbx")
     parser.add_argument("--group-processes", default="1,2",
                         help="process counts tried for the 10-agent group")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads of a solo agent (default: all cores)")
     parser.add_argument("--no-sbx", action="store_true", help="skip SBX")
     parser.add_argument("--profile", action="store_true", help="print the update's profile")
     args = parser.parse_args()
-    threads = os.cpu_count() or 1
+    cores = os.cpu_count() or 1
+    threads = args.threads or cores
     measured = args.steps or (3000 if args.quick else 6000)
     group_measured = max(2000, measured // 2) if args.quick else measured
     cases = args.cases.split(",")
@@ -176,12 +179,13 @@ def main() -> None:
                      for a in ("ctop", "top-td3") for s in range(5)]
             for procs in (int(p) for p in args.group_processes.split(",")):
                 results.append(run_case(f"5 ctop + 5 top-td3 HalfCheetah-v5 ({procs} proc)",
-                                        [replace(c) for c in group], procs, root, threads))
+                                        [replace(c) for c in group], procs, root, cores))
                 print(f"  done: {results[-1]['name']}", flush=True)
     sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", measured)
 
-    ceiling = matmul_ceiling(args.precision, threads)
-    print(f"\nctoprl throughput, precision {args.precision}, {threads} cores, "
+    ceiling = matmul_ceiling(args.precision, cores)
+    print(f"\nctoprl throughput, precision {args.precision}, {cores} cores "
+          f"(solo agents: {threads} thread(s)), "
           f"torch {torch.__version__}; matmul ceiling {ceiling:.0f} GFLOP/s")
     print(f"{'case':48s} {'agent-steps/s':>13s} {'GFLOP/s':>8s} {'% ceil':>7s} {'vs SBX':>7s}")
     for r in results:

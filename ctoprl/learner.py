@@ -262,13 +262,19 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True):
 
 
 def make_act_fn(spec: LearnerSpec):
-    """Deterministic actions of every agent: actor ``[n, obs]`` or ``[n, k, obs]``."""
+    """Deterministic actions of every agent: actor ``[n, obs]`` or ``[n, k, obs]``.
+
+    Acting uses the f32 master weights whatever ``spec.precision`` is: a batch of one
+    row gains nothing from bf16, and casting the weights each step cost more (measured:
+    42 us f32 against 194 us bf16 per call, eager; compiled was slower still, 77 us,
+    because of guard checks).
+    """
 
     @torch.no_grad()
     def act(actor: Params, obs: torch.Tensor) -> torch.Tensor:
         squeeze = obs.dim() == 2
         x = obs.unsqueeze(1) if squeeze else obs
-        a = actor_forward(spec, actor, x)
+        a = mlp_forward(actor, x, output_tanh=True)
         return a.squeeze(1) if squeeze else a
 
     return act

@@ -99,5 +99,6 @@ def test_bf16_updates_stay_close_to_f32(algo):
         q1, q2 = critic_forward(spec, state["critic"], data["obs"][0], data["action"][0])
         q[precision] = torch.cat([q1, q2]).float()
     rel = ((q["bf16"] - q["f32"]).norm() / q["f32"].norm()).item()
+    print(f"{algo}: relative Q difference bf16 vs f32 after 200 updates: {rel:.4%}")
     assert rel < 0.05, rel
     assert rel > 0.0  # bf16 really ran in lower precision

@@ -15,7 +15,7 @@ import torch
 from ctoprl.checkpoint import load_model
 from ctoprl.config import TrainConfig
 from ctoprl.evaluation import evaluate_run
-from ctoprl.trainer import GroupTrainer, agent_seeds, train
+from ctoprl.trainer import GroupTrainer, agent_seeds, train, train_group
 
 EPISODE_LEN = 5
 
@@ -328,3 +328,23 @@ def test_learns_pendulum(tmp_path, algo):
     # last two evaluations (8k, 10k steps) must clear -400.
     assert scores[0] < -600, scores  # at 2k steps (1k updates) it has not learned yet
     assert max(scores[-2:]) > -400, scores
+
+
+@pytest.mark.slow
+def test_bf16_learns_like_f32(tmp_path):
+    """Three cTOP seeds, trained as one stack, in f32 and in bf16 reach the same band."""
+    finals = {}
+    for precision in ("f32", "bf16"):
+        configs = [TrainConfig(algo="ctop", env="Pendulum-v1", seed=s, total_steps=10_000,
+                               precision=precision, **LEARN) for s in (0, 1, 2)]
+        dirs = [tmp_path / precision / str(s) for s in (0, 1, 2)]
+        train_group(configs, dirs, progress=False, tensorboard=False)
+        finals[precision] = []
+        for d in dirs:
+            _, evals = read_csv(d / "evals.csv")
+            finals[precision].append(max(float(r["return_mean"]) for r in evals[-2:]))
+    for precision, scores in finals.items():
+        assert all(s > -400 for s in scores), (precision, finals)
+    print("final scores", finals)
+    mean_f32, mean_bf16 = (sum(finals[p]) / 3 for p in ("f32", "bf16"))
+    assert abs(mean_bf16 - mean_f32) < 100, finals
