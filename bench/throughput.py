@@ -10,7 +10,7 @@ compare like with like on the same machine at the same moment.
     python bench/throughput.py --profile        # where an update's time goes
 
 Rates come from each run's train.csv (``steps_per_s`` per agent, every 1,000
-steps), dropping the first interval, which holds the compile.
+steps), dropping the first two intervals, which hold the compiles.
 """
 
 from __future__ import annotations
@@ -90,7 +90,9 @@ def run_case(name: str, configs: list[TrainConfig], processes: int, root: Path,
     wall = time.perf_counter() - t
     per_agent = []
     for d in dirs:
-        rates = read_rates(d)[1:]  # the first interval holds the compile
+        # The first update compiles the critic graph, the second the actor graph: the
+        # first two train.csv intervals hold them.
+        rates = read_rates(d)[2:]
         per_agent.append(sum(rates) / len(rates) if rates else float("nan"))
     return {"name": name, "agents": len(configs), "processes": processes,
             "agent_steps_per_s": sum(per_agent), "per_agent": per_agent, "wall_s": wall,
@@ -147,8 +149,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="measured steps per case")
     parser.add_argument("--cases", default="td3,top-td3,ctop,group",
                         help="which cases: td3, top-td3, ctop, group, sbx")
-    parser.add_argument("--group-processes", default="1,2",
-                        help="process counts tried for the 10-agent group")
+    parser.add_argument("--group-processes", default=None,
+                        help="process counts tried for the 10-agent group "
+                             "(default 1,2; --quick: 2, the default plan on 2 cores)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads of a solo agent (default: all cores)")
     parser.add_argument("--no-sbx", action="store_true", help="skip SBX")
@@ -159,6 +162,7 @@ def main() -> None:
     measured = args.steps or (3000 if args.quick else 6000)
     group_measured = max(2000, measured // 2) if args.quick else measured
     cases = args.cases.split(",")
+    group_processes = args.group_processes or ("2" if args.quick else "1,2")
 
     def cfg(algo: str, env: str, seed: int = 0, steps: int = measured) -> TrainConfig:
         return TrainConfig(algo=algo, env=env, seed=seed, total_steps=WARMUP + steps,
@@ -177,7 +181,7 @@ def main() -> None:
         if "group" in cases:
             group = [cfg(a, "HalfCheetah-v5", s, group_measured)
                      for a in ("ctop", "top-td3") for s in range(5)]
-            for procs in (int(p) for p in args.group_processes.split(",")):
+            for procs in (int(p) for p in group_processes.split(",")):
                 results.append(run_case(f"5 ctop + 5 top-td3 HalfCheetah-v5 ({procs} proc)",
                                         [replace(c) for c in group], procs, root, cores))
                 print(f"  done: {results[-1]['name']}", flush=True)

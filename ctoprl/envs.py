@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import difflib
+import importlib
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -10,8 +12,45 @@ import numpy as np
 from .config import ConfigError
 
 
+def _quiet_mujoco_deprecations() -> None:
+    """MuJoCo 4 warns on stderr (and into MUJOCO_LOG.TXT) about a deprecated attribute in
+    Gymnasium's own model files each time Walker2d/HalfCheetah are built: 110 lines for a
+    10-agent run. Pass such deprecations on once as a Python warning; forward the rest."""
+    try:
+        import mujoco
+    except ImportError:
+        return
+    previous = mujoco.get_mju_user_warning()
+    seen: set[str] = set()
+
+    def handler(message: str) -> None:
+        if "deprecated" in message:
+            if message not in seen:
+                seen.add(message)
+                warnings.warn(f"MuJoCo: {message.strip()}", DeprecationWarning, stacklevel=1)
+            return
+        if previous is not None:
+            previous(message)
+        else:
+            warnings.warn(f"MuJoCo: {message.strip()}", RuntimeWarning, stacklevel=1)
+
+    mujoco.set_mju_user_warning(handler)
+
+
+_quiet_mujoco_deprecations()
+
+
 def check_env_id(env_id: str) -> None:
-    """Refuse an unknown env id with a one-line error that suggests close ids."""
+    """Refuse an unknown env id with a one-line error that suggests close ids.
+
+    ``module:EnvId`` first imports ``module`` (which registers its envs), as gym.make does.
+    """
+    if ":" in env_id:
+        module, _, env_id = env_id.partition(":")
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise ConfigError(f"cannot import {module!r} for its envs: {exc}") from None
     if env_id in gym.registry:
         return
     close = difflib.get_close_matches(env_id, list(gym.registry.keys()), n=3, cutoff=0.6)
