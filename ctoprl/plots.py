@@ -25,6 +25,17 @@ def read_csv(path: Path) -> dict[str, list[float]]:
     return columns
 
 
+def _save(fig, ax, ylabel: str, title: str, path: Path) -> Path:
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def plot_run(run_dir: Path) -> list[Path]:
     """Write ``learning_curve.png`` and (TOP learners) ``beta.png``; return their paths."""
     run_dir = Path(run_dir)
@@ -37,15 +48,8 @@ def plot_run(run_dir: Path) -> list[Path]:
         ax.plot(x, y, marker="o", ms=3, label="evaluation (mean)")
         ax.fill_between(x, [a - b for a, b in zip(y, std)], [a + b for a, b in zip(y, std)],
                         alpha=0.25, label="± std over episodes")
-        ax.set_xlabel("env steps")
-        ax.set_ylabel("return")
-        ax.set_title(f"learning curve: {run_dir.name}")
-        ax.legend()
-        fig.tight_layout()
-        path = run_dir / "learning_curve.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(fig, ax, "return", f"learning curve: {run_dir.name}",
+                             run_dir / "learning_curve.png"))
     episodes = read_csv(run_dir / "episodes.csv")
     if episodes.get("beta"):
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -53,13 +57,6 @@ def plot_run(run_dir: Path) -> list[Path]:
         if "beta_bar" in episodes:
             ax.plot(episodes["env_step"], episodes["beta_bar"], lw=1.6, label="beta_bar (centre)")
         ax.axhline(0.0, color="grey", lw=0.5)
-        ax.set_xlabel("env steps")
-        ax.set_ylabel("beta")
-        ax.set_title(f"optimism trajectory: {run_dir.name}")
-        ax.legend()
-        fig.tight_layout()
-        path = run_dir / "beta.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(fig, ax, "beta", f"optimism trajectory: {run_dir.name}",
+                             run_dir / "beta.png"))
     return written
