@@ -257,6 +257,14 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True):
         return new, {"critic_loss": critic_loss, "actor_loss": actor_loss, "q_mean": q_mean}
 
     if compile:
+        # Every spec (shapes, algorithm, precision, the policy-delay flag) is one cache entry
+        # of this one code object, so a process that trains several groups one after another
+        # (a sweep worker, a test session) would hit dynamo's default limit of 8.
+        dynamo_config = torch._dynamo.config
+        dynamo_config.recompile_limit = max(dynamo_config.recompile_limit, 512)
+        if hasattr(dynamo_config, "accumulated_recompile_limit"):
+            dynamo_config.accumulated_recompile_limit = max(
+                dynamo_config.accumulated_recompile_limit, 4096)
         return torch.compile(update, fullgraph=True, dynamic=False)
     return update
 

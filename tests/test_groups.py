@@ -102,3 +102,16 @@ def test_bf16_updates_stay_close_to_f32(algo):
     print(f"{algo}: relative Q difference bf16 vs f32 after 200 updates: {rel:.4%}")
     assert rel < 0.05, rel
     assert rel > 0.0  # bf16 really ran in lower precision
+
+
+def test_plan_refuses_replay_larger_than_free_memory(tmp_path, monkeypatch, capsys):
+    from ctoprl import cli, runner
+
+    monkeypatch.setattr(runner, "available_memory", lambda: 2**20)  # 1 MiB free
+    out = tmp_path / "run"
+    code = cli.main(["train", "--algo", "ctop,top-td3", "--seeds", "0-2", "--env", "Hopper-v5",
+                     "--buffer-size", "1000000", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("ctoprl: error: the replay buffers need")
+    assert not out.exists()
