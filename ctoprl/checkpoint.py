@@ -100,15 +100,8 @@ def checkpoint_path(run_dir: str | Path, step: int) -> Path:
 
 def list_checkpoints(run_dir: str | Path) -> list[tuple[int, Path]]:
     """Every ``step_<n>.pt`` of a run folder, newest first (by name; not validated)."""
-    folder = checkpoint_dir(run_dir)
-    if not folder.is_dir():
-        return []
-    found = []
-    for path in folder.iterdir():
-        m = _NAME.match(path.name)
-        if m and path.is_file():
-            found.append((int(m.group(1)), path))
-    return sorted(found, reverse=True)
+    return sorted(((int(m.group(1)), path) for m, path in _scan(run_dir, _NAME)),
+                  reverse=True)
 
 
 def chunk_path(run_dir: str | Path, start: int, end: int) -> Path:
@@ -117,15 +110,17 @@ def chunk_path(run_dir: str | Path, start: int, end: int) -> Path:
 
 
 def list_chunks(run_dir: str | Path) -> list[tuple[int, int, Path]]:
+    return sorted((int(m.group(1)), int(m.group(2)), path)
+                  for m, path in _scan(run_dir, _CHUNK))
+
+
+def _scan(run_dir: str | Path, pattern):
+    """(match, path) of each file in the checkpoint folder whose name matches ``pattern``."""
     folder = checkpoint_dir(run_dir)
     if not folder.is_dir():
         return []
-    found = []
-    for path in folder.iterdir():
-        m = _CHUNK.match(path.name)
-        if m and path.is_file():
-            found.append((int(m.group(1)), int(m.group(2)), path))
-    return sorted(found)
+    matches = ((pattern.match(path.name), path) for path in folder.iterdir())
+    return [(m, path) for m, path in matches if m and path.is_file()]
 
 
 def _fsync_dir(folder: Path) -> None:
