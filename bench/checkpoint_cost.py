@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import statistics
 import sys
 import tempfile
@@ -36,7 +37,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ctoprl.config import TrainConfig  # noqa: E402
-from ctoprl.trainer import GroupTrainer, set_threads  # noqa: E402
+from ctoprl.trainer import GroupTrainer  # noqa: E402
 
 
 def group(root: Path, name: str, agents: int, **options) -> tuple[list, list]:
@@ -129,7 +130,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--dir", default=None, help="where to write (default: a temp dir)")
     args = parser.parse_args()
-    set_threads(args.threads)
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
         root = Path(tmp)
         cost = measure_checkpoint(root, args)

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from .config import ConfigError, TrainConfig, kebab
-from .learner import AgentState, LearnerSpec
+from .learner import AgentState, LearnerSpec, actor_params, critic_params
 
 if TYPE_CHECKING:
     from .trainer import AgentRun, GroupTrainer
@@ -49,16 +49,18 @@ def _agent_slice(params: list[torch.Tensor], rows: list[int]) -> list[torch.Tens
 
 def save_model(path: Path, spec: LearnerSpec, state: AgentState, index: int,
                config: TrainConfig) -> None:
-    """Save agent ``index`` of a stack as a stack of one (actor, both critics, targets)."""
+    """Save agent ``index`` of a stack as a stack of one (actor, both critics, targets),
+    each a list of per-layer tensors ``[W0, b0, W1, b1, ...]`` with W ``[rows, in, out]``."""
     critic_rows = [2 * index, 2 * index + 1]
     data = {
         "format": "ctoprl-model-1",
         "spec": asdict(spec),
         "config": config.to_dict(),
-        "actor": _agent_slice(state["actor"], [index]),
-        "critic": _agent_slice(state["critic"], critic_rows),
-        "actor_target": _agent_slice(state["actor_target"], [index]),
-        "critic_target": _agent_slice(state["critic_target"], critic_rows),
+        "actor": _agent_slice(actor_params(spec, state), [index]),
+        "critic": _agent_slice(critic_params(spec, state), critic_rows),
+        "actor_target": _agent_slice(actor_params(spec, state, "actor_target"), [index]),
+        "critic_target": _agent_slice(critic_params(spec, state, "critic_target"),
+                                      critic_rows),
     }
     tmp = path.with_name(path.name + ".tmp")
     torch.save(data, tmp)
@@ -76,7 +78,7 @@ def load_model(path: Path) -> tuple[LearnerSpec, dict]:
 # ---------------------------------------------------------------------------
 # Checkpoint files
 
-CHECKPOINT_FORMAT = "ctoprl-checkpoint-1"
+CHECKPOINT_FORMAT = "ctoprl-checkpoint-2"  # 2: flat parameter stacks
 REPLAY_FORMAT = "ctoprl-replay-1"
 CHECKPOINT_DIR = "checkpoints"
 KEEP_CHECKPOINTS = 2
@@ -361,7 +363,7 @@ def _join_state(parts: list[Any], like: Any, device: torch.device, where: str) -
             raise CheckpointError(f"{where}: a tensor of shape {tuple(value.shape)} "
                                   f"{value.dtype} where {tuple(like.shape)} {like.dtype} is "
                                   "expected (different networks?)")
-        return value.to(device)
+        return value.to(like.device)  # the fresh state's device (step counts stay on the host)
     if isinstance(like, (list, tuple)):
         if any(len(p) != len(like) for p in parts):
             raise CheckpointError(f"{where}: a different number of layers")

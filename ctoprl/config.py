@@ -109,6 +109,12 @@ class TrainConfig:
     threads: int | None = field(
         default=None, metadata={"help": "torch threads (default: all cores of this process)"}
     )
+    flush_denormal: bool = field(
+        default=True,
+        metadata={"help": "flush subnormal floats to zero on the CPU (FTZ/DAZ, as JAX and "
+                          "TensorFlow do on CPUs): Adam moments of dead units decay into "
+                          "subnormals, whose slow arithmetic otherwise costs ~1.4x per update"},
+    )
 
     # ---- derived values --------------------------------------------------
     @property

@@ -28,7 +28,7 @@ def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0,
         raise ConfigError(f"cannot read {str(path)!r}: {type(exc).__name__}") from None
     env_id = data["config"]["env"]
     envs = [make_env(env_id) for _ in range(episodes)]
-    actor = [p.to(device) for p in data["actor"]]
+    actor = spec.actor_layout.flatten(data["actor"]).to(device)
     returns = evaluate_policies(make_act_fn(spec), actor, [envs],
                                 [ActionScaler(envs[0].action_space)], [seed], 0,
                                 torch.device(device))[0]

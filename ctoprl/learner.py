@@ -8,12 +8,15 @@ the host-side optimism controller picks.
 A *stack* of ``n`` agents with the same shapes is updated together: every
 tensor of :class:`AgentState` carries a leading agent axis. Each agent's two
 critics are stored as consecutive networks of one critic stack of ``2n``
-networks, so a critic forward is one batched matmul per layer.
+networks, so a critic forward is one batched matmul per layer. Each stack is
+one flat ``[rows, P]`` tensor (:class:`~ctoprl.networks.MLPLayout` cuts it
+into layers), so Adam and the Polyak averaging are one kernel per stack.
 
 The update is ``update(state, batch, beta, noise, update_actor) -> (state,
 metrics)``: no randomness inside (the replay indices and the smoothing noise
 are drawn outside, from each agent's own generator), beta a tensor input (a
-new beta never recompiles), so it is one ``torch.compile``d function.
+new beta never recompiles), so its tensor math is one ``torch.compile``d
+function; Adam's step counts and bias corrections stay on the host.
 """
 
 from __future__ import annotations
@@ -25,12 +28,14 @@ import torch
 
 from . import losses
 from .config import TrainConfig, parse_sizes
-from .networks import Params, init_mlp, mlp_forward, stack_params
+from .networks import MLPLayout, Params, init_mlp, mlp_forward, stack_params
 
 ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-8
 
-# The state record: a dict of tensors / lists of tensors (a pytree torch.compile traces).
+# The state record: a dict of tensors. Parameters, targets and Adam moments are flat
+# ``[rows, P]`` stacks (rows = n for the actor, 2n for the critics); actor_t / critic_t
+# are Adam's step counts (0-d, the same for every agent of a stack).
 AgentState = dict[str, Any]
 STATE_PARAM_KEYS = ("actor", "critic", "actor_target", "critic_target",
                     "actor_m", "actor_v", "critic_m", "critic_v")
@@ -75,6 +80,14 @@ class LearnerSpec:
         return self.n_quantiles if self.kind == "top" else 1
 
     @property
+    def actor_layout(self) -> MLPLayout:
+        return MLPLayout((self.obs_dim, *self.actor_hidden, self.act_dim))
+
+    @property
+    def critic_layout(self) -> MLPLayout:
+        return MLPLayout((self.obs_dim + self.act_dim, *self.critic_hidden, self.critic_out))
+
+    @property
     def hidden_dtype(self) -> torch.dtype | None:
         return torch.bfloat16 if self.precision == "bf16" else None
 
@@ -89,29 +102,36 @@ def init_agent_state(spec: LearnerSpec, generators: list[torch.Generator],
 
     Per agent the draw order is: actor, critic 1, critic 2. Targets start as copies.
     """
-    actor_sizes = (spec.obs_dim, *spec.actor_hidden, spec.act_dim)
-    critic_sizes = (spec.obs_dim + spec.act_dim, *spec.critic_hidden, spec.critic_out)
     actors, critics = [], []
     for g in generators:
-        actors.append(init_mlp(actor_sizes, g))
-        critics.append(init_mlp(critic_sizes, g))
-        critics.append(init_mlp(critic_sizes, g))
-    actor = [p.to(device) for p in stack_params(actors)]
-    critic = [p.to(device) for p in stack_params(critics)]
-    zeros = lambda ps: [torch.zeros_like(p) for p in ps]  # noqa: E731
+        actors.append(init_mlp(spec.actor_layout.sizes, g))
+        critics.append(init_mlp(spec.critic_layout.sizes, g))
+        critics.append(init_mlp(spec.critic_layout.sizes, g))
+    actor = spec.actor_layout.flatten(stack_params(actors)).to(device)
+    critic = spec.critic_layout.flatten(stack_params(critics)).to(device)
     return {
         "actor": actor, "critic": critic,
-        "actor_target": [p.clone() for p in actor], "critic_target": [p.clone() for p in critic],
-        "actor_m": zeros(actor), "actor_v": zeros(actor),
-        "critic_m": zeros(critic), "critic_v": zeros(critic),
-        # Adam step counts, one per agent stack (all agents of a stack step together).
-        "actor_t": torch.zeros((), dtype=torch.float32, device=device),
-        "critic_t": torch.zeros((), dtype=torch.float32, device=device),
+        "actor_target": actor.clone(), "critic_target": critic.clone(),
+        "actor_m": torch.zeros_like(actor), "actor_v": torch.zeros_like(actor),
+        "critic_m": torch.zeros_like(critic), "critic_v": torch.zeros_like(critic),
+        # Adam's step counts stay on the host whatever the device (see make_update_fn).
+        "actor_t": torch.zeros((), dtype=torch.float32),
+        "critic_t": torch.zeros((), dtype=torch.float32),
     }
 
 
+def actor_params(spec: LearnerSpec, state: AgentState, key: str = "actor") -> Params:
+    """Per-layer views of a flat actor stack (``key``: actor, actor_target, actor_m, ...)."""
+    return spec.actor_layout.unflatten(state[key])
+
+
+def critic_params(spec: LearnerSpec, state: AgentState, key: str = "critic") -> Params:
+    """Per-layer views of a flat critic stack (2 rows per agent)."""
+    return spec.critic_layout.unflatten(state[key])
+
+
 def n_agents(state: AgentState) -> int:
-    return state["actor"][0].shape[0]
+    return state["actor"].shape[0]
 
 
 def select_agents(state: AgentState, indices: list[int]) -> AgentState:
@@ -122,7 +142,7 @@ def select_agents(state: AgentState, indices: list[int]) -> AgentState:
             rows = [j for i in indices for j in (2 * i, 2 * i + 1)]
         else:
             rows = list(indices)
-        out[key] = [p[rows].clone() for p in state[key]]
+        out[key] = state[key][rows].clone()
     out["actor_t"] = state["actor_t"].clone()
     out["critic_t"] = state["critic_t"].clone()
     return out
@@ -152,15 +172,20 @@ def critic_forward(spec: LearnerSpec, critic: Params, obs: torch.Tensor,
 # Losses of a stack (per agent), and Adam
 
 
-def critic_losses(spec: LearnerSpec, critic: Params, state: AgentState,
+def critic_losses(spec: LearnerSpec, critic: Params, targets: dict[str, Params],
                   batch: dict[str, torch.Tensor], beta: torch.Tensor,
                   noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-agent critic loss (sum over the two critics) and per-agent mean Q."""
+    """Per-agent critic loss (sum over the two critics) and per-agent mean Q.
+
+    ``critic`` and ``targets["actor_target"]`` / ``targets["critic_target"]`` are
+    per-layer parameter lists (see :func:`actor_params` / :func:`critic_params`).
+    """
     with torch.no_grad():
         next_action = losses.smoothed_target_action(
-            actor_forward(spec, state["actor_target"], batch["next_obs"]),
+            actor_forward(spec, targets["actor_target"], batch["next_obs"]),
             noise, spec.target_noise, spec.target_noise_clip)
-        tq1, tq2 = critic_forward(spec, state["critic_target"], batch["next_obs"], next_action)
+        tq1, tq2 = critic_forward(spec, targets["critic_target"], batch["next_obs"],
+                                  next_action)
         if spec.kind == "td3":
             next_value = torch.minimum(tq1, tq2).squeeze(-1)  # [n, B]
         else:
@@ -185,34 +210,51 @@ def actor_losses(spec: LearnerSpec, actor: Params, critic: Params,
                  batch: dict[str, torch.Tensor], beta: torch.Tensor) -> torch.Tensor:
     """Per-agent actor loss: -Q1(s, pi(s)) (TD3) or -mean Z~(s, pi(s)) (TOP)."""
     action = actor_forward(spec, actor, batch["obs"])
-    q1, q2 = critic_forward(spec, critic, batch["obs"], action)
     if spec.kind == "td3":
+        # TD3's actor climbs Q1 alone, so only the first critic of each agent is run.
+        first = [p[0::2] for p in critic]
+        q1 = mlp_forward(first, torch.cat([batch["obs"], action], dim=-1),
+                         hidden_dtype=spec.hidden_dtype)
         return -q1.flatten(1).mean(dim=1)
+    q1, q2 = critic_forward(spec, critic, batch["obs"], action)
     return -losses.belief(q1, q2, beta, spec.sigma_eps).flatten(1).mean(dim=1)
 
 
-def adam_step(params: Params, grads: Params, m: Params, v: Params, t: torch.Tensor,
-              lr: float) -> tuple[Params, Params, Params]:
-    """One step of Adam exactly as ``torch.optim.Adam`` (defaults, no weight decay)."""
+def adam_scalars(step: int, lr: float) -> tuple[float, float]:
+    """Adam's step size ``lr / (1 - b1^t)`` and ``sqrt(1 - b2^t)`` at step ``t`` (from 1),
+    in double precision on the host, as ``torch.optim.Adam`` computes them."""
     b1, b2 = ADAM_BETAS
-    bias1 = 1 - b1 ** t
-    bias2_sqrt = torch.sqrt(1 - b2 ** t)
-    new_p, new_m, new_v = [], [], []
-    for p, g, m_i, v_i in zip(params, grads, m, v):
-        m_i = torch.lerp(m_i, g, 1 - b1)
-        v_i = v_i * b2 + (1 - b2) * g * g
-        denom = v_i.sqrt() / bias2_sqrt + ADAM_EPS
-        new_p.append(p - (lr / bias1) * m_i / denom)
-        new_m.append(m_i)
-        new_v.append(v_i)
-    return new_p, new_m, new_v
+    return lr / (1 - b1 ** step), (1 - b2 ** step) ** 0.5
+
+
+def adam_step(param: torch.Tensor, grad: torch.Tensor, m: torch.Tensor, v: torch.Tensor,
+              step_size, bias2_sqrt) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One step of Adam exactly as ``torch.optim.Adam`` (defaults, no weight decay).
+
+    ``step_size``/``bias2_sqrt`` come from :func:`adam_scalars` (floats or 0-d tensors):
+    computing the bias corrections on the host keeps two ``pow`` calls out of the
+    per-element loop of the compiled kernel.
+    """
+    b1, b2 = ADAM_BETAS
+    m = torch.lerp(m, grad, 1 - b1)
+    v = v * b2 + (1 - b2) * grad * grad
+    denom = v.sqrt() / bias2_sqrt + ADAM_EPS
+    return param - step_size * (m / denom), m, v
 
 
 # ---------------------------------------------------------------------------
 # The update
 
 
-def make_update_fn(spec: LearnerSpec, compile: bool = True):
+# Inductor's C++ wrapper calls the compiled kernels from C++ rather than from Python, which
+# takes ~0.1-0.3 ms of launch overhead off every CPU update (measured 6-13% faster updates
+# on a 2-core CPU, side by side in one process).
+CPU_COMPILE_OPTIONS: dict[str, Any] = {"cpp_wrapper": True}
+
+
+def make_update_fn(spec: LearnerSpec, compile: bool = True,
+                   compile_options: dict[str, Any] | None = None,
+                   device: torch.device | str = "cpu"):
     """Return ``update(state, batch, beta, noise, update_actor) -> (state, metrics)``.
 
     ``batch``: obs/next_obs ``[n, B, obs_dim]``, action ``[n, B, act_dim]``,
@@ -221,37 +263,57 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True):
     bool; policy delay is host-side) adds the actor step and the Polyak update
     of all targets, after the critic step as in TD3. ``metrics`` holds per-agent
     ``critic_loss``, ``actor_loss`` (NaN when the actor did not update) and ``q_mean``.
+    The input state is not modified. ``compile_options`` go to ``torch.compile(options=)``
+    (inductor settings); by default :data:`CPU_COMPILE_OPTIONS` on a CPU ``device``.
     """
+    if compile_options is None and torch.device(device).type == "cpu":
+        compile_options = dict(CPU_COMPILE_OPTIONS)
 
-    def critic_objective(critic, state, batch, beta, noise):
-        loss, q_mean = critic_losses(spec, critic, state, batch, beta, noise)
+    def critic_objective(critic, targets, batch, beta, noise):
+        loss, q_mean = critic_losses(spec, critic, targets, batch, beta, noise)
         return loss.sum(), (loss.detach(), q_mean)
 
     def actor_objective(actor, critic, batch, beta):
         loss = actor_losses(spec, actor, critic, batch, beta)
         return loss.sum(), loss.detach()
 
-    def update(state: AgentState, batch: dict[str, torch.Tensor], beta: torch.Tensor,
-               noise: torch.Tensor, update_actor: bool):
+    def adam_layers(layout: MLPLayout, state: AgentState, key: str, grads: Params,
+                    step_size, bias2_sqrt) -> tuple[torch.Tensor, ...]:
+        """Adam layer by layer on views of the flat stacks, joined back into flat stacks:
+        inductor writes each layer's result straight into its slice of the output (one
+        pass), where a gradient taken w.r.t. the flat tensor would be assembled with
+        masked loads first (measured 2-3x slower)."""
+        params = layout.unflatten(state[key])
+        ms = layout.unflatten(state[key + "_m"])
+        vs = layout.unflatten(state[key + "_v"])
+        out = [adam_step(p, g, m, v, step_size, bias2_sqrt)
+               for p, g, m, v in zip(params, grads, ms, vs)]
+        rows = state[key].shape[0]
+        return tuple(torch.cat([t[k].reshape(rows, -1) for t in out], dim=1) for k in range(3))
+
+    def tensor_update(state: AgentState, batch: dict[str, torch.Tensor], beta: torch.Tensor,
+                      noise: torch.Tensor, adam: torch.Tensor, update_actor: bool):
+        """The tensor math of one update; ``adam`` holds :func:`adam_scalars` of the
+        critic step and of the actor step."""
         new = dict(state)
+        actor_layout, critic_layout = spec.actor_layout, spec.critic_layout
+        targets = {"actor_target": actor_layout.unflatten(state["actor_target"]),
+                   "critic_target": critic_layout.unflatten(state["critic_target"])}
         # Agents are independent, so the gradient of the summed loss w.r.t. one
         # agent's parameters is that agent's own gradient.
         critic_grads, (critic_loss, q_mean) = torch.func.grad(critic_objective, has_aux=True)(
-            state["critic"], state, batch, beta, noise)
-        new["critic_t"] = state["critic_t"] + 1
-        new["critic"], new["critic_m"], new["critic_v"] = adam_step(
-            state["critic"], critic_grads, state["critic_m"], state["critic_v"],
-            new["critic_t"], spec.critic_lr)
+            critic_layout.unflatten(state["critic"]), targets, batch, beta, noise)
+        new["critic"], new["critic_m"], new["critic_v"] = adam_layers(
+            critic_layout, state, "critic", critic_grads, adam[0], adam[1])
         if update_actor:
             actor_grads, actor_loss = torch.func.grad(actor_objective, has_aux=True)(
-                state["actor"], new["critic"], batch, beta)
-            new["actor_t"] = state["actor_t"] + 1
-            new["actor"], new["actor_m"], new["actor_v"] = adam_step(
-                state["actor"], actor_grads, state["actor_m"], state["actor_v"],
-                new["actor_t"], spec.actor_lr)
-            new["actor_target"] = losses.polyak(state["actor_target"], new["actor"], spec.tau)
-            new["critic_target"] = losses.polyak(state["critic_target"], new["critic"],
-                                                 spec.tau)
+                actor_layout.unflatten(state["actor"]), critic_layout.unflatten(new["critic"]),
+                batch, beta)
+            new["actor"], new["actor_m"], new["actor_v"] = adam_layers(
+                actor_layout, state, "actor", actor_grads, adam[2], adam[3])
+            new["actor_target"], new["critic_target"] = losses.polyak(
+                [state["actor_target"], state["critic_target"]],
+                [new["actor"], new["critic"]], spec.tau)
         else:
             actor_loss = torch.full_like(critic_loss, float("nan"))
         return new, {"critic_loss": critic_loss, "actor_loss": actor_loss, "q_mean": q_mean}
@@ -265,24 +327,46 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True):
         if hasattr(dynamo_config, "accumulated_recompile_limit"):
             dynamo_config.accumulated_recompile_limit = max(
                 dynamo_config.accumulated_recompile_limit, 4096)
-        return torch.compile(update, fullgraph=True, dynamic=False)
+        tensor_update = torch.compile(tensor_update, fullgraph=True, dynamic=False,
+                                      options=compile_options)
+
+    def update(state: AgentState, batch: dict[str, torch.Tensor], beta: torch.Tensor,
+               noise: torch.Tensor, update_actor: bool):
+        # The step counts live on the host (0-d CPU tensors), so reading them never syncs.
+        critic_t = int(state["critic_t"]) + 1
+        actor_t = int(state["actor_t"]) + int(update_actor)
+        adam = torch.tensor([*adam_scalars(critic_t, spec.critic_lr),
+                             *adam_scalars(max(actor_t, 1), spec.actor_lr)],
+                            dtype=torch.float32, device=state["critic"].device)
+        tensors = {k: state[k] for k in STATE_PARAM_KEYS}
+        new, metrics = tensor_update(tensors, batch, beta, noise, adam, update_actor)
+        new["critic_t"] = torch.tensor(float(critic_t))
+        new["actor_t"] = torch.tensor(float(actor_t))
+        return new, metrics
+
     return update
 
 
 def make_act_fn(spec: LearnerSpec):
-    """Deterministic actions of every agent: actor ``[n, obs]`` or ``[n, k, obs]``.
+    """Deterministic actions of every agent: flat actor stack, obs ``[n, obs]`` or
+    ``[n, k, obs]``.
 
     Acting uses the f32 master weights whatever ``spec.precision`` is: a batch of one
     row gains nothing from bf16, and casting the weights each step cost more (measured:
     42 us f32 against 194 us bf16 per call, eager; compiled was slower still, 77 us,
     because of guard checks).
     """
+    layout = spec.actor_layout
 
     @torch.no_grad()
-    def act(actor: Params, obs: torch.Tensor) -> torch.Tensor:
+    def act(actor: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         squeeze = obs.dim() == 2
         x = obs.unsqueeze(1) if squeeze else obs
-        a = mlp_forward(actor, x, output_tanh=True)
-        return a.squeeze(1) if squeeze else a
+        params = layout.unflatten(actor)
+        n_layers = len(params) // 2
+        for i in range(n_layers):  # eager: baddbmm is one kernel per layer
+            x = torch.baddbmm(params[2 * i + 1].unsqueeze(1), x, params[2 * i])
+            x = torch.relu(x) if i < n_layers - 1 else torch.tanh(x)
+        return x.squeeze(1) if squeeze else x
 
     return act

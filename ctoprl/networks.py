@@ -6,11 +6,17 @@ forward pass is one batched matmul per layer (``baddbmm``), so one agent or
 ten agents (or the two critics of each agent) cost one kernel launch per layer.
 Parameters are plain tensors, not ``nn.Module``s, so that the update can be a
 pure function of an explicit state record.
+
+The agent state keeps each stack *flat*: one ``[n, P]`` tensor holds every
+layer of every network, and :class:`MLPLayout` cuts it into per-layer views.
+One flat tensor makes Adam and the Polyak update one kernel each, and keeps
+the compiled update's inputs (and its guard checks) few.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 
@@ -33,6 +39,40 @@ def init_mlp(sizes: tuple[int, ...], generator: torch.Generator,
     return params
 
 
+@dataclass(frozen=True)
+class MLPLayout:
+    """Where each layer of an MLP with these ``sizes`` lies in a flat parameter row."""
+
+    sizes: tuple[int, ...]
+
+    @property
+    def shapes(self) -> list[tuple[int, ...]]:
+        out: list[tuple[int, ...]] = []
+        for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:]):
+            out += [(fan_in, fan_out), (fan_out,)]
+        return out
+
+    @property
+    def n_params(self) -> int:
+        return sum(math.prod(s) for s in self.shapes)
+
+    def unflatten(self, flat: torch.Tensor) -> Params:
+        """``flat`` ``[n, P]`` -> views ``[n, in, out]``, ``[n, out]`` (no copies)."""
+        params, offset = [], 0
+        for shape in self.shapes:
+            size = math.prod(shape)
+            params.append(flat[:, offset:offset + size].view(flat.shape[0], *shape))
+            offset += size
+        return params
+
+    def flatten(self, params: Params) -> torch.Tensor:
+        """The inverse of :meth:`unflatten`: a contiguous ``[n, P]`` tensor."""
+        if [tuple(p.shape[1:]) for p in params] != self.shapes:
+            raise ValueError(f"parameters of shapes {[tuple(p.shape) for p in params]} do "
+                             f"not fit an MLP of sizes {self.sizes}")
+        return torch.cat([p.reshape(p.shape[0], -1) for p in params], dim=1)
+
+
 def stack_params(per_network: list[Params]) -> Params:
     """Stack same-shaped networks along a new leading axis."""
     return [torch.stack(tensors) for tensors in zip(*per_network)]
@@ -46,19 +86,22 @@ def mlp_forward(params: Params, x: torch.Tensor, output_tanh: bool = False,
                 hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
     """Forward a stack: ``x`` is ``[n, batch, in]``; returns ``[n, batch, out]``.
 
-    With ``hidden_dtype=torch.bfloat16`` the hidden layers' matmuls run in bf16
-    (AMX on CPUs, tensor cores on GPUs) while the weights stay f32 masters and
-    the output layer and everything after it stays f32.
+    With ``hidden_dtype=torch.bfloat16`` the matmuls between hidden layers (256x256 by
+    default: nearly all the FLOPs) run in bf16 (AMX on CPUs, tensor cores on GPUs), while
+    the weights stay f32 masters. The input layer (a few dozen inputs, too thin for AMX:
+    bf16 there made the whole update ~14% slower on this project's 2-core CPU), the output
+    layer and everything after it stay f32.
     """
     n_layers = len(params) // 2
     for i in range(n_layers):
         w, b = params[2 * i], params[2 * i + 1]
-        last = i == n_layers - 1
-        if hidden_dtype is not None and not last:
-            x = torch.baddbmm(b.to(hidden_dtype).unsqueeze(1), x.to(hidden_dtype),
-                              w.to(hidden_dtype)).float()
+        if hidden_dtype is not None and 0 < i < n_layers - 1:
+            x = torch.bmm(x.to(hidden_dtype), w.to(hidden_dtype)).float()
         else:
-            x = torch.baddbmm(b.unsqueeze(1), x, w)
-        if not last:
+            x = torch.bmm(x, w)
+        # bmm then a separate bias add: inductor fuses the add (and its gradient) into the
+        # ReLU kernel, where baddbmm would first copy the bias into the output.
+        x = x + b.unsqueeze(1)
+        if i < n_layers - 1:
             x = torch.relu(x)
     return torch.tanh(x) if output_tanh else x

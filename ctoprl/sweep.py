@@ -543,7 +543,7 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
                    rng.standard_normal((n, obs_dim)).astype(np.float32),
                    np.zeros(n, dtype=np.float32))
     add_s = (time.perf_counter() - t0) / capacity
-    update = make_update_fn(spec, compile=config.compile)
+    update = make_update_fn(spec, compile=config.compile, device=device)
     betas = torch.zeros(n, device=device)
     delay = config.policy_delay
 

@@ -69,7 +69,7 @@ def group_key(config: TrainConfig) -> tuple:
             c.kappa, c.sigma_eps, c.batch_size, c.policy_delay, c.random_steps,
             c.learning_starts, c.total_steps, c.buffer_size, c.exploration_noise,
             c.eval_every, c.eval_episodes, c.log_every, c.compile, c.device, c.precision,
-            c.checkpoint_every)
+            c.checkpoint_every, c.flush_denormal)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -195,7 +195,7 @@ class GroupTrainer:
         self.state = init_agent_state(self.spec, init_gens, self.device)
         self.replay = StackedReplay(len(self.agents), self.capacity, obs_dim, act_dim,
                                     self.device)
-        self.update_fn = make_update_fn(self.spec, compile=c0.compile)
+        self.update_fn = make_update_fn(self.spec, compile=c0.compile, device=self.device)
         self.act_fn = make_act_fn(self.spec)
         self.n_updates = 0
         self.env_step = 0
@@ -537,8 +537,16 @@ def evaluate_policies(act_fn, actor, envs_per_agent: list[list], scalers: list[A
 # Public entry points
 
 
-def set_threads(threads: int | None) -> None:
-    torch.set_num_threads(threads or os.cpu_count() or 1)
+def configure_torch(config: TrainConfig) -> None:
+    """The process-wide torch settings a run asks for: threads and flush-to-zero.
+
+    Flush-to-zero is a per-thread CPU mode that torch's worker threads copy when they
+    start, so it reaches them only when set before torch's first parallel operation:
+    the CLI and the sweep's workers call this first thing. In your own process call
+    :func:`torch.set_flush_denormal` at the top of the script for the same effect.
+    """
+    torch.set_num_threads(config.threads or os.cpu_count() or 1)
+    torch.set_flush_denormal(config.flush_denormal)
 
 
 def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
@@ -549,7 +557,7 @@ def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
     ``resume``: go on from the run's newest valid checkpoint in ``out`` (the config must
     be the run's, but ``total_steps`` may be raised to extend it)."""
     config = config.resolved()
-    set_threads(config.threads)
+    configure_torch(config)
     trainer = GroupTrainer([config], [Path(out)], overwrite=overwrite, progress=progress,
                            tensorboard=tensorboard, write_plots=write_plots, resume=resume)
     return trainer.run()[0]
@@ -557,5 +565,5 @@ def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
 
 def train_group(configs: list[TrainConfig], run_dirs: list[Path], **kwargs) -> list[dict]:
     """Train agents that share :func:`group_key` as one stack."""
-    set_threads(configs[0].threads)
+    configure_torch(configs[0])
     return GroupTrainer(configs, run_dirs, **kwargs).run()

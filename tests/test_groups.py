@@ -94,9 +94,10 @@ def test_bf16_updates_stay_close_to_f32(algo):
         for i in range(200):
             batch = {k: v[i] for k, v in data.items()}
             state, _ = update(state, batch, torch.tensor([-0.5]), noise[i], i % 2 == 1)
-        from ctoprl.learner import critic_forward
+        from ctoprl.learner import critic_forward, critic_params
 
-        q1, q2 = critic_forward(spec, state["critic"], data["obs"][0], data["action"][0])
+        q1, q2 = critic_forward(spec, critic_params(spec, state), data["obs"][0],
+                                data["action"][0])
         q[precision] = torch.cat([q1, q2]).float()
     rel = ((q["bf16"] - q["f32"]).norm() / q["f32"].norm()).item()
     print(f"{algo}: relative Q difference bf16 vs f32 after 200 updates: {rel:.4%}")

@@ -19,8 +19,10 @@ import torch.nn.functional as F
 from ctoprl.config import TrainConfig
 from ctoprl.learner import (
     LearnerSpec,
+    adam_scalars,
     adam_step,
     critic_forward,
+    critic_params,
     init_agent_state,
     make_update_fn,
     select_agents,
@@ -66,11 +68,16 @@ def make_noise(n: int, seed: int) -> torch.Tensor:
     return torch.randn(n, B, ACT, generator=torch.Generator().manual_seed(seed)) * 3
 
 
-def assert_params_close(actual: list[torch.Tensor], expected: list[torch.Tensor],
+def flat(params: list[torch.Tensor]) -> torch.Tensor:
+    """Per-layer tensors [rows, ...] in the state's flat [rows, P] layout."""
+    return torch.cat([p.reshape(p.shape[0], -1) for p in params], dim=1)
+
+
+def assert_params_close(actual: torch.Tensor, expected: torch.Tensor | list[torch.Tensor],
                         atol: float = 2e-6, rtol: float = 1e-5) -> None:
-    assert len(actual) == len(expected)
-    for a, e in zip(actual, expected):
-        torch.testing.assert_close(a.double(), e.double(), atol=atol, rtol=rtol)
+    if isinstance(expected, list):
+        expected = flat(expected)
+    torch.testing.assert_close(actual.double(), expected.double(), atol=atol, rtol=rtol)
 
 
 # --------------------------------------------------------------------------- reference
@@ -91,7 +98,9 @@ class RefAgent:
         self.spec = spec
 
         def rows(key: str, r: int) -> list[torch.Tensor]:
-            return [p[r].detach().double().clone().requires_grad_(True) for p in state[key]]
+            layout = spec.critic_layout if key.startswith("critic") else spec.actor_layout
+            return [p[r].detach().double().clone().requires_grad_(True)
+                    for p in layout.unflatten(state[key])]
 
         self.actor = rows("actor", index)
         self.critics = [rows("critic", 2 * index), rows("critic", 2 * index + 1)]
@@ -190,21 +199,30 @@ def test_adam_step_matches_torch_adam_over_several_steps():
     mine = [p.clone() for p in params]
     m = [torch.zeros_like(p) for p in params]
     v = [torch.zeros_like(p) for p in params]
-    t = torch.zeros(())
-    for grads in grads_seq:
+    for t, grads in enumerate(grads_seq, start=1):
         for leaf, gr in zip(leaves, grads):
             leaf.grad = gr.clone()
         opt.step()
-        t = t + 1
-        mine, m, v = adam_step(mine, grads, m, v, t, lr=0.01)
+        step_size, bias2_sqrt = adam_scalars(t, lr=0.01)
+        # as the compiled update passes them: 0-d float32 tensors
+        scalars = torch.tensor([step_size, bias2_sqrt])
+        for k in range(len(mine)):
+            mine[k], m[k], v[k] = adam_step(mine[k], grads[k], m[k], v[k], scalars[0],
+                                            scalars[1])
         for p, leaf in zip(mine, leaves):
-            # float32 rounding (the bias corrections use a float32 step count): ~2e-7;
-            # a wrong bias correction or epsilon would be off by ~1e-3 (lr 0.01).
+            # float32 rounding: ~1e-7; a wrong bias correction or epsilon would be off
+            # by ~1e-3 (lr 0.01).
             torch.testing.assert_close(p, leaf.detach(), atol=1e-6, rtol=1e-5)
         for mi, vi, leaf in zip(m, v, leaves):
             torch.testing.assert_close(mi, opt.state[leaf]["exp_avg"], atol=1e-8, rtol=1e-5)
             torch.testing.assert_close(vi, opt.state[leaf]["exp_avg_sq"], atol=1e-10,
                                        rtol=1e-5)
+
+
+def test_adam_scalars_are_the_bias_corrections():
+    step_size, bias2_sqrt = adam_scalars(3, lr=0.5)
+    assert step_size == pytest.approx(0.5 / (1 - 0.9 ** 3), rel=1e-15)
+    assert bias2_sqrt == pytest.approx((1 - 0.999 ** 3) ** 0.5, rel=1e-15)
 
 
 # --------------------------------------------------------------------------- (b) one update
@@ -229,11 +247,10 @@ def test_eager_update_matches_reference(kind: str, beta: float):
     assert s1["critic_t"].item() == 1 and s1["actor_t"].item() == 0
     # actor and all targets do not move on a critic-only step
     for key in ("actor", "actor_target", "critic_target", "actor_m", "actor_v"):
-        for a, b in zip(s1[key], start[key]):
-            assert torch.equal(a, b), key
+        assert torch.equal(s1[key], start[key]), key
     # the input state is not modified in place
-    for a, b in zip(state["critic"], start["critic"]):
-        assert torch.equal(a, b)
+    for key in start:
+        assert torch.equal(state[key], start[key]), key
 
     # Step 2: critic, then actor and the Polyak update of every target.
     batch2, noise2 = make_batch(1, 3), make_noise(1, 4)
@@ -309,8 +326,7 @@ def test_stack_of_two_equals_agents_alone(kind: str):
     for i in (0, 1):
         sub = select_agents(stack, [i])
         for key in ("actor", "critic"):
-            for a, b in zip(sub[key], alone[i][key]):
-                assert torch.equal(a, b)
+            assert torch.equal(sub[key], alone[i][key])
     update = make_update_fn(spec, compile=False)
     betas = [-1.0, 0.5]
     for step, actor in enumerate((False, True, False, True)):
@@ -333,13 +349,14 @@ def test_top_belief_with_beta_zero_is_mean_of_critics():
     spec = make_spec("top")
     state = make_state(spec, seeds=(7,))
     batch = make_batch(1, 0)
-    q1, q2 = critic_forward(spec, state["critic"], batch["obs"], batch["action"])
+    critic = critic_params(spec, state)
+    q1, q2 = critic_forward(spec, critic, batch["obs"], batch["action"])
     assert q1.shape == (1, B, spec.n_quantiles)
     z = belief(q1, q2, torch.tensor([0.0]), spec.sigma_eps)
     # mean of the two critics, computed directly from the two networks
     obs_act = torch.cat([batch["obs"][0], batch["action"][0]], dim=-1)
-    c1 = ref_mlp([p[0] for p in state["critic"]], obs_act)
-    c2 = ref_mlp([p[1] for p in state["critic"]], obs_act)
+    c1 = ref_mlp([p[0] for p in critic], obs_act)
+    c2 = ref_mlp([p[1] for p in critic], obs_act)
     torch.testing.assert_close(z[0], (c1 + c2) / 2, atol=1e-6, rtol=1e-6)
     # ... and beta != 0 moves it by beta * sigma with sigma > 0
     z_opt = belief(q1, q2, torch.tensor([1.0]), spec.sigma_eps)
