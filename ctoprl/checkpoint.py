@@ -426,7 +426,10 @@ def agent_payload(trainer: GroupTrainer, i: int, positions: dict[str, int],
                 "explore": agent.explore_rng.bit_generator.state},
         "controller": agent.controller.state_dict(),
         "env": {"reset": dict(agent.env_reset), "actions": torch.from_numpy(actions),
-                "obs": torch.from_numpy(np.asarray(agent.obs, dtype=np.float32).copy())},
+                "obs": torch.from_numpy(np.asarray(agent.obs, dtype=np.float32).copy()),
+                # the next deterministic action as the last update computed it (or None)
+                "next_action": (None if trainer.next_action is None else
+                                torch.from_numpy(trainer.next_action[i].copy()))},
         "agent": {"beta": agent.beta, "episode": agent.episode,
                   "episode_return": agent.episode_return,
                   "episode_length": agent.episode_length, "last_eval": agent.last_eval,
@@ -532,6 +535,9 @@ def restore_group(trainer: GroupTrainer, step: int, payloads: list[dict[str, Any
     trainer.env_step = int(loops[0]["env_step"])
     trainer.n_updates = int(loops[0]["n_updates"])
     trainer.eval_index = int(loops[0]["eval_index"])
+    next_actions = [p["env"].get("next_action") for p in payloads]
+    trainer.next_action = (None if any(a is None for a in next_actions)
+                           else torch.stack(next_actions).numpy())
     trainer.resume_info = {
         "step": step, "wall_s": float(loops[0]["wall_s"]),
         "positions": [dict(p["logs"]) for p in payloads],

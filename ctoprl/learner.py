@@ -262,9 +262,11 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
     ``[n, B, act_dim]`` for target policy smoothing. ``update_actor`` (a Python
     bool; policy delay is host-side) adds the actor step and the Polyak update
     of all targets, after the critic step as in TD3. ``metrics`` holds per-agent
-    ``critic_loss``, ``actor_loss`` (NaN when the actor did not update) and ``q_mean``.
-    The input state is not modified. ``compile_options`` go to ``torch.compile(options=)``
-    (inductor settings); by default :data:`CPU_COMPILE_OPTIONS` on a CPU ``device``.
+    ``critic_loss``, ``actor_loss`` (NaN when the actor did not update) and ``q_mean``,
+    and with ``act_obs`` (``[n, obs_dim]``) ``action``: the updated actors' deterministic
+    actions there (what :func:`make_act_fn` gives). The input state is not modified.
+    ``compile_options`` go to ``torch.compile(options=)`` (inductor settings); by default
+    :data:`CPU_COMPILE_OPTIONS` on a CPU ``device``.
     """
     if compile_options is None and torch.device(device).type == "cpu":
         compile_options = dict(CPU_COMPILE_OPTIONS)
@@ -292,7 +294,8 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
         return tuple(torch.cat([t[k].reshape(rows, -1) for t in out], dim=1) for k in range(3))
 
     def tensor_update(state: AgentState, batch: dict[str, torch.Tensor], beta: torch.Tensor,
-                      noise: torch.Tensor, adam: torch.Tensor, update_actor: bool):
+                      noise: torch.Tensor, adam: torch.Tensor, act_obs: torch.Tensor | None,
+                      update_actor: bool):
         """The tensor math of one update; ``adam`` holds :func:`adam_scalars` of the
         critic step and of the actor step."""
         new = dict(state)
@@ -316,7 +319,13 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
                 [new["actor"], new["critic"]], spec.tau)
         else:
             actor_loss = torch.full_like(critic_loss, float("nan"))
-        return new, {"critic_loss": critic_loss, "actor_loss": actor_loss, "q_mean": q_mean}
+        metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "q_mean": q_mean}
+        if act_obs is not None:
+            # The next action, from the updated actor while its weights are still in cache:
+            # the same f32 forward as make_act_fn's, and one eager call less per env step.
+            metrics["action"] = mlp_forward(actor_layout.unflatten(new["actor"]),
+                                            act_obs.unsqueeze(1), output_tanh=True).squeeze(1)
+        return new, metrics
 
     if compile:
         # Every spec (shapes, algorithm, precision, the policy-delay flag) is one cache entry
@@ -331,7 +340,7 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
                                       options=compile_options)
 
     def update(state: AgentState, batch: dict[str, torch.Tensor], beta: torch.Tensor,
-               noise: torch.Tensor, update_actor: bool):
+               noise: torch.Tensor, update_actor: bool, act_obs: torch.Tensor | None = None):
         # The step counts live on the host (0-d CPU tensors), so reading them never syncs.
         critic_t = int(state["critic_t"]) + 1
         actor_t = int(state["actor_t"]) + int(update_actor)
@@ -339,7 +348,7 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
                              *adam_scalars(max(actor_t, 1), spec.actor_lr)],
                             dtype=torch.float32, device=state["critic"].device)
         tensors = {k: state[k] for k in STATE_PARAM_KEYS}
-        new, metrics = tensor_update(tensors, batch, beta, noise, adam, update_actor)
+        new, metrics = tensor_update(tensors, batch, beta, noise, adam, act_obs, update_actor)
         new["critic_t"] = torch.tensor(float(critic_t))
         new["actor_t"] = torch.tensor(float(actor_t))
         return new, metrics
@@ -354,7 +363,9 @@ def make_act_fn(spec: LearnerSpec):
     Acting uses the f32 master weights whatever ``spec.precision`` is: a batch of one
     row gains nothing from bf16, and casting the weights each step cost more (measured:
     42 us f32 against 194 us bf16 per call, eager; compiled was slower still, 77 us,
-    because of guard checks).
+    because of guard checks). In training most actions come from the update itself
+    (``act_obs`` of :func:`make_update_fn`, the same math); this serves the steps without
+    an update, the evaluations and ``ctoprl evaluate``.
     """
     layout = spec.actor_layout
 
@@ -362,11 +373,7 @@ def make_act_fn(spec: LearnerSpec):
     def act(actor: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         squeeze = obs.dim() == 2
         x = obs.unsqueeze(1) if squeeze else obs
-        params = layout.unflatten(actor)
-        n_layers = len(params) // 2
-        for i in range(n_layers):  # eager: baddbmm is one kernel per layer
-            x = torch.baddbmm(params[2 * i + 1].unsqueeze(1), x, params[2 * i])
-            x = torch.relu(x) if i < n_layers - 1 else torch.tanh(x)
-        return x.squeeze(1) if squeeze else x
+        a = mlp_forward(layout.unflatten(actor), x, output_tanh=True)
+        return a.squeeze(1) if squeeze else a
 
     return act

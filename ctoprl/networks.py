@@ -58,12 +58,9 @@ class MLPLayout:
 
     def unflatten(self, flat: torch.Tensor) -> Params:
         """``flat`` ``[n, P]`` -> views ``[n, in, out]``, ``[n, out]`` (no copies)."""
-        params, offset = [], 0
-        for shape in self.shapes:
-            size = math.prod(shape)
-            params.append(flat[:, offset:offset + size].view(flat.shape[0], *shape))
-            offset += size
-        return params
+        rows = flat.shape[0]
+        pieces = flat.split([math.prod(s) for s in self.shapes], dim=1)  # one op, not 2L
+        return [p.view(rows, *s) for p, s in zip(pieces, self.shapes)]
 
     def flatten(self, params: Params) -> torch.Tensor:
         """The inverse of :meth:`unflatten`: a contiguous ``[n, P]`` tensor."""

@@ -198,6 +198,9 @@ class GroupTrainer:
         self.update_fn = make_update_fn(self.spec, compile=c0.compile, device=self.device)
         self.act_fn = make_act_fn(self.spec)
         self.n_updates = 0
+        # The deterministic actions for the agents' current observations, when the last
+        # update computed them (see make_update_fn's act_obs); None: call act_fn.
+        self.next_action: np.ndarray | None = None
         self.env_step = 0
         self.eval_index = 0
         if self.resume:
@@ -347,25 +350,32 @@ class GroupTrainer:
             for agent in self.agents:
                 if agent.active:
                     agent.env_step = self.env_step
+            # Ended episodes restart before the update, so that the update can also compute
+            # the next action, on every agent's next observation.
+            for i in ended:
+                agent = self.agents[i]
+                if agent.active:
+                    agent.env_reset = {"rng": agent.env.unwrapped.np_random.bit_generator.state}
+                    agent.env_actions = []
+                    next_obs[i] = flat_obs(agent.env.reset()[0])
 
             # One update per env step once enough is stored; beta is the running episode's.
+            self.next_action = None
             if self.replay.size >= c0.learning_starts:
                 for i, agent in enumerate(self.agents):
                     betas[i] = agent.beta
-                metrics = self._update(betas)
+                metrics = self._update(betas, next_obs)
                 metric_sums[0] += metrics["critic_loss"].double()
                 metric_sums[2] += metrics["q_mean"].double()
                 counts[0] += 1
                 if "actor_update" in metrics:
                     metric_sums[1] += metrics["actor_loss"].double()
                     counts[1] += 1
+                self.next_action = metrics["action"].numpy()
 
             for i, agent in enumerate(self.agents):
                 if i in ended:
                     self._end_episode(agent)
-                    agent.env_reset = {"rng": agent.env.unwrapped.np_random.bit_generator.state}
-                    agent.env_actions = []
-                    next_obs[i] = flat_obs(agent.env.reset()[0])
                 agent.obs = next_obs[i]
 
             interval_steps += 1
@@ -391,13 +401,16 @@ class GroupTrainer:
         if t < self.c0.random_steps:
             return np.stack([a.explore_rng.uniform(-1.0, 1.0, self.act_dim)
                              for a in self.agents]).astype(np.float32)
-        obs = torch.as_tensor(np.stack([a.obs for a in self.agents]), device=self.device)
-        mean = self.act_fn(self.state["actor"], obs).cpu().numpy()
+        if self.next_action is not None:  # computed by the last update, for these obs
+            mean = self.next_action
+        else:
+            obs = torch.as_tensor(np.stack([a.obs for a in self.agents]), device=self.device)
+            mean = self.act_fn(self.state["actor"], obs).cpu().numpy()
         noise = np.stack([a.explore_rng.normal(0.0, self.c0.exploration_noise, self.act_dim)
                           for a in self.agents])
         return np.clip(mean + noise, -1.0, 1.0).astype(np.float32)
 
-    def _update(self, betas: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _update(self, betas: torch.Tensor, next_obs: np.ndarray) -> dict[str, torch.Tensor]:
         gens = [a.update_gen for a in self.agents]
         indices = self.replay.sample_indices(self.c0.batch_size, gens)
         noise = torch.stack([torch.randn(self.c0.batch_size, self.act_dim, generator=g)
@@ -406,7 +419,8 @@ class GroupTrainer:
         self.n_updates += 1
         update_actor = self.n_updates % self.c0.policy_delay == 0
         self.state, metrics = self.update_fn(self.state, batch, betas.to(self.device), noise,
-                                             update_actor)
+                                             update_actor,
+                                             torch.as_tensor(next_obs, device=self.device))
         metrics = {k: v.detach().cpu() for k, v in metrics.items()}
         if update_actor:
             metrics["actor_update"] = torch.ones(1)

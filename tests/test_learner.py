@@ -24,6 +24,7 @@ from ctoprl.learner import (
     critic_forward,
     critic_params,
     init_agent_state,
+    make_act_fn,
     make_update_fn,
     select_agents,
 )
@@ -361,3 +362,27 @@ def test_top_belief_with_beta_zero_is_mean_of_critics():
     # ... and beta != 0 moves it by beta * sigma with sigma > 0
     z_opt = belief(q1, q2, torch.tensor([1.0]), spec.sigma_eps)
     assert (z_opt > z).all()
+
+
+# --------------------------------------------------------------------------- (g) next action
+@pytest.mark.parametrize("compile", [False, True])
+def test_update_computes_the_next_action_as_act_fn(compile: bool):
+    """The action the update returns for ``act_obs`` is the updated actor's deterministic
+    action: bit for bit the eager act_fn's, and to float rounding when compiled."""
+    spec = make_spec("td3")
+    state = make_state(spec, seeds=(3, 4))
+    update = make_update_fn(spec, compile=compile)
+    act = make_act_fn(spec)
+    obs = torch.randn(2, OBS, generator=torch.Generator().manual_seed(9))
+    for step, actor in enumerate((False, True)):
+        batch, noise = make_batch(2, 50 + step), make_noise(2, 60 + step)
+        before = state["actor"]
+        state, metrics = update(state, batch, torch.zeros(2), noise, actor, obs)
+        expected = act(state["actor"], obs)
+        assert metrics["action"].shape == (2, ACT)
+        if compile:
+            torch.testing.assert_close(metrics["action"], expected, rtol=1e-5, atol=1e-6)
+        else:
+            assert torch.equal(metrics["action"], expected)
+        # after the actor step it is the *new* actor's action
+        assert torch.equal(state["actor"], before) != actor

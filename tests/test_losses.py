@@ -250,3 +250,20 @@ def test_mse_per_agent():
     pred = T([[1.0, 2.0], [0.0, 0.0]])
     target = T([[0.0, 0.0], [3.0, -1.0]])
     close(losses.mse_per_agent(pred, target), [(1 + 4) / 2, (9 + 1) / 2])
+
+
+@pytest.mark.parametrize("kappa", [1.0, 2.0])
+def test_quantile_huber_loss_and_grad_match_autograd(kappa: float):
+    """The fused loss-and-gradient equals the textbook loss and its autograd gradient
+    (float64; residuals on both sides of +-kappa and of 0, for 2 agents)."""
+    g = torch.Generator().manual_seed(0)
+    pred = (torch.randn(2, 5, 4, generator=g, dtype=torch.float64) * 3).requires_grad_(True)
+    target = torch.randn(2, 5, 6, generator=g, dtype=torch.float64) * 3
+    taus = losses.quantile_midpoints(4, torch.float64)
+    reference = losses.quantile_huber_loss(pred, target, taus, kappa)
+    (expected_grad,) = torch.autograd.grad(reference.sum(), pred)
+    u = target.unsqueeze(-2) - pred.detach().unsqueeze(-1)
+    assert (u.abs() > kappa).any() and (u.abs() < kappa).any() and (u < 0).any()
+    loss, grad = losses.quantile_huber_loss_and_grad(pred.detach(), target, taus, kappa)
+    torch.testing.assert_close(loss, reference.detach(), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(grad, expected_grad, rtol=1e-12, atol=1e-12)

@@ -146,8 +146,8 @@ def test_random_steps_and_learning_starts(tmp_path, random_steps, learning_start
                          random_steps=random_steps, learning_starts=learning_starts,
                          eval_every=1000, **TINY)
     trainer = GroupTrainer([config], [tmp_path / "run"], progress=False, tensorboard=False)
-    act_calls, update_sizes = [], []
-    act_fn, update_fn = trainer.act_fn, trainer.update_fn
+    act_calls, update_sizes, from_update = [], [], []
+    act_fn, update_fn, actions = trainer.act_fn, trainer.update_fn, trainer._actions
 
     def spy_act(actor, obs):
         act_calls.append((trainer.env_step, obs.dim()))
@@ -157,7 +157,12 @@ def test_random_steps_and_learning_starts(tmp_path, random_steps, learning_start
         update_sizes.append(trainer.replay.size)
         return update_fn(*args)
 
-    trainer.act_fn, trainer.update_fn = spy_act, spy_update
+    def spy_actions(t):
+        if t >= random_steps and trainer.next_action is not None:
+            from_update.append(t)  # the last update computed this step's action
+        return actions(t)
+
+    trainer.act_fn, trainer.update_fn, trainer._actions = spy_act, spy_update, spy_actions
     trainer.run()
     # first update once learning_starts transitions are stored, then one per env step
     assert update_sizes[0] == learning_starts
@@ -165,8 +170,10 @@ def test_random_steps_and_learning_starts(tmp_path, random_steps, learning_start
     assert trainer.n_updates == total - learning_starts + 1
     # the actor acts (obs [n, obs_dim]) from env step random_steps on, never before;
     # evaluation calls (obs [n, episodes, obs_dim]) are the only others
+    # ... from act_fn where the previous step had no update, else from that update
     acting = [step for step, dim in act_calls if dim == 2]
-    assert acting == list(range(random_steps, total))
+    assert acting == [t for t in range(random_steps, total) if t < learning_starts]
+    assert from_update == [t for t in range(random_steps, total) if t >= learning_starts]
     assert all(dim == 3 for step, dim in act_calls if dim != 2)
     # warm-up actions are the uniform draws of the agent's exploration stream
     rng = np.random.default_rng(agent_seeds(seed)["explore"])
