@@ -36,19 +36,30 @@ WARMUP = 1000  # random steps == learning_starts: updates from step 1000 on
 
 
 def matmul_ceiling(precision: str, threads: int) -> float:
-    """GFLOP/s of a 256x256x256 matmul, the size of our hidden layers' batch products."""
+    """Best GFLOP/s of the products our layers make: a 256x256 by 256x256 matmul, and
+    batched (bmm) stacks of 2 and 10 of them (two critics; a group's critics)."""
     torch.set_num_threads(threads)
     dtype = torch.bfloat16 if precision == "bf16" else torch.float32
-    a, b = torch.randn(256, 256, dtype=dtype), torch.randn(256, 256, dtype=dtype)
-    for _ in range(20):
-        a @ b
-    best = float("inf")
-    for _ in range(5):
-        t = time.perf_counter()
-        for _ in range(200):
-            a @ b
-        best = min(best, (time.perf_counter() - t) / 200)
-    return 2 * 256**3 / best / 1e9
+    best_gflops = 0.0
+    for n in (0, 2, 10):  # 0: a plain 2-D matmul
+        shape = (256, 256) if n == 0 else (n, 256, 256)
+        a, b = torch.randn(shape, dtype=dtype), torch.randn(shape, dtype=dtype)
+        op = torch.mm if n == 0 else torch.bmm
+
+        def product(op=op, a=a, b=b) -> torch.Tensor:
+            return op(a, b)
+
+        for _ in range(20):
+            product()
+        best = float("inf")
+        reps = 200 if n <= 2 else 40
+        for _ in range(5):
+            t = time.perf_counter()
+            for _ in range(reps):
+                product()
+            best = min(best, (time.perf_counter() - t) / reps)
+        best_gflops = max(best_gflops, 2 * max(n, 1) * 256**3 / best / 1e9)
+    return best_gflops
 
 
 def mlp_flops(sizes: tuple[int, ...], batch: int) -> float:
@@ -117,7 +128,14 @@ def sbx_td3_rate(env_id: str, measure_steps: int) -> float | None:
 
 
 def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
-    """torch.profiler's top operators over a few compiled updates."""
+    """Where a compiled update's time goes, by kind of work, from torch.profiler.
+
+    Compiled without inductor's C++ wrapper (whose kernel calls the profiler cannot see)
+    and with inductor's per-kernel profiling on, so its self time is a little higher
+    than in training."""
+    import collections
+
+    import torch._inductor.config as inductor_config
     from torch.profiler import ProfilerActivity, profile
 
     from ctoprl.learner import LearnerSpec, init_agent_state, make_update_fn
@@ -133,13 +151,37 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
              "reward": torch.randn(n_agents, b), "next_obs": torch.randn(n_agents, b, obs_dim),
              "terminated": torch.zeros(n_agents, b)}
     beta, noise = torch.zeros(n_agents), torch.randn(n_agents, b, act_dim)
-    update = make_update_fn(spec, compile=True)
-    for i in range(4):
-        state, _ = update(state, batch, beta, noise, i % 2 == 1)
+    act_obs = torch.randn(n_agents, obs_dim)
+    with inductor_config.patch({"cpp.enable_kernel_profile": True}):
+        update = make_update_fn(spec, compile=True, compile_options={"cpp_wrapper": False})
+        for i in range(4):
+            state, _ = update(state, batch, beta, noise, i % 2 == 1, act_obs)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for i in range(steps):
-            state, _ = update(state, batch, beta, noise, i % 2 == 1)
-    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15)
+            state, _ = update(state, batch, beta, noise, i % 2 == 1, act_obs)
+    parts: collections.Counter = collections.Counter()
+    kernels = []
+    for event in prof.key_averages():
+        us = event.self_cpu_time_total / steps
+        if event.key in ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm"):
+            parts["batched matmuls (oneDNN)"] += us
+        elif event.key.startswith("graph_"):
+            parts["inductor's fused kernels"] += us
+            kernels.append((us, event.key))
+        elif "CompiledFxGraph" in event.key:
+            parts["kernel launches (Python wrapper)"] += us
+        elif "Cache Lookup" in event.key:
+            parts["dynamo guard checks"] += us
+        else:
+            parts["other"] += us
+    total = sum(parts.values())
+    lines = [f"{total / 1e3:.2f} ms per update (average of critic-only and actor steps)"]
+    lines += [f"  {name:34s} {us / 1e3:6.2f} ms  {100 * us / total:5.1f}%"
+              for name, us in parts.most_common()]
+    lines.append("  largest fused kernels (ms per update; Adam: 'lerp', quantile grid: 'abs'"
+                 "/'clamp' with 'lt'):")
+    lines += [f"    {us / 1e3:6.3f}  {name[:90]}" for us, name in sorted(kernels)[::-1][:6]]
+    return "\n".join(lines)
 
 
 def main() -> None:

@@ -355,3 +355,19 @@ def test_bf16_learns_like_f32(tmp_path):
     print("final scores", finals)
     mean_f32, mean_bf16 = (sum(finals[p]) / 3 for p in ("f32", "bf16"))
     assert abs(mean_bf16 - mean_f32) < 100, finals
+
+
+def test_configure_torch_sets_flush_to_zero():
+    """flush_denormal flushes subnormal floats to zero (here on this thread; worker threads
+    copy the mode when torch starts them) and --no-flush-denormal keeps IEEE subnormals."""
+    from ctoprl.trainer import configure_torch
+
+    tiny = torch.tensor([1e-39], dtype=torch.float32)  # subnormal: below 1.18e-38
+    threads = torch.get_num_threads()
+    try:
+        configure_torch(TrainConfig(flush_denormal=False, threads=1))
+        assert (tiny * 1.0).item() != 0.0
+        configure_torch(TrainConfig(flush_denormal=True, threads=1))
+        assert (tiny * 1.0).item() == 0.0
+    finally:
+        configure_torch(TrainConfig(threads=threads))
