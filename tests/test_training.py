@@ -362,12 +362,18 @@ def test_configure_torch_sets_flush_to_zero():
     copy the mode when torch starts them) and --no-flush-denormal keeps IEEE subnormals."""
     from ctoprl.trainer import configure_torch
 
-    tiny = torch.tensor([1e-39], dtype=torch.float32)  # subnormal: below 1.18e-38
+    # A subnormal float32 (about 1e-39) built from its bits, and results read as bits, so
+    # that no float conversion along the way is itself subject to the mode under test.
+    tiny = torch.tensor([0x000AE398], dtype=torch.int32).view(torch.float32)
     threads = torch.get_num_threads()
+
+    def bits(t: torch.Tensor) -> int:
+        return int(t.view(torch.int32).item())
+
     try:
         configure_torch(TrainConfig(flush_denormal=False, threads=1))
-        assert (tiny * 1.0).item() != 0.0
+        assert bits(tiny * 1.0) == 0x000AE398
         configure_torch(TrainConfig(flush_denormal=True, threads=1))
-        assert (tiny * 1.0).item() == 0.0
+        assert bits(tiny * 1.0) == 0
     finally:
         configure_torch(TrainConfig(threads=threads))
