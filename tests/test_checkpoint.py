@@ -367,3 +367,20 @@ def test_finished_run_extends_and_corrupt_checkpoint_falls_back(runs, tmp_path, 
     assert last.startswith("ctoprl: error: no valid checkpoint") and "step_" in last
     assert "Traceback" not in err
     assert ckpt.latest_checkpoint(run) is None
+
+
+@pytest.mark.slow
+def test_compiled_run_resumes_identically(tmp_path):
+    """With the compiled update too (inductor kernels, the C++ wrapper, the next action
+    computed inside the update and saved in the checkpoint), a run resumed from a
+    checkpoint repeats the uninterrupted run."""
+    cfg = config(compile=True, eval_every=EVERY)
+    ref = tmp_path / "ref"
+    quiet_train(cfg, ref)
+    run = copy_run(ref, tmp_path / "run")
+    ckpt.checkpoint_path(run, TOTAL).unlink()  # as if killed after the step-400 checkpoint
+    (run / "status.json").write_text(json.dumps({"state": "interrupted"}))
+    payload = ckpt.read_checkpoint(ckpt.checkpoint_path(run, TOTAL - EVERY))
+    assert payload["env"]["next_action"] is not None  # updates were running at the checkpoint
+    quiet_train(cfg, run, resume=True)
+    assert_same_run(ref, run)
