@@ -350,7 +350,7 @@ def _slice_state(value: Any, i: int, n: int) -> Any:
     raise TypeError(f"cannot checkpoint a state entry of type {type(value).__name__}")
 
 
-def _join_state(parts: list[Any], like: Any, device: torch.device, where: str) -> Any:
+def _join_state(parts: list[Any], like: Any, where: str) -> Any:
     """Rebuild one state entry of the stack from its members' slices, shaped as ``like``."""
     if isinstance(like, torch.Tensor):
         if like.dim() == 0:
@@ -367,12 +367,12 @@ def _join_state(parts: list[Any], like: Any, device: torch.device, where: str) -
     if isinstance(like, (list, tuple)):
         if any(len(p) != len(like) for p in parts):
             raise CheckpointError(f"{where}: a different number of layers")
-        return [_join_state([p[k] for p in parts], like[k], device, where)
+        return [_join_state([p[k] for p in parts], like[k], where)
                 for k in range(len(like))]
     if isinstance(like, dict):
         if any(set(p) != set(like) for p in parts):
             raise CheckpointError(f"{where}: different state entries")
-        return {k: _join_state([p[k] for p in parts], like[k], device, where) for k in like}
+        return {k: _join_state([p[k] for p in parts], like[k], where) for k in like}
     raise CheckpointError(f"{where}: unexpected state entry {type(like).__name__}")
 
 
@@ -508,8 +508,8 @@ def restore_group(trainer: GroupTrainer, step: int, payloads: list[dict[str, Any
                                       f"({max(size, 0)} bytes) than the checkpoint records "
                                       f"({offset} bytes)")
     where = f"checkpoints {', '.join(repr(p) for p in paths)}"
-    trainer.state = {k: _join_state([p["state"][k] for p in payloads], like, trainer.device,
-                                    where) for k, like in trainer.state.items()}
+    trainer.state = {k: _join_state([p["state"][k] for p in payloads], like, where)
+                     for k, like in trainer.state.items()}
     replay = trainer.replay
     t = int(loops[0]["env_step"])
     size, capacity = int(reps[0]["size"]), int(reps[0]["capacity"])

@@ -130,10 +130,6 @@ def critic_params(spec: LearnerSpec, state: AgentState, key: str = "critic") -> 
     return spec.critic_layout.unflatten(state[key])
 
 
-def n_agents(state: AgentState) -> int:
-    return state["actor"].shape[0]
-
-
 def select_agents(state: AgentState, indices: list[int]) -> AgentState:
     """The sub-stack of some agents (a copy)."""
     out: AgentState = {}

@@ -75,10 +75,6 @@ def stack_params(per_network: list[Params]) -> Params:
     return [torch.stack(tensors) for tensors in zip(*per_network)]
 
 
-def unstack_params(params: Params, index: int) -> Params:
-    return [p[index].clone() for p in params]
-
-
 def mlp_forward(params: Params, x: torch.Tensor, output_tanh: bool = False,
                 hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
     """Forward a stack: ``x`` is ``[n, batch, in]``; returns ``[n, batch, out]``.

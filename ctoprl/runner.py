@@ -63,9 +63,12 @@ class Job:
 
     @property
     def label(self) -> str:
-        algos = "+".join(sorted({c.algo for c in self.configs}))
-        seeds = ",".join(str(c.seed) for c in self.configs)
-        return f"{self.configs[0].env} {algos} seeds {seeds}"
+        """``Hopper-v5 [ctop 0,2 | top-td3 1]``: the env and each algorithm's seeds."""
+        by_algo: dict[str, list[str]] = {}
+        for c in self.configs:
+            by_algo.setdefault(c.algo, []).append(str(c.seed))
+        parts = " | ".join(f"{a} {','.join(s)}" for a, s in sorted(by_algo.items()))
+        return f"{self.configs[0].env} [{parts}]"
 
 
 def available_memory() -> int | None:
@@ -123,7 +126,7 @@ def plan_text(jobs: list[Job], processes: int) -> str:
     lines = [f"plan: {sum(len(j.configs) for j in jobs)} agent(s) in {len(jobs)} stack(s), "
              f"{min(processes, len(jobs))} worker process(es)"]
     for job in jobs:
-        lines.append(f"  stack [{job.label}]: {len(job.configs)} agent(s), "
+        lines.append(f"  stack {job.label}: {len(job.configs)} agent(s), "
                      f"{job.threads} thread(s)")
     need = replay_bytes(jobs)
     free = available_memory()
@@ -147,7 +150,7 @@ def _run_job(job: Job, progress: bool, overwrite: bool, resume: bool = False) ->
         if action == "skip":
             return [_finished_result(c, d) for c, d in zip(configs, job.run_dirs)]
         if action == "start":
-            print(f"ctoprl: no checkpoint yet for [{job.label}]: starting it from the "
+            print(f"ctoprl: no checkpoint yet for {job.label}: starting it from the "
                   "beginning", flush=True)
             resume, overwrite = False, True
     return train_group(configs, job.run_dirs, overwrite=overwrite, progress=progress,

@@ -331,15 +331,7 @@ class SweepJob:
 
     @property
     def label(self) -> str:
-        return job_label(self.job)
-
-
-def job_label(job) -> str:
-    by_algo: dict[str, list[str]] = {}
-    for c in job.configs:
-        by_algo.setdefault(c.algo, []).append(str(c.seed))
-    parts = " | ".join(f"{a} {','.join(s)}" for a, s in sorted(by_algo.items()))
-    return f"{job.configs[0].env} [{parts}]"
+        return self.job.label
 
 
 @dataclass
@@ -545,6 +537,7 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
     add_s = (time.perf_counter() - t0) / capacity
     update = make_update_fn(spec, compile=config.compile, device=device)
     betas = torch.zeros(n, device=device)
+    act_obs = torch.zeros(n, obs_dim, device=device)
     delay = config.policy_delay
 
     def one(k: int) -> None:
@@ -552,8 +545,9 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
         indices = replay.sample_indices(batch_size, gens)
         noise = torch.stack([torch.randn(batch_size, act_dim, generator=g)
                              for g in gens]).to(device)
+        # as in training: the update also computes the next actions
         state, metrics = update(state, replay.gather(indices), betas, noise,
-                                (k + 1) % delay == 0)
+                                (k + 1) % delay == 0, act_obs)
         {k: v.detach().cpu() for k, v in metrics.items()}
 
     t0 = time.perf_counter()
@@ -656,8 +650,9 @@ def _evals_between(start: int, total: int, every: int) -> int:
 def job_seconds(config: TrainConfig, n: int, rates: dict[str, Any], start: int = 0) -> float:
     """Seconds to train a stack of ``n`` agents from env step ``start`` to the end.
 
-    Per env step: ``n`` env steps and a replay write; from ``random_steps`` on an actor
-    call; from ``learning_starts`` on one update. Per evaluation: ``eval_episodes``
+    Per env step: ``n`` env steps and a replay write; from ``learning_starts`` on one
+    update (which also computes the next actions); an actor call on the policy steps
+    (from ``random_steps`` on) that no update precedes. Per evaluation: ``eval_episodes``
     episodes per agent of the env's full length (an upper bound: early episodes end
     sooner). Update and actor costs are measured at a stack of ``rates["n"]`` agents and
     scaled per agent. Plus the start of the worker and, when compiled, the compile.
@@ -669,7 +664,7 @@ def job_seconds(config: TrainConfig, n: int, rates: dict[str, Any], start: int =
     env_s, length = rates["env"][c.env]
     scale = n / rates["n"]
     steps = total - start
-    n_act = max(0, total - max(start, c.random_steps))
+    n_act = max(0, min(total, c.learning_starts) - max(start, c.random_steps))
     n_upd = max(0, total - max(start, c.learning_starts - 1, 0))
     n_eval = _evals_between(start, total, c.eval_every)
     seconds = (steps * (n * env_s + rates["add_s"])

@@ -354,10 +354,9 @@ class GroupTrainer:
             # the next action, on every agent's next observation.
             for i in ended:
                 agent = self.agents[i]
-                if agent.active:
-                    agent.env_reset = {"rng": agent.env.unwrapped.np_random.bit_generator.state}
-                    agent.env_actions = []
-                    next_obs[i] = flat_obs(agent.env.reset()[0])
+                agent.env_reset = {"rng": agent.env.unwrapped.np_random.bit_generator.state}
+                agent.env_actions = []
+                next_obs[i] = flat_obs(agent.env.reset()[0])
 
             # One update per env step once enough is stored; beta is the running episode's.
             self.next_action = None

@@ -19,6 +19,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -197,15 +198,21 @@ def test_makespan_and_cost_model():
                     compile=False).resolved()
     rates = {"n": 2, "env": {"Hopper-v5": (1e-4, 1000)}, "add_s": 1e-5, "act_s": 2e-4,
              "update_s": 1e-2, "eval_act_s": 3e-4, "warm_s": 30.0}
-    # 1 agent: 10k env steps + 8k actor calls + 8001 updates + 2 evals of 1000 steps.
-    want = (10_000 * (1e-4 + 1e-5) + 8000 * 2e-4 / 2 + 8001 * 1e-2 / 2
+    # 1 agent: 10k env steps + 8001 updates + 2 evals of 1000 steps; no actor calls, as
+    # every policy step's action comes from the update before it.
+    want = (10_000 * (1e-4 + 1e-5) + 8001 * 1e-2 / 2
             + 2 * 1000 * (3e-4 / 2 + 2 * 1e-4) + sweep_mod.STARTUP_S)
     assert sweep_mod.job_seconds(c, 1, rates) == pytest.approx(want)
     # From a checkpoint at 6000: 4000 steps, one evaluation (at 10000) left.
-    want = (4000 * (1e-4 + 1e-5) + 4000 * 2e-4 / 2 + 4000 * 1e-2 / 2
+    want = (4000 * (1e-4 + 1e-5) + 4000 * 1e-2 / 2
             + 1 * 1000 * (3e-4 / 2 + 2 * 1e-4) + sweep_mod.STARTUP_S)
     assert sweep_mod.job_seconds(c, 1, rates, start=6000) == pytest.approx(want)
     assert sweep_mod.job_seconds(c, 1, rates, start=10_000) == 0.0
+    # Policy steps before the first update (1000 .. 2999) call the actor: 2000 calls.
+    early = replace(c, random_steps=1000, learning_starts=3000)
+    want = (10_000 * (1e-4 + 1e-5) + 2000 * 2e-4 / 2 + 7001 * 1e-2 / 2
+            + 2 * 1000 * (3e-4 / 2 + 2 * 1e-4) + sweep_mod.STARTUP_S)
+    assert sweep_mod.job_seconds(early, 1, rates) == pytest.approx(want)
 
 
 def _fake_run(d: Path, config: TrainConfig, state: str, step: int) -> None:
