@@ -3,16 +3,28 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.ctoprl-installed
+# Exact versions of everything `make setup` installs (see tools/lockfile.py).
+LOCK   := constraints.txt
+# Where pip finds torch's CPU build when no local copy is at hand, e.g.
+# `make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu`.
+TORCH_INDEX ?=
+TORCH_FROM := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX),)
+# `make test-latest` / `make lock`: the newest release of every dependency but torch, kept
+# at this CPU build (the newest torch on PyPI is a multi-GB CUDA build).
+LATEST ?= .venv-latest
+LATEST_TORCH ?= torch==2.13.0
 
-.PHONY: setup demo test test-fast lint bench clean
+.PHONY: setup demo test test-fast test-latest lock lint bench clean
 
-# torch first, pinned: a CPU build is cached locally and a plain `torch` pulls a multi-GB
-# CUDA build. Then the package with its dev and Ray extras.
-$(STAMP): pyproject.toml
+# Everything from the lock, torch first (a plain `torch` pulls a multi-GB CUDA build), the
+# package built without build isolation so that its build backend is the locked one too;
+# then a check that nothing outside the lock crept in.
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[dev,ray]"
+	$(PY) -m pip install -q -c $(LOCK) pip setuptools
+	$(PY) -m pip install -q -c $(LOCK) $(TORCH_FROM) torch
+	$(PY) -m pip install -q -c $(LOCK) --no-build-isolation -e ".[dev,ray]"
+	$(PY) tools/lockfile.py check $(PY) $(LOCK)
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -30,11 +42,26 @@ test: setup
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow"
 
+# The suite against the newest releases (no lock), in a venv of its own: an upstream
+# release that breaks ctoprl shows here without breaking `make test`.
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install -q --upgrade pip setuptools
+	$(LATEST)/bin/python -m pip install -q $(TORCH_FROM) $(LATEST_TORCH)
+	$(LATEST)/bin/python -m pip install -q -e ".[dev,ray]"
+	$(LATEST)/bin/python -m pip list --format=freeze > $(LATEST)/versions.txt
+	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider
+
+# A new lock: frozen from the newest releases once the whole suite passes on them.
+lock: test-latest
+	$(LATEST)/bin/python tools/lockfile.py write $(LATEST)/bin/python $(LOCK)
+
 lint: setup
-	$(VENV)/bin/ruff check ctoprl tests bench
+	$(VENV)/bin/ruff check ctoprl tests bench tools
 
 bench: setup
 	$(PY) bench/throughput.py --quick
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) $(LATEST) runs .pytest_cache

@@ -921,6 +921,17 @@ class LocalBackend:
                 proc.join(timeout=5)
 
 
+def token_refusal(where: str, reason: str) -> str:
+    """The one line for a cluster that refused us for its authentication token (Ray >= 2.52
+    clusters require one by default from 2.61). ctoprl never turns authentication off."""
+    wrong = "InvalidAuthToken" in reason or "incorrect" in reason
+    problem = ("rejected this machine's authentication token" if wrong else
+               "requires an authentication token and this machine has none")
+    return (f"the Ray cluster {where} {problem}: copy the head's token (`ray get-auth-token` "
+            "on the head node) to ~/.ray/auth_token here, or point RAY_AUTH_TOKEN_PATH at a "
+            "file holding it")
+
+
 class RayBackend:
     name = "ray"
 
@@ -945,6 +956,8 @@ class RayBackend:
                 ray.init(include_dashboard=False, **kwargs)
         except Exception as exc:  # noqa: BLE001 - any connection problem is one line
             where = f"at {self.address!r}" if self.address else "(local)"
+            if type(exc).__name__ == "AuthenticationError":
+                raise ConfigError(token_refusal(where, str(exc))) from None
             raise ConfigError(f"cannot connect to the Ray cluster {where}: "
                               f"{one_line(exc)}") from None
 

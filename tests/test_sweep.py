@@ -13,6 +13,7 @@ import argparse
 import csv
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -380,10 +381,19 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def ray_cluster(tmp_path):
-    """A real Ray head on 127.0.0.1 with 2 CPUs, started and stopped by the test."""
+@pytest.fixture(scope="module")
+def ray_cluster(tmp_path_factory):
+    """A real Ray head on 127.0.0.1 with 2 CPUs and token authentication (Ray's default
+    from 2.61), started and stopped by the test. Its token is generated into a temporary
+    folder and reaches the head and the sweeps through RAY_AUTH_TOKEN_PATH, so the user's
+    ~/.ray is never read or written."""
     pytest.importorskip("ray")
+    tmp_path = tmp_path_factory.mktemp("ray")
+    token = tmp_path / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    user_token = Path.home() / ".ray" / "auth_token"
+    had_user_token = user_token.exists()
     ray_bin = Path(PY).with_name("ray")
     port = _free_port()
     log = (tmp_path / "ray.log").open("w")
@@ -391,7 +401,7 @@ def ray_cluster(tmp_path):
         [str(ray_bin), "start", "--head", "--node-ip-address", "127.0.0.1",
          "--port", str(port), "--num-cpus", "2", "--num-gpus", "0",
          "--include-dashboard", "false", "--disable-usage-stats", "--block"],
-        stdout=log, stderr=subprocess.STDOUT, env=_env(), start_new_session=True,
+        stdout=log, stderr=subprocess.STDOUT, env=_ray_env(token), start_new_session=True,
         cwd=tmp_path)
     address = f"127.0.0.1:{port}"
     try:
@@ -400,7 +410,7 @@ def ray_cluster(tmp_path):
             assert head.poll() is None, (tmp_path / "ray.log").read_text()
             assert time.monotonic() < deadline, "the Ray head did not start"
             time.sleep(0.3)
-        yield address
+        yield address, token
     finally:
         for sig, wait in ((signal.SIGTERM, 40), (signal.SIGKILL, 10)):
             if head.poll() is not None:
@@ -411,15 +421,59 @@ def ray_cluster(tmp_path):
             except subprocess.TimeoutExpired:
                 pass
         log.close()
+    assert user_token.exists() == had_user_token, "the test touched ~/.ray/auth_token"
+
+
+def _ray_env(token: Path | None, home: Path | None = None) -> dict[str, str]:
+    """The environment of a Ray head or sweep: token authentication on, with ``token``
+    (None: no token at all, in a ``home`` that has no ~/.ray)."""
+    env = _env()
+    env["RAY_AUTH_MODE"] = "token"
+    env.pop("RAY_AUTH_TOKEN", None)
+    env.pop("RAY_AUTH_TOKEN_PATH", None)
+    if token is not None:
+        env["RAY_AUTH_TOKEN_PATH"] = str(token)
+    if home is not None:
+        env["HOME"] = str(home)
+    return env
 
 
 @pytest.mark.slow
 def test_ray_sweep_matches_local(reference, ray_cluster, tmp_path):
     ref, _ = reference
+    address, token = ray_cluster
     out = tmp_path / "sweep"
-    proc = run_sweep(out, "--backend", "ray", "--ray-address", ray_cluster)
+    proc = subprocess.run(sweep_cmd(out, "--backend", "ray", "--ray-address", address),
+                          capture_output=True, text=True, env=_ray_env(token),
+                          timeout=SWEEP_TIMEOUT, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "backend: ray (Ray cluster, 2 CPU(s), 0 GPU(s), 1 node(s))" in proc.stdout
     assert "2 stack(s) at once, 1 thread(s) each" in proc.stdout
     assert "4 run(s) finished, 0 failed" in proc.stdout
     assert_complete(out)
     assert_same_results(out, ref)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["no token", "wrong token"])
+def test_ray_cluster_refusing_the_token_is_one_line_error(ray_cluster, tmp_path, case):
+    address, _ = ray_cluster
+    home = tmp_path / "home"  # no ~/.ray/auth_token there
+    home.mkdir()
+    token = None
+    if case == "wrong token":
+        token = tmp_path / "wrong_token"
+        token.write_text(secrets.token_hex(32))
+    out = tmp_path / "sweep"
+    proc = subprocess.run(sweep_cmd(out, "--backend", "ray", "--ray-address", address),
+                          capture_output=True, text=True, env=_ray_env(token, home),
+                          timeout=SWEEP_TIMEOUT, cwd=ROOT)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("ctoprl: error:")]
+    problem = ("rejected this machine's authentication token" if token else
+               "requires an authentication token and this machine has none")
+    assert errors == [f"ctoprl: error: the Ray cluster at {address!r} {problem}: copy the "
+                      "head's token (`ray get-auth-token` on the head node) to "
+                      "~/.ray/auth_token here, or point RAY_AUTH_TOKEN_PATH at a file "
+                      "holding it"], proc.stderr
+    assert not out.exists()
