@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ctoprl import stats
+from ctoprl.report import stats
 
 
 def test_iqm_of_known_arrays():

@@ -18,7 +18,7 @@ and writes into the first root (or ``out``):
 - ``arms_top-td3_<task>.png``: TOP-TD3's arm probabilities, mean ± std across seeds.
 - ``aggregate.md``, ``aggregate.csv``, ``aggregate.png``: IQM of normalised scores per
   algorithm and the probability that cTOP improves on each other algorithm, with
-  95% stratified-bootstrap confidence intervals (:mod:`ctoprl.stats`).
+  95% stratified-bootstrap confidence intervals (:mod:`ctoprl.report.stats`).
 - ``compare.md``, ``compare.csv`` (two or more roots): the same cells side by side,
   one column per root, and each root's difference from the first.
 
@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from ctoprl import stats
+from . import stats
 
 ALGO_ORDER = ("ctop", "top-td3", "td3")
 ALGO_LABELS = {"ctop": "cTOP", "top-td3": "TOP-TD3", "td3": "TD3"}
