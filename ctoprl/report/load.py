@@ -1,0 +1,186 @@
+"""Run folders: reading one, and scanning a results root for all of them.
+
+A run folder holds ``config.json`` and ``evals.csv`` or ``status.json`` (SPEC section 7).
+A root may hold the same env/algo/seed twice (a rerun elsewhere below it); only one of
+them is kept, so that no seed counts twice.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class RunRecord:
+    """One run folder: its identity, status and evaluation curve."""
+
+    path: Path
+    algo: str
+    env: str
+    seed: int
+    state: str  # running, finished, failed, interrupted, or unknown without status.json
+    env_step: int  # progress reported by status.json (else the last evaluation's step)
+    total_steps: int | None
+    config: dict[str, Any]
+    eval_steps: np.ndarray  # sorted, one evaluation per env_step
+    eval_returns: np.ndarray
+
+    @property
+    def finished(self) -> bool:
+        return self.state == "finished"
+
+    @property
+    def last_eval_step(self) -> int | None:
+        return int(self.eval_steps[-1]) if self.eval_steps.size else None
+
+    def score(self, last_k: int = 1) -> float:
+        """Mean of the last ``last_k`` evaluations (fewer if fewer exist); NaN without any."""
+        if not self.eval_returns.size:
+            return math.nan
+        return float(np.mean(self.eval_returns[-last_k:]))
+
+    def episodes(self) -> dict[str, np.ndarray]:
+        """Columns of ``episodes.csv`` as float arrays (empty when the file is missing)."""
+        return read_csv_columns(self.path / "episodes.csv")
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def read_csv_columns(path: Path) -> dict[str, np.ndarray]:
+    """A numeric CSV as {column: float array}; blanks and non-numbers become NaN.
+
+    Rows with the wrong number of fields (a line being written by a live run) are skipped.
+    """
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    header = [h.strip() for h in rows[0]]
+    body = [r for r in rows[1:] if len(r) == len(header)]
+    return {name: np.array([_to_float(r[i]) for r in body]) for i, name in enumerate(header)}
+
+
+def _to_float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    """A JSON object, or None for a missing, unreadable or non-object file."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _load_evals(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluation steps and returns, sorted by step; a repeated step keeps its last row."""
+    cols = read_csv_columns(path)
+    steps, returns = cols.get("env_step"), cols.get("return_mean")
+    if steps is None or returns is None:
+        return np.empty(0, dtype=np.int64), np.empty(0)
+    ok = ~(np.isnan(steps) | np.isnan(returns))
+    steps, returns = steps[ok], returns[ok]
+    _, first_in_reversed = np.unique(steps[::-1], return_index=True)
+    keep = steps.size - 1 - first_in_reversed  # the last occurrence of each step, by step
+    return steps[keep].astype(np.int64), returns[keep]
+
+
+def _seed_from(cfg: Mapping[str, Any], folder: Path) -> int:
+    if isinstance(cfg.get("seed"), int):
+        return int(cfg["seed"])
+    m = re.fullmatch(r"seed_(\d+)", folder.name)
+    return int(m.group(1)) if m else -1
+
+
+def load_run(folder: Path) -> RunRecord | None:
+    """The run in ``folder``, or None when its config.json is not a run config."""
+    data = _read_json(folder / "config.json")
+    if data is None:
+        return None
+    cfg = data.get("config", data)
+    if not isinstance(cfg, dict) or not cfg.get("algo") or not cfg.get("env"):
+        return None
+    status = _read_json(folder / "status.json") or {}
+    steps, returns = _load_evals(folder / "evals.csv")
+    total = cfg.get("total_steps", status.get("total_steps"))
+    progress = status.get("env_step")
+    if not isinstance(progress, int):
+        progress = int(steps[-1]) if steps.size else 0
+    return RunRecord(
+        path=folder,
+        algo=str(cfg["algo"]).lower(),
+        env=str(cfg["env"]),
+        seed=_seed_from(cfg, folder),
+        state=str(status.get("state", "unknown")),
+        env_step=progress,
+        total_steps=int(total) if isinstance(total, int | float) else None,
+        config=cfg,
+        eval_steps=steps,
+        eval_returns=returns,
+    )
+
+
+# ----------------------------------------------------------------------------- a root
+
+
+def _is_run_folder(folder: Path) -> bool:
+    return (folder / "evals.csv").is_file() or (folder / "status.json").is_file()
+
+
+def scan_root(root: Path) -> tuple[list[RunRecord], list[str]]:
+    """Run folders below root (none nested in another), with notes on what was skipped."""
+    runs: list[RunRecord] = []
+    notes: list[str] = []
+    taken: list[Path] = []
+    for cfg_path in sorted(root.rglob("config.json")):
+        folder = cfg_path.parent
+        if not _is_run_folder(folder) or any(folder.is_relative_to(t) for t in taken):
+            continue
+        run = load_run(folder)
+        if run is None:
+            notes.append(f"skipped {folder}: config.json is not a run configuration")
+            continue
+        taken.append(folder)
+        runs.append(run)
+    return _drop_duplicates(runs, notes), notes
+
+
+def _drop_duplicates(runs: list[RunRecord], notes: list[str]) -> list[RunRecord]:
+    """Keep one run per (env, algo, seed): the finished, furthest one, so no seed counts twice."""
+    best: dict[tuple[str, str, int], RunRecord] = {}
+    for run in runs:
+        key = (run.env, run.algo, run.seed)
+        other = best.get(key)
+        if other is None:
+            best[key] = run
+            continue
+        keep, drop = sorted([run, other], key=_run_rank, reverse=True)
+        best[key] = keep
+        notes.append(f"duplicate {key[0]}/{key[1]}/seed {key[2]}: using {keep.path}, "
+                     f"ignoring {drop.path}")
+    return [r for r in runs if best[(r.env, r.algo, r.seed)] is r]
+
+
+def _run_rank(run: RunRecord) -> tuple[bool, int, int]:
+    return run.finished, run.last_eval_step or -1, run.env_step
+
+
+def collect_runs(root: Path | str) -> list[RunRecord]:
+    """Every run folder found below ``root`` (by its config.json), one per env/algo/seed."""
+    return scan_root(Path(root))[0]
