@@ -47,7 +47,23 @@ from typing import Any
 import numpy as np
 
 from . import stats
+from .formatting import DAGGER, csv_number, decimals_for, fmt_steps, plus_minus
 from .load import RunRecord, collect_runs, load_run, read_csv_columns, scan_root
+from .table import (
+    ALGO_LABELS,
+    ALGO_ORDER,
+    PAPER_NOTE,
+    PAPER_TABLE,
+    PAPER_TASKS,
+    Cell,
+    ResultsTable,
+    algo_label,
+    build_table,
+    is_paper_task,
+    order_algos,
+    order_tasks,
+    task_name,
+)
 
 __all__ = [
     "ALGO_ORDER",
@@ -89,200 +105,21 @@ __all__ = [
     "write_report",
 ]
 
-ALGO_ORDER = ("ctop", "top-td3", "td3")
-ALGO_LABELS = {"ctop": "cTOP", "top-td3": "TOP-TD3", "td3": "TD3"}
-PAPER_TASKS = ("Hopper", "Walker2d", "HalfCheetah")
-# SPEC section 6: paper Table 1, 1M steps, 5 seeds, -v2 tasks.
-PAPER_TABLE: dict[tuple[str, str], tuple[float, float]] = {
-    ("Hopper", "ctop"): (3630, 120),
-    ("Hopper", "top-td3"): (3695, 152),
-    ("Hopper", "td3"): (3367, 136),
-    ("Walker2d", "ctop"): (5672, 447),
-    ("Walker2d", "top-td3"): (5408, 87),
-    ("Walker2d", "td3"): (4529, 360),
-    ("HalfCheetah", "ctop"): (13148, 438),
-    ("HalfCheetah", "top-td3"): (13076, 357),
-    ("HalfCheetah", "td3"): (12321, 657),
-}
-PAPER_NOTE = "Paper: Table 1 of the cTOP paper (-v2 tasks, mujoco-py), 1M steps, 5 seeds."
 CSV_COLUMNS = ("task", "algo", "mean", "std", "seeds", "steps", "bold")
 MIN_AGGREGATE_RUNS = 3
-DAGGER = "†"
 
 
 class ReportError(ValueError):
     """A user-facing problem with the report's input (missing root, no runs, bad option)."""
 
 
-# ----------------------------------------------------------------------------- the table
-
-
-def task_name(env: str) -> str:
-    """The task without namespace and version: ``Hopper-v5`` -> ``Hopper``."""
-    return re.sub(r"-v\d+$", "", env.rsplit("/", 1)[-1])
-
-
-def is_paper_task(env: str) -> bool:
-    return task_name(env) in PAPER_TASKS
-
-
-def algo_label(algo: str) -> str:
-    return ALGO_LABELS.get(algo, algo)
-
-
-def _order_algos(algos: set[str]) -> list[str]:
-    known = [a for a in ALGO_ORDER if a in algos]
-    return known + sorted(algos - set(ALGO_ORDER))
-
-
-def _order_tasks(tasks: set[str]) -> list[str]:
-    """Paper tasks first, in the paper's order, then the others alphabetically."""
-    def key(env: str) -> tuple[int, str]:
-        name = task_name(env)
-        return (PAPER_TASKS.index(name) if name in PAPER_TASKS else len(PAPER_TASKS), env)
-    return sorted(tasks, key=key)
-
-
-@dataclass
-class Cell:
-    """One (task, algorithm) entry of the table."""
-
-    task: str
-    algo: str
-    runs: list[RunRecord]
-    scores: np.ndarray  # one per run that has an evaluation
-    bold: bool = False
-    reasons: list[str] = field(default_factory=list)  # why the cell is incomplete
-
-    @property
-    def seeds(self) -> int:
-        return int(self.scores.size)
-
-    @property
-    def mean(self) -> float:
-        return float(np.mean(self.scores)) if self.seeds else math.nan
-
-    @property
-    def std(self) -> float:
-        return float(np.std(self.scores)) if self.seeds else math.nan  # ddof=0, as SPEC 5
-
-    @property
-    def steps(self) -> int | None:
-        """The env step of the scores: the earliest of the seeds' latest evaluations."""
-        last = [r.last_eval_step for r in self.runs if r.last_eval_step is not None]
-        return min(last) if last else None
-
-    @property
-    def complete(self) -> bool:
-        return not self.reasons
-
-    @property
-    def paper(self) -> tuple[float, float] | None:
-        return PAPER_TABLE.get((task_name(self.task), self.algo))
-
-
-@dataclass
-class ResultsTable:
-    tasks: list[str]
-    algos: list[str]
-    cells: dict[tuple[str, str], Cell]
-    last_k: int
-    notes: list[str] = field(default_factory=list)
-
-    @property
-    def show_paper(self) -> bool:
-        return any(is_paper_task(t) for t in self.tasks)
-
-    @property
-    def paper_algos(self) -> list[str]:
-        return [a for a in self.algos if a in ALGO_LABELS] if self.show_paper else []
-
-    def cell(self, task: str, algo: str) -> Cell:
-        return self.cells[(task, algo)]
-
-    def row(self, task: str) -> list[Cell]:
-        return [self.cells[(task, a)] for a in self.algos]
-
-
-def build_table(runs: Sequence[RunRecord], last_k: int = 1) -> ResultsTable:
-    """Group runs into cells, then apply the bolding rule and the partial-result marks."""
-    tasks = _order_tasks({r.env for r in runs})
-    algos = _order_algos({r.algo for r in runs})
-    cells = {}
-    for task in tasks:
-        for algo in algos:
-            group = sorted((r for r in runs if r.env == task and r.algo == algo),
-                           key=lambda r: r.seed)
-            scores = np.array([r.score(last_k) for r in group])
-            cells[(task, algo)] = Cell(task, algo, group, scores[~np.isnan(scores)])
-    table = ResultsTable(tasks, algos, cells, last_k)
-    for task in tasks:
-        _mark_bold(table.row(task))
-    _mark_partial(table)
-    return table
-
-
-def _mark_bold(row: Sequence[Cell]) -> None:
-    """Bold when the row's best mean lies within one of the entry's std (SPEC section 5)."""
-    scored = [c for c in row if c.seeds]
-    if not scored:
-        return
-    best = max(c.mean for c in scored)
-    slack = 1e-9 * max(1.0, abs(best))  # the best itself must stay bold under rounding
-    for c in scored:
-        c.bold = c.mean + c.std >= best - slack
-
-
-def _mark_partial(table: ResultsTable) -> None:
-    """Reasons a cell is incomplete: unfinished runs, fewer seeds or fewer steps than others."""
-    cells = [c for c in table.cells.values() if c.runs]
-    max_seeds = max((c.seeds for c in cells), default=0)
-    targets = [r.total_steps or 0 for c in cells for r in c.runs]
-    targets += [c.steps or 0 for c in cells]
-    target = max(targets, default=0)
-    for c in cells:
-        unfinished = [r.state for r in c.runs if not r.finished]
-        if unfinished:
-            states = ", ".join(sorted(set(unfinished)))
-            c.reasons.append(f"{len(unfinished)} of {len(c.runs)} seeds not finished ({states})")
-        without = len(c.runs) - c.seeds
-        if without:
-            c.reasons.append(f"{without} seed(s) without an evaluation yet")
-        if c.seeds < max_seeds:
-            c.reasons.append(f"{c.seeds} seeds where other cells have {max_seeds}")
-        if c.steps is not None and c.steps < target:
-            c.reasons.append(f"latest evaluation at {fmt_steps(c.steps)} of "
-                             f"{fmt_steps(target)} steps")
-
-
 # ----------------------------------------------------------------------------- formatting
-
-
-def fmt_steps(steps: int | None) -> str:
-    """Compact env steps: 1000000 -> 1M, 450000 -> 450k, 1500 -> 1.5k."""
-    if steps is None:
-        return "?"
-    for unit, size in (("M", 1_000_000), ("k", 1_000)):
-        if abs(steps) >= size:
-            return f"{steps / size:.3g}{unit}"
-    return str(steps)
-
-
-def _decimals(row_values: Sequence[float]) -> int:
-    """Digits after the point for a row, from its largest magnitude (3630 -> 0, 0.52 -> 3)."""
-    finite = [abs(v) for v in row_values if math.isfinite(v)]
-    top = max(finite, default=0.0)
-    return 0 if top >= 100 else 1 if top >= 10 else 2 if top >= 1 else 3
 
 
 def _row_decimals(table: ResultsTable, task: str) -> int:
     values = [c.mean for c in table.row(task)]
     values += [c.paper[0] for c in table.row(task) if c.paper and table.show_paper]
-    return _decimals(values)
-
-
-def _pm(mean: float, std: float, d: int, pm: str = "±") -> str:
-    return f"{mean:.{d}f} {pm} {std:.{d}f}"
+    return decimals_for(values)
 
 
 def _caption(table: ResultsTable) -> str:
@@ -308,14 +145,14 @@ def _md_cell(c: Cell, d: int) -> str:
     mark = "" if c.complete else DAGGER
     if not c.seeds:
         return f"—{mark} (0, -)"
-    value = _pm(c.mean, c.std, d)
+    value = plus_minus(c.mean, c.std, d)
     value = f"**{value}**" if c.bold else value
     return f"{value}{mark} ({c.seeds}, {fmt_steps(c.steps)})"
 
 
 def _paper_cell(task: str, algo: str, d: int, pm: str = "±") -> str:
     ref = PAPER_TABLE.get((task_name(task), algo))
-    return _pm(ref[0], ref[1], d, pm) if ref else "—"
+    return plus_minus(ref[0], ref[1], d, pm) if ref else "—"
 
 
 def render_markdown(table: ResultsTable) -> str:
@@ -347,7 +184,7 @@ def _tex_cell(c: Cell, d: int) -> str:
     mark = "" if c.complete else r"$^\dagger$"
     if not c.seeds:
         return "--" + mark
-    value = _pm(c.mean, c.std, d, r"$\pm$")
+    value = plus_minus(c.mean, c.std, d, r"$\pm$")
     value = rf"\textbf{{{value}}}" if c.bold else value
     return rf"{value}{mark} {{\scriptsize ({c.seeds}, {fmt_steps(c.steps)})}}"
 
@@ -385,7 +222,7 @@ def table_csv_rows(table: ResultsTable) -> list[dict[str, Any]]:
             paper = c.paper if table.show_paper else None
             rows.append({
                 "task": task, "algo": c.algo,
-                "mean": _num(c.mean), "std": _num(c.std), "seeds": c.seeds,
+                "mean": csv_number(c.mean), "std": csv_number(c.std), "seeds": c.seeds,
                 "steps": "" if c.steps is None else c.steps,
                 "bold": str(c.bold).lower(),
                 "complete": str(bool(c.runs) and c.complete).lower(),
@@ -397,10 +234,6 @@ def table_csv_rows(table: ResultsTable) -> list[dict[str, Any]]:
                 "note": "; ".join(c.reasons) if c.runs else "no runs",
             })
     return rows
-
-
-def _num(x: float) -> str:
-    return "" if not math.isfinite(x) else repr(float(x))
 
 
 def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
@@ -717,12 +550,12 @@ def _compare_cell(c: Cell | None, d: int) -> str:
     mark = "" if c.complete else DAGGER
     if not c.seeds:
         return f"—{mark}"
-    return f"{_pm(c.mean, c.std, d)}{mark} ({c.seeds}, {fmt_steps(c.steps)})"
+    return f"{plus_minus(c.mean, c.std, d)}{mark} ({c.seeds}, {fmt_steps(c.steps)})"
 
 
 def _compare_keys(tables: Sequence[ResultsTable]) -> list[tuple[str, str]]:
-    tasks = _order_tasks({t for tab in tables for t in tab.tasks})
-    algos = _order_algos({a for tab in tables for a in tab.algos})
+    tasks = order_tasks({t for tab in tables for t in tab.tasks})
+    algos = order_algos({a for tab in tables for a in tab.algos})
     return [(t, a) for t in tasks for a in algos
             if any(tab.cells.get((t, a)) and tab.cells[(t, a)].runs for tab in tables)]
 
@@ -745,7 +578,7 @@ def render_compare(tables: Sequence[ResultsTable], roots: Sequence[Path]) -> tup
     rows = []
     for task, algo in keys:
         cs = [tab.cells.get((task, algo)) for tab in tables]
-        d = _decimals([c.mean for c in cs if c is not None])
+        d = decimals_for([c.mean for c in cs if c is not None])
         diffs = [_diff(cs[0], c) for c in cs[1:]]
         cells = [task, algo_label(algo)] + [_compare_cell(c, d) for c in cs]
         cells += ["—" if math.isnan(x) else f"{x:+.{d}f}" for x in diffs]
@@ -762,13 +595,13 @@ def _compare_row(task: str, algo: str, cs: Sequence[Cell | None], diffs: Sequenc
     row: dict[str, Any] = {"task": task, "algo": algo}
     for i, c in enumerate(cs, start=1):
         has = c is not None and c.runs
-        row[f"mean_{i}"] = _num(c.mean) if has else ""
-        row[f"std_{i}"] = _num(c.std) if has else ""
+        row[f"mean_{i}"] = csv_number(c.mean) if has else ""
+        row[f"std_{i}"] = csv_number(c.std) if has else ""
         row[f"seeds_{i}"] = c.seeds if has else 0
         row[f"steps_{i}"] = (c.steps if c.steps is not None else "") if has else ""
         row[f"complete_{i}"] = str(bool(has) and c.complete).lower()
     for i, x in enumerate(diffs, start=2):
-        row[f"diff_{i}"] = _num(x)
+        row[f"diff_{i}"] = csv_number(x)
     return row
 
 
