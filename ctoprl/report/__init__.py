@@ -40,13 +40,22 @@ import csv
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import stats
+from .aggregate import (
+    AGGREGATE_COLUMNS,
+    MIN_AGGREGATE_RUNS,
+    Aggregate,
+    aggregate_csv_rows,
+    compute_aggregate,
+    render_aggregate_md,
+    task_reference,
+)
 from .formatting import DAGGER, csv_number, decimals_for, fmt_steps, plus_minus
 from .load import RunRecord, collect_runs, load_run, read_csv_columns, scan_root
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
@@ -106,7 +115,6 @@ __all__ = [
     "write_report",
 ]
 
-MIN_AGGREGATE_RUNS = 3
 
 
 class ReportError(ValueError):
@@ -278,117 +286,6 @@ def write_figures(table: ResultsTable, out: Path) -> list[Path]:
 
 
 # ----------------------------------------------------------------------------- aggregates
-
-
-@dataclass
-class Aggregate:
-    """Normalised-score aggregates: IQM per algorithm and P(cTOP > other)."""
-
-    tasks: list[str]
-    references: dict[str, tuple[float, str]]  # task -> (reference, where it came from)
-    runs: dict[str, int]  # algo -> runs used
-    iqm: dict[str, stats.Estimate]
-    poi: dict[tuple[str, str], stats.Estimate]
-    confidence: float
-    reps: int
-    notes: list[str] = field(default_factory=list)
-
-
-def task_reference(
-    table: ResultsTable, task: str, references: Mapping[str, float] | None = None
-) -> tuple[float, str]:
-    """The normaliser of a task and its source (see the module docstring for the order)."""
-    references = references or {}
-    for key in (task, task_name(task)):
-        if key in references:
-            return float(references[key]), "given"
-    paper = PAPER_TABLE.get((task_name(task), "td3"))
-    if paper:
-        return float(paper[0]), "paper TD3"
-    if "td3" in table.algos and table.cell(task, "td3").seeds:
-        return table.cell(task, "td3").mean, "TD3 mean here"
-    best = max(c.mean for c in table.row(task) if c.seeds)
-    return best, "best mean here"
-
-
-def compute_aggregate(
-    table: ResultsTable,
-    references: Mapping[str, float] | None = None,
-    reps: int = 2000,
-    confidence: float = 0.95,
-    seed: int = 0,
-) -> Aggregate:
-    """IQM and probability of improvement over the tasks every algorithm has scores on."""
-    agg = Aggregate([], {}, {}, {}, {}, confidence, reps)
-    common = [t for t in table.tasks if all(c.seeds for c in table.row(t))]
-    left_out = [t for t in table.tasks if t not in common]
-    if left_out:
-        agg.notes.append("tasks without scores of every algorithm, left out: "
-                         + ", ".join(left_out))
-    for task in common:
-        ref, source = task_reference(table, task, references)
-        if not math.isfinite(ref) or ref == 0:
-            agg.notes.append(f"{task}: reference {ref} cannot normalise, left out")
-            continue
-        agg.tasks.append(task)
-        agg.references[task] = (ref, source)
-    norm = {a: [table.cell(t, a).scores / abs(agg.references[t][0]) for t in agg.tasks]
-            for a in table.algos}
-    agg.runs = {a: int(sum(s.size for s in norm[a])) for a in table.algos}
-    usable = [a for a in table.algos if agg.tasks and agg.runs[a] >= MIN_AGGREGATE_RUNS]
-    for a in table.algos:
-        if a not in usable:
-            agg.notes.append(f"{algo_label(a)}: runs on the common tasks {agg.runs[a]}, "
-                             f"fewer than {MIN_AGGREGATE_RUNS}: no aggregate")
-    for a in usable:
-        agg.iqm[a] = stats.iqm_ci(norm[a], reps, confidence, seed)
-    if "ctop" in usable:
-        for other in (a for a in usable if a != "ctop"):
-            agg.poi[("ctop", other)] = stats.probability_of_improvement_ci(
-                norm["ctop"], norm[other], reps, confidence, seed)
-    return agg
-
-
-def _pct(confidence: float) -> str:
-    return f"{100 * confidence:g}%"
-
-
-def render_aggregate_md(agg: Aggregate) -> str:
-    ci = f"{_pct(agg.confidence)} CI"
-    lines = ["Aggregate over runs x tasks (rliable): normalised score = score / |reference|; "
-             f"{ci}s from a stratified bootstrap ({agg.reps} replicates).", ""]
-    if not agg.iqm:
-        lines.append("Aggregates skipped: too few runs.")
-    elif agg.tasks:
-        lines += ["| Task | reference | source |", "|---|---|---|"]
-        lines += [f"| {t} | {agg.references[t][0]:.6g} | {agg.references[t][1]} |"
-                  for t in agg.tasks]
-        lines.append("")
-    if agg.iqm:
-        lines += [f"| Algorithm | IQM | {ci} | runs |", "|---|---|---|---|"]
-        lines += [f"| {algo_label(a)} | {e.value:.3f} | [{e.low:.3f}, {e.high:.3f}] | "
-                  f"{agg.runs[a]} |" for a, e in agg.iqm.items()]
-        lines.append("")
-    if agg.poi:
-        lines += [f"| Probability of improvement | estimate | {ci} |", "|---|---|---|"]
-        lines += [f"| P({algo_label(x)} > {algo_label(y)}) | {e.value:.3f} | "
-                  f"[{e.low:.3f}, {e.high:.3f}] |" for (x, y), e in agg.poi.items()]
-        lines.append("")
-    lines += [f"Note: {n}" for n in agg.notes]
-    return "\n".join(lines).rstrip() + "\n"
-
-
-def aggregate_csv_rows(agg: Aggregate) -> list[dict[str, Any]]:
-    rows = [{"metric": "iqm", "algo": a, "other": "", "estimate": e.value, "ci_low": e.low,
-             "ci_high": e.high, "runs": agg.runs[a], "tasks": len(agg.tasks)}
-            for a, e in agg.iqm.items()]
-    rows += [{"metric": "probability_of_improvement", "algo": x, "other": y,
-              "estimate": e.value, "ci_low": e.low, "ci_high": e.high,
-              "runs": agg.runs[x], "tasks": len(agg.tasks)} for (x, y), e in agg.poi.items()]
-    return rows
-
-
-AGGREGATE_COLUMNS = ("metric", "algo", "other", "estimate", "ci_low", "ci_high", "runs", "tasks")
 
 
 def plot_aggregate(agg: Aggregate, path: Path) -> Path | None:
