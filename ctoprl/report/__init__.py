@@ -37,7 +37,6 @@ Nothing is printed: :class:`ReportResult` carries the paths written and the text
 from __future__ import annotations
 
 import csv
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,6 +51,7 @@ from .aggregate import (
     render_aggregate_md,
     task_reference,
 )
+from .compare import render_compare
 from .figures import (
     plot_aggregate,
     plot_ctop_beta,
@@ -59,7 +59,7 @@ from .figures import (
     plot_top_arms,
     write_figures,
 )
-from .formatting import DAGGER, csv_number, decimals_for, fmt_steps, plus_minus
+from .formatting import DAGGER, fmt_steps
 from .load import RunRecord, collect_runs, load_run, read_csv_columns, scan_root
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
 from .table import (
@@ -73,8 +73,6 @@ from .table import (
     algo_label,
     build_table,
     is_paper_task,
-    order_algos,
-    order_tasks,
     task_name,
 )
 
@@ -136,70 +134,6 @@ def _csv_columns(rows: Sequence[Mapping[str, Any]], first: Sequence[str]) -> lis
     for row in rows:
         cols += [k for k in row if k not in cols]
     return cols
-
-
-# ----------------------------------------------------------------------------- comparison
-
-
-def _compare_cell(c: Cell | None, d: int) -> str:
-    if c is None or not c.runs:
-        return "—"
-    mark = "" if c.complete else DAGGER
-    if not c.seeds:
-        return f"—{mark}"
-    return f"{plus_minus(c.mean, c.std, d)}{mark} ({c.seeds}, {fmt_steps(c.steps)})"
-
-
-def _compare_keys(tables: Sequence[ResultsTable]) -> list[tuple[str, str]]:
-    tasks = order_tasks({t for tab in tables for t in tab.tasks})
-    algos = order_algos({a for tab in tables for a in tab.algos})
-    return [(t, a) for t in tasks for a in algos
-            if any(tab.cells.get((t, a)) and tab.cells[(t, a)].runs for tab in tables)]
-
-
-def _diff(c0: Cell | None, c: Cell | None) -> float:
-    if c0 is None or c is None or not c0.seeds or not c.seeds:
-        return math.nan
-    return c.mean - c0.mean
-
-
-def render_compare(tables: Sequence[ResultsTable], roots: Sequence[Path]) -> tuple[str, list]:
-    """Markdown and CSV rows of each cell per root, and each root's difference from root 1."""
-    keys = _compare_keys(tables)
-    n = len(tables)
-    header = ["Task", "Algorithm"] + [str(i + 1) for i in range(n)]
-    header += [f"Δ {i + 1}−1" for i in range(1, n)]
-    lines = ["Comparison: mean ± std across seeds (ddof=0), (n, steps); Δ = difference of means.",
-             ""] + [f"{i + 1}: {root}" for i, root in enumerate(roots)]
-    lines += ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    rows = []
-    for task, algo in keys:
-        cs = [tab.cells.get((task, algo)) for tab in tables]
-        d = decimals_for([c.mean for c in cs if c is not None])
-        diffs = [_diff(cs[0], c) for c in cs[1:]]
-        cells = [task, algo_label(algo)] + [_compare_cell(c, d) for c in cs]
-        cells += ["—" if math.isnan(x) else f"{x:+.{d}f}" for x in diffs]
-        lines.append("| " + " | ".join(cells) + " |")
-        rows.append(_compare_row(task, algo, cs, diffs))
-    lines.append("")
-    if any(c is not None and c.runs and not c.complete
-           for t, a in keys for c in (tab.cells.get((t, a)) for tab in tables)):
-        lines.append(f"{DAGGER} incomplete cell: see the footnotes of that root's table.")
-    return "\n".join(lines).rstrip() + "\n", rows
-
-
-def _compare_row(task: str, algo: str, cs: Sequence[Cell | None], diffs: Sequence[float]) -> dict:
-    row: dict[str, Any] = {"task": task, "algo": algo}
-    for i, c in enumerate(cs, start=1):
-        has = c is not None and c.runs
-        row[f"mean_{i}"] = csv_number(c.mean) if has else ""
-        row[f"std_{i}"] = csv_number(c.std) if has else ""
-        row[f"seeds_{i}"] = c.seeds if has else 0
-        row[f"steps_{i}"] = (c.steps if c.steps is not None else "") if has else ""
-        row[f"complete_{i}"] = str(bool(has) and c.complete).lower()
-    for i, x in enumerate(diffs, start=2):
-        row[f"diff_{i}"] = csv_number(x)
-    return row
 
 
 # ----------------------------------------------------------------------------- entry point
