@@ -1,0 +1,170 @@
+"""The report's entry point: :func:`write_report` and what it returns.
+
+:func:`write_report` reads every run folder below one or more results roots (a folder
+holding ``config.json`` and ``evals.csv`` or ``status.json``; SPEC section 7) and writes
+into the first root (or ``out``):
+
+- ``table.md``, ``table.tex``, ``table.csv``: SPEC section 5's table (:mod:`.table`,
+  :mod:`.render`).
+- ``curves_<task>.png``, ``beta_ctop_<task>.png``, ``arms_top-td3_<task>.png``
+  (:mod:`.figures`).
+- ``aggregate.md``, ``aggregate.csv``, ``aggregate.png``: IQM of normalised scores per
+  algorithm and the probability that cTOP improves on each other algorithm, with
+  95% stratified-bootstrap confidence intervals (:mod:`.aggregate`, :mod:`.stats`).
+- ``compare.md``, ``compare.csv`` (two or more roots): the same cells side by side,
+  one column per root, and each root's difference from the first (:mod:`.compare`).
+
+Nothing is printed: :class:`ReportResult` carries the paths written and the text.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .aggregate import (
+    AGGREGATE_COLUMNS,
+    Aggregate,
+    aggregate_csv_rows,
+    compute_aggregate,
+    render_aggregate_md,
+)
+from .compare import render_compare
+from .figures import plot_aggregate, write_figures
+from .load import scan_root
+from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
+from .table import ResultsTable, build_table
+
+
+class ReportError(ValueError):
+    """A user-facing problem with the report's input (missing root, no runs, bad option)."""
+
+
+@dataclass
+class ReportResult:
+    """What :func:`write_report` wrote, and the text to show."""
+
+    out: Path
+    paths: list[Path]
+    table_md: str
+    aggregate_md: str
+    compare_md: str | None = None
+    table: ResultsTable | None = None
+    aggregate: Aggregate | None = None
+
+    @property
+    def text(self) -> str:
+        """Table, aggregates and (with several roots) the comparison, for printing."""
+        parts = [self.table_md, self.aggregate_md] + ([self.compare_md] if self.compare_md else [])
+        return "\n".join(parts)
+
+
+def write_report(
+    roots: Sequence[Path | str] | Path | str,
+    out: Path | None = None,
+    last_k: int = 1,
+    *,
+    references: Mapping[str, float] | None = None,
+    bootstrap_reps: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+    plots: bool = True,
+) -> ReportResult:
+    """Write the table, figures and aggregates of ``roots[0]`` (and compare.* for more roots).
+
+    ``out`` defaults to the first root. ``references`` overrides the per-task normalisers of
+    the aggregates. Raises :class:`ReportError` for a missing root, a root without runs, or
+    ``last_k < 1``.
+    """
+    roots = [Path(roots)] if isinstance(roots, str | Path) else [Path(r) for r in roots]
+    if not roots:
+        raise ReportError("no results folder given")
+    if last_k < 1:
+        raise ReportError(f"last_k must be at least 1, got {last_k}")
+    tables = [_table_for(root, last_k) for root in roots]  # every root checked before writing
+    out = Path(out) if out is not None else roots[0]
+    out.mkdir(parents=True, exist_ok=True)
+    table = tables[0]
+
+    table_md, paths = _write_table_files(table, out)
+    agg = compute_aggregate(table, references, bootstrap_reps, confidence, seed)
+    aggregate_md = render_aggregate_md(agg)
+    paths += _write_aggregate_files(agg, aggregate_md, out)
+    if plots:
+        paths += _write_figure_files(table, agg, out)
+    compare_md = None
+    if len(tables) > 1:
+        compare_md, compare_paths = _write_compare_files(tables, roots, out)
+        paths += compare_paths
+    return ReportResult(out, paths, table_md, aggregate_md, compare_md, table, agg)
+
+
+# ----------------------------------------------------------------------------- steps
+
+
+def _table_for(root: Path, last_k: int) -> ResultsTable:
+    if not root.is_dir():
+        raise ReportError(f"results folder not found: {root}")
+    runs, notes = scan_root(root)
+    if not runs:
+        raise ReportError(f"no run folders (config.json with evals.csv/status.json) under {root}")
+    table = build_table(runs, last_k)
+    table.notes += notes
+    return table
+
+
+def _write_table_files(table: ResultsTable, out: Path) -> tuple[str, list[Path]]:
+    """table.md, table.tex and table.csv; the Markdown text and the paths."""
+    table_md = render_markdown(table)
+    paths = [_write_text(out / "table.md", table_md),
+             _write_text(out / "table.tex", render_latex(table))]
+    rows = table_csv_rows(table)
+    paths.append(_write_csv(out / "table.csv", rows, _csv_columns(rows, CSV_COLUMNS)))
+    return table_md, paths
+
+
+def _write_aggregate_files(agg: Aggregate, aggregate_md: str, out: Path) -> list[Path]:
+    return [_write_text(out / "aggregate.md", aggregate_md),
+            _write_csv(out / "aggregate.csv", aggregate_csv_rows(agg), AGGREGATE_COLUMNS)]
+
+
+def _write_figure_files(table: ResultsTable, agg: Aggregate, out: Path) -> list[Path]:
+    paths = write_figures(table, out)
+    png = plot_aggregate(agg, out / "aggregate.png")
+    return paths + ([png] if png else [])
+
+
+def _write_compare_files(
+    tables: Sequence[ResultsTable], roots: Sequence[Path], out: Path
+) -> tuple[str, list[Path]]:
+    """compare.md and compare.csv; the Markdown text and the paths."""
+    compare_md, rows = render_compare(tables, roots)
+    return compare_md, [_write_text(out / "compare.md", compare_md),
+                        _write_csv(out / "compare.csv", rows, _csv_columns(rows, ("task", "algo")))]
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def _write_text(path: Path, text: str) -> Path:
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> Path:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(columns))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def _csv_columns(rows: Sequence[Mapping[str, Any]], first: Sequence[str]) -> list[str]:
+    """``first``, then every other key of the rows in the order they first appear."""
+    cols = list(first)
+    for row in rows:
+        cols += [k for k in row if k not in cols]
+    return cols
