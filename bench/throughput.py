@@ -138,13 +138,14 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
     import torch._inductor.config as inductor_config
     from torch.profiler import ProfilerActivity, profile
 
-    from ctoprl.learner import LearnerSpec, init_agent_state, make_update_fn
+    from ctoprl.algo.learner import init_agent_state, make_update_fn
+    from ctoprl.training.builder import learner_spec
 
     c = config.resolved()
     env = make_env(c.env)
     obs_dim, act_dim = env_dims(env)
     env.close()
-    spec = LearnerSpec.from_config(c, obs_dim, act_dim)
+    spec = learner_spec(c, obs_dim, act_dim)
     state = init_agent_state(spec, [torch.Generator().manual_seed(i) for i in range(n_agents)])
     b = c.batch_size
     batch = {"obs": torch.randn(n_agents, b, obs_dim), "action": torch.rand(n_agents, b, act_dim),

@@ -36,8 +36,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from .algo.learner import AgentState, LearnerSpec, actor_params, critic_params
 from .config import ConfigError, TrainConfig, kebab
-from .learner import AgentState, LearnerSpec, actor_params, critic_params
 
 if TYPE_CHECKING:
     from .trainer import AgentRun, GroupTrainer

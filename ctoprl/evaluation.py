@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .algo.learner import make_act_fn
 from .checkpoint import load_model
 from .config import ConfigError
 from .envs import ActionScaler, make_env
-from .learner import make_act_fn
 from .trainer import evaluate_policies
 
 

@@ -507,10 +507,11 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
     import numpy as np
     import torch
 
+    from .algo.learner import init_agent_state, make_act_fn, make_update_fn
     from .envs import env_dims, make_env
-    from .learner import LearnerSpec, init_agent_state, make_act_fn, make_update_fn
     from .replay import StackedReplay
     from .trainer import resolve_device
+    from .training.builder import learner_spec
 
     torch.set_num_threads(threads)
     device = resolve_device(config.device)
@@ -520,7 +521,7 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
         dims.append(env_dims(env))
         env.close()
     obs_dim, act_dim = max(dims, key=sum)
-    spec = LearnerSpec.from_config(config, obs_dim, act_dim)
+    spec = learner_spec(config, obs_dim, act_dim)
     gens = [torch.Generator().manual_seed(i) for i in range(n)]
     state = init_agent_state(spec, gens, device)
     batch_size = config.batch_size

@@ -23,12 +23,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from .algo.learner import init_agent_state, make_act_fn, make_update_fn
 from .config import ConfigError, TrainConfig
 from .controllers import OptimismController, make_controller
 from .envs import ActionScaler, env_dims, make_env
-from .learner import LearnerSpec, init_agent_state, make_act_fn, make_update_fn
 from .logs import RunLogger, is_run_dir
 from .replay import StackedReplay
+from .training.builder import learner_spec
 
 RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
              "final_model.pt", "learning_curve.png", "beta.png")
@@ -176,7 +177,7 @@ class GroupTrainer:
         if self.resume:
             self._check_not_running()
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.spec = LearnerSpec.from_config(c0, obs_dim, act_dim)
+        self.spec = learner_spec(c0, obs_dim, act_dim)
         self.capacity = min(c0.buffer_size, c0.total_steps)
         self.agents: list[AgentRun] = []
         init_gens = []

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from ctoprl import TrainConfig
+from ctoprl.algo.learner import init_agent_state, make_update_fn
 from ctoprl.checkpoint import load_model
-from ctoprl.learner import LearnerSpec, init_agent_state, make_update_fn
 from ctoprl.runner import Job, make_jobs, parse_seeds
 from ctoprl.trainer import group_key, train, train_group
+from ctoprl.training.builder import learner_spec
 
 TINY = dict(env="Hopper-v5", total_steps=500, random_steps=200, learning_starts=100,
             batch_size=32, actor_hidden="32,32", critic_hidden="32,32", compile=False,
@@ -88,13 +89,13 @@ def test_bf16_updates_stay_close_to_f32(algo):
     for precision in ("f32", "bf16"):
         config = replace(TrainConfig(algo=algo, **TINY), actor_hidden="64,64",
                          critic_hidden="64,64", precision=precision).resolved()
-        spec = LearnerSpec.from_config(config, obs_dim, act_dim)
+        spec = learner_spec(config, obs_dim, act_dim)
         state = init_agent_state(spec, [torch.Generator().manual_seed(0)])
         update = make_update_fn(spec, compile=False)
         for i in range(200):
             batch = {k: v[i] for k, v in data.items()}
             state, _ = update(state, batch, torch.tensor([-0.5]), noise[i], i % 2 == 1)
-        from ctoprl.learner import critic_forward, critic_params
+        from ctoprl.algo.learner import critic_forward, critic_params
 
         q1, q2 = critic_forward(spec, critic_params(spec, state), data["obs"][0],
                                 data["action"][0])

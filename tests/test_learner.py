@@ -16,8 +16,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from ctoprl.config import TrainConfig
-from ctoprl.learner import (
+from ctoprl.algo.learner import (
     LearnerSpec,
     adam_scalars,
     adam_step,
@@ -28,7 +27,8 @@ from ctoprl.learner import (
     make_update_fn,
     select_agents,
 )
-from ctoprl.losses import belief
+from ctoprl.algo.losses import belief
+from ctoprl.config import TrainConfig
 
 OBS, ACT, B = 3, 2, 4
 

@@ -11,8 +11,8 @@ import math
 import pytest
 import torch
 
-from ctoprl import losses
-from ctoprl.learner import LearnerSpec, critic_losses
+from ctoprl.algo import losses
+from ctoprl.algo.learner import LearnerSpec, critic_losses
 
 T = torch.tensor
 

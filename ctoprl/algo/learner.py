@@ -27,7 +27,6 @@ from typing import Any
 import torch
 
 from . import losses
-from .config import TrainConfig, parse_sizes
 from .networks import MLPLayout, Params, init_mlp, mlp_forward, stack_params
 
 ADAM_BETAS = (0.9, 0.999)
@@ -60,20 +59,6 @@ class LearnerSpec:
     kappa: float
     sigma_eps: float
     precision: str = "f32"
-
-    @classmethod
-    def from_config(cls, config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec:
-        return cls(
-            kind="top" if config.is_top else "td3",
-            obs_dim=obs_dim, act_dim=act_dim,
-            actor_hidden=parse_sizes(config.actor_hidden),
-            critic_hidden=parse_sizes(config.critic_hidden),
-            n_quantiles=config.n_quantiles if config.is_top else 1,
-            gamma=config.gamma, tau=config.tau,
-            actor_lr=config.actor_lr, critic_lr=config.critic_lr,
-            target_noise=config.target_noise, target_noise_clip=config.target_noise_clip,
-            kappa=config.kappa, sigma_eps=config.sigma_eps, precision=config.precision,
-        )
 
     @property
     def critic_out(self) -> int:

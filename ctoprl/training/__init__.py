@@ -1,0 +1,1 @@
+"""Training: envs, seeds, replay, the stacked learner, agents, evaluation and the trainer."""
