@@ -29,8 +29,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ctoprl.config import TrainConfig, parse_sizes  # noqa: E402
-from ctoprl.envs import env_dims, make_env  # noqa: E402
 from ctoprl.runner import Job, run_jobs  # noqa: E402
+from ctoprl.training.envs import env_dims, make_env  # noqa: E402
 
 WARMUP = 1000  # random steps == learning_starts: updates from step 1000 on
 

@@ -166,7 +166,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     algos = [a.strip() for a in str(base.algo).split(",") if a.strip()]
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
     configs = [replace(base, algo=a, seed=s).resolved() for a in algos for s in seeds]
-    from .envs import check_env_id, make_env
+    from .training.envs import check_env_id, make_env
 
     check_env_id(base.env)
     make_env(base.env).close()

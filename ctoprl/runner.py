@@ -18,9 +18,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .config import ConfigError, TrainConfig
-from .envs import env_dims, make_env
-from .replay import StackedReplay
 from .trainer import group_key, train_group
+from .training.envs import env_dims, make_env
+from .training.replay import StackedReplay
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -131,7 +131,7 @@ def build_grid(args: argparse.Namespace) -> Grid:
         raise ConfigError("--seeds must be non-negative")
     configs = [replace(base, algo=a, env=e, seed=s).resolved()
                for e in envs for a in algos for s in seeds]
-    from .envs import make_env
+    from .training.envs import make_env
 
     for e in envs:
         make_env(e).close()  # unknown ids, non-Box or unbounded action spaces
@@ -475,7 +475,7 @@ def _median_seconds(step: Callable[[], None], budget_s: float, least: int = 10,
 
 
 def _env_seconds(env_id: str, budget_s: float = 0.3) -> tuple[float, int, tuple[int, int]]:
-    from .envs import env_dims, make_env
+    from .training.envs import env_dims, make_env
 
     env = make_env(env_id)
     dims = env_dims(env)
@@ -508,10 +508,10 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
     import torch
 
     from .algo.learner import init_agent_state, make_act_fn, make_update_fn
-    from .envs import env_dims, make_env
-    from .replay import StackedReplay
     from .trainer import resolve_device
     from .training.builder import learner_spec
+    from .training.envs import env_dims, make_env
+    from .training.replay import StackedReplay
 
     torch.set_num_threads(threads)
     device = resolve_device(config.device)

@@ -26,10 +26,10 @@ import torch
 from .algo.learner import init_agent_state, make_act_fn, make_update_fn
 from .config import ConfigError, TrainConfig
 from .controllers import OptimismController, make_controller
-from .envs import ActionScaler, env_dims, make_env
 from .logs import RunLogger, is_run_dir
-from .replay import StackedReplay
 from .training.builder import learner_spec
+from .training.envs import ActionScaler, env_dims, make_env
+from .training.replay import StackedReplay
 
 RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
              "final_model.pt", "learning_curve.png", "beta.png")

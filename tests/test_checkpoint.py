@@ -24,9 +24,9 @@ import pytest
 from ctoprl import checkpoint as ckpt
 from ctoprl.cli import main as cli_main
 from ctoprl.config import ConfigError, TrainConfig
-from ctoprl.envs import make_env
 from ctoprl.logs import CsvLog, read_status
 from ctoprl.trainer import GroupTrainer, OutputError, train
+from ctoprl.training.envs import make_env
 
 TOTAL = 600
 EVERY = 200

@@ -9,7 +9,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 
-from .config import ConfigError
+from ..config import ConfigError
 
 
 def _quiet_mujoco_deprecations() -> None:

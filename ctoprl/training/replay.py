@@ -49,15 +49,3 @@ class StackedReplay:
 
     def gather(self, indices: torch.Tensor) -> dict[str, torch.Tensor]:
         return {k: v[self._rows, indices] for k, v in self.data.items()}
-
-    # -- checkpointing: only the filled part is saved --
-    def state_dict(self) -> dict:
-        return {"ptr": self.ptr, "size": self.size, "capacity": self.capacity,
-                "data": {k: v[:, : self.size].cpu().clone() for k, v in self.data.items()}}
-
-    def load_state_dict(self, state: dict) -> None:
-        if state["capacity"] != self.capacity:
-            raise ValueError("replay capacity differs from the checkpoint's")
-        self.ptr, self.size = int(state["ptr"]), int(state["size"])
-        for k, v in state["data"].items():
-            self.data[k][:, : self.size] = v.to(self.device)
