@@ -2,8 +2,6 @@
 
 import os as _os
 
-__version__ = "0.1.0"
-
 # Keep torch.compile's kernels between runs (cold compiles take 15-45 s, cached ~5 s),
 # in one documented place unless the user chose another.
 _os.environ.setdefault(
@@ -12,6 +10,7 @@ _os.environ.setdefault(
                   "ctoprl", "inductor"))
 
 from .config import ConfigError, TrainConfig  # noqa: E402
+from .version import __version__  # noqa: E402
 
 __all__ = ["ConfigError", "TrainConfig", "__version__", "train"]
 

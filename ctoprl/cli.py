@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import ALGO_DEFAULTS, ALGOS, ConfigError, TrainConfig, kebab, load_config_file
+from .version import __version__
 
 # Options with a list form on the command line (several agents in one run).
 LIST_OPTIONS = {"algo": "comma-separated list: several learners in one run",
@@ -175,7 +176,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]
     jobs = make_jobs(configs, run_dirs, args.processes)
     processes = args.processes or len(jobs)
-    from .logs import is_run_dir
+    from .storage.runfolder import is_run_dir
 
     for d in run_dirs:
         if d.exists() and not d.is_dir():
@@ -195,8 +196,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     """Per agent: state, env steps done, last evaluation score and last checkpoint."""
     from .checkpoint import list_checkpoints
-    from .logs import effective_state, read_status
     from .runner import run_agent_dirs
+    from .storage.runfolder import effective_state, read_status
 
     run = Path(args.run_dir)
     if not run.is_dir():
@@ -232,8 +233,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
-
     parser = argparse.ArgumentParser(
         prog="ctoprl", description="cTOP, TOP-TD3 and TD3 for continuous control.")
     parser.add_argument("--version", action="version", version=f"ctoprl {__version__}")

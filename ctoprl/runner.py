@@ -158,7 +158,7 @@ def _run_job(job: Job, progress: bool, overwrite: bool, resume: bool = False) ->
 
 
 def _finished_result(config: TrainConfig, run_dir: Path) -> dict:
-    from .logs import read_status
+    from .storage.runfolder import read_status
 
     last = (read_status(run_dir) or {}).get("last_eval")
     return {"run_dir": str(run_dir), "algo": config.algo, "seed": config.seed,
@@ -206,7 +206,7 @@ MANIFEST_FORMAT = "ctoprl-run-1"
 def write_manifest(out: Path, jobs: list[Job], processes: int) -> None:
     """``<out>/run.json``: the agents' folders (relative), their resolved configs and the
     stacks they train in, so that a resume finds every agent, even one not started yet."""
-    from .logs import write_json_atomic
+    from .storage.files import write_json_atomic
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -310,7 +310,7 @@ def resume_action(job: Job) -> str:
     (every agent finished at its total_steps), or "start" (no checkpoint written yet:
     a job not started, or killed before or during its first checkpoint)."""
     from .checkpoint import list_checkpoints
-    from .logs import read_status
+    from .storage.runfolder import read_status
 
     found = [list_checkpoints(d) for d in job.run_dirs]
     statuses = [read_status(d) or {} for d in job.run_dirs]

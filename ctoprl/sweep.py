@@ -219,7 +219,7 @@ def _live_elsewhere(status: dict) -> bool:
 
 def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) -> RunState:
     """What a sweep does with one run folder (see the module docstring)."""
-    from .logs import is_run_dir, read_status
+    from .storage.runfolder import is_run_dir, read_status
 
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"output path {str(run_dir)!r} exists and is not a folder")
@@ -1088,7 +1088,7 @@ class Progress:
     def poll(self, force: bool = False) -> None:
         if self.bar.disable or (not force and time.monotonic() - self.last_poll < POLL_S):
             return
-        from .logs import read_status
+        from .storage.runfolder import read_status
 
         self.last_poll = time.monotonic()
         done = 0
@@ -1160,7 +1160,7 @@ def add_sweep_parser(sub) -> argparse.ArgumentParser:
 
 
 def _write_sweep_file(grid: Grid, plan: Plan) -> None:
-    from .logs import write_json_atomic
+    from .storage.files import write_json_atomic
 
     path = grid.out / SWEEP_FILE
     old = _read_json(path) or {}

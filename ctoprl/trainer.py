@@ -26,7 +26,8 @@ import torch
 from .algo.learner import init_agent_state, make_act_fn, make_update_fn
 from .config import ConfigError, TrainConfig
 from .controllers import OptimismController, make_controller
-from .logs import RunLogger, is_run_dir
+from .storage.logs import RunLogger
+from .storage.runfolder import is_run_dir
 from .training.builder import learner_spec
 from .training.envs import ActionScaler, env_dims, make_env
 from .training.replay import StackedReplay
@@ -212,7 +213,7 @@ class GroupTrainer:
             del payloads
 
     def _check_not_running(self) -> None:
-        from .logs import effective_state, read_status
+        from .storage.runfolder import effective_state, read_status
 
         for d in self.run_dirs:
             status = read_status(d)
@@ -271,7 +272,7 @@ class GroupTrainer:
     def _reopen(self) -> None:
         """A resume: cut the logs back to the checkpoint and go on writing them."""
         from .checkpoint import prune_checkpoints
-        from .logs import LogPositionError
+        from .storage.logs import LogPositionError
 
         info = self.resume_info
         step = info["step"]

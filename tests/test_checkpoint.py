@@ -24,7 +24,8 @@ import pytest
 from ctoprl import checkpoint as ckpt
 from ctoprl.cli import main as cli_main
 from ctoprl.config import ConfigError, TrainConfig
-from ctoprl.logs import CsvLog, read_status
+from ctoprl.storage.logs import CsvLog
+from ctoprl.storage.runfolder import read_status
 from ctoprl.trainer import GroupTrainer, OutputError, train
 from ctoprl.training.envs import make_env
 

@@ -10,84 +10,29 @@ import platform
 import socket
 import subprocess
 import time
+from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+from ..version import __version__
+from .files import write_json_atomic
+from .runfolder import process_start
 
 EVAL_COLUMNS = ("env_step", "return_mean", "return_std", "episodes", "wall_s")
 EPISODE_COLUMNS = ("episode", "env_step", "return", "length")
 TRAIN_COLUMNS = ("env_step", "critic_loss", "actor_loss", "q_mean", "steps_per_s")
-RUN_MARKERS = ("config.json", "status.json")
-
-
-def is_run_dir(path: Path) -> bool:
-    return any((path / m).exists() for m in RUN_MARKERS)
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=False)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def read_status(run_dir: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads((Path(run_dir) / "status.json").read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def process_start(pid: int) -> int | None:
-    """The start time of a process in clock ticks since boot (Linux), to tell pid reuse."""
-    try:
-        with open(f"/proc/{int(pid)}/stat") as f:
-            stat = f.read()
-        return int(stat.rsplit(")", 1)[1].split()[19])
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def pid_alive(pid: int | None, start: int | None = None) -> bool:
-    """Whether process ``pid`` (started at ``start``, when known) still runs on this host."""
-    if not pid:
-        return False
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OSError):
-        pass  # exists, owned by someone else
-    if start is not None:
-        now = process_start(int(pid))
-        if now is not None and now != start:
-            return False  # the pid was reused by another process
-    return True
-
-
-def effective_state(status: dict[str, Any] | None) -> str:
-    """The state of a run: a "running" status whose process is gone reads "interrupted"."""
-    if not status:
-        return "unknown"
-    state = str(status.get("state", "unknown"))
-    if state == "running" and status.get("host", socket.gethostname()) == socket.gethostname():
-        if not pid_alive(status.get("pid"), status.get("pid_start")):
-            return "interrupted"
-    return state
 
 
 def versions() -> dict[str, str]:
-    import gymnasium
-    import mujoco
-    import numpy
-    import torch
-
-    from . import __version__
-
-    return {"ctoprl": __version__, "torch": torch.__version__,
-            "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__,
-            "numpy": numpy.__version__, "python": platform.python_version()}
+    """The versions that decide a run's numbers (read from the installed metadata)."""
+    found = {"ctoprl": __version__}
+    for name in ("torch", "gymnasium", "mujoco", "numpy"):
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = "not installed"
+    found["python"] = platform.python_version()
+    return found
 
 
 def git_revision() -> str | None:

@@ -1,0 +1,84 @@
+"""A run folder: which files make it one, its status, and whether its process lives."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+from pathlib import Path
+from typing import Any
+
+from .files import read_json
+
+RUN_MARKERS = ("config.json", "status.json")
+RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
+             "final_model.pt", "learning_curve.png", "beta.png")
+RUN_FOLDERS = ("tb", "checkpoints")
+
+
+def is_run_dir(path: Path) -> bool:
+    return any((Path(path) / m).exists() for m in RUN_MARKERS)
+
+
+def clear_run_dir(run_dir: Path) -> None:
+    """Remove a run's own files and folders (``--overwrite``), nothing else of the folder."""
+    for name in RUN_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+    for name in RUN_FOLDERS:
+        shutil.rmtree(run_dir / name, ignore_errors=True)
+
+
+def read_status(run_dir: Path) -> dict[str, Any] | None:
+    return read_json(Path(run_dir) / "status.json")
+
+
+def process_start(pid: int) -> int | None:
+    """The start time of a process in clock ticks since boot (Linux), to tell pid reuse."""
+    try:
+        with open(f"/proc/{int(pid)}/stat") as f:
+            stat = f.read()
+        return int(stat.rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def pid_alive(pid: int | None, start: int | None = None) -> bool:
+    """Whether process ``pid`` (started at ``start``, when known) still runs on this host."""
+    if not pid:
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        pass  # exists, owned by someone else
+    if start is not None:
+        now = process_start(int(pid))
+        if now is not None and now != start:
+            return False  # the pid was reused by another process
+    return True
+
+
+def on_this_host(status: dict[str, Any]) -> bool:
+    return status.get("host", socket.gethostname()) == socket.gethostname()
+
+
+def effective_state(status: dict[str, Any] | None) -> str:
+    """The state of a run: a "running" status whose process is gone reads "interrupted"."""
+    if not status:
+        return "unknown"
+    state = str(status.get("state", "unknown"))
+    if state == "running" and on_this_host(status):
+        if not pid_alive(status.get("pid"), status.get("pid_start")):
+            return "interrupted"
+    return state
+
+
+def running_elsewhere(status: dict[str, Any] | None) -> bool:
+    """A "running" status whose process is alive on this host and is not this process."""
+    if not status or status.get("state") != "running" or not on_this_host(status):
+        return False
+    pid = status.get("pid")
+    if not isinstance(pid, int) or pid <= 0 or pid == os.getpid():
+        return False
+    return pid_alive(pid, status.get("pid_start"))
