@@ -20,12 +20,17 @@ name is complete; torch's zip format stores a CRC32 of every record, which
 :func:`read_checkpoint` verifies, so a damaged file is reported (naming it) instead of
 being loaded. The newest :data:`KEEP_CHECKPOINTS` of each agent are kept, with the
 replay chunks they need.
+
+Every file, model or checkpoint, holds only tensors and plain data and is loaded with
+``weights_only=True``: a file whose pickle would call anything else (a crafted one that
+runs code) is refused with an error naming it, and never loaded in full.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import pickle
 import re
 import sys
 import zipfile
@@ -43,6 +48,14 @@ if TYPE_CHECKING:
     from .trainer import AgentRun, GroupTrainer
 
 
+MODEL_FORMAT = "ctoprl-model-1"
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint or model that cannot be used (missing, corrupt, not matching); names
+    the file."""
+
+
 def _agent_slice(params: list[torch.Tensor], rows: list[int]) -> list[torch.Tensor]:
     return [p[rows].detach().cpu().clone() for p in params]
 
@@ -50,10 +63,13 @@ def _agent_slice(params: list[torch.Tensor], rows: list[int]) -> list[torch.Tens
 def save_model(path: Path, spec: LearnerSpec, state: AgentState, index: int,
                config: TrainConfig) -> None:
     """Save agent ``index`` of a stack as a stack of one (actor, both critics, targets),
-    each a list of per-layer tensors ``[W0, b0, W1, b1, ...]`` with W ``[rows, in, out]``."""
+    each a list of per-layer tensors ``[W0, b0, W1, b1, ...]`` with W ``[rows, in, out]``.
+
+    The file holds only tensors and plain data, so :func:`load_model` reads it back with
+    ``weights_only=True`` (as does ``torch.load(path, weights_only=True)``)."""
     critic_rows = [2 * index, 2 * index + 1]
     data = {
-        "format": "ctoprl-model-1",
+        "format": MODEL_FORMAT,
         "spec": asdict(spec),
         "config": config.to_dict(),
         "actor": _agent_slice(actor_params(spec, state), [index]),
@@ -62,17 +78,94 @@ def save_model(path: Path, spec: LearnerSpec, state: AgentState, index: int,
         "critic_target": _agent_slice(critic_params(spec, state, "critic_target"),
                                       critic_rows),
     }
+    check_loadable(data, "model")
     tmp = path.with_name(path.name + ".tmp")
     torch.save(data, tmp)
     tmp.replace(path)
 
 
-def load_model(path: Path) -> tuple[LearnerSpec, dict]:
-    data = torch.load(path, map_location="cpu", weights_only=False)
-    spec_fields = dict(data["spec"])
-    for key in ("actor_hidden", "critic_hidden"):
-        spec_fields[key] = tuple(spec_fields[key])
-    return LearnerSpec(**spec_fields), data
+def load_model(path: str | Path) -> tuple[LearnerSpec, dict]:
+    """The spec and data of a file written by :func:`save_model`, loaded weights-only (a
+    crafted pickle cannot run code); CheckpointError naming the file if it is refused,
+    damaged or no complete model."""
+    path = Path(path)
+    where = f"model {str(path)!r}"
+    if not path.is_file():
+        raise CheckpointError(f"{where} does not exist")
+    data = load_weights_only(path, where)
+    if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
+        raise CheckpointError(f"{where} is not a {MODEL_FORMAT} file")
+    try:
+        spec_fields = dict(data["spec"])
+        for key in ("actor_hidden", "critic_hidden"):
+            spec_fields[key] = tuple(spec_fields[key])
+        spec = LearnerSpec(**spec_fields)
+        if not isinstance(data["config"]["env"], str):
+            raise TypeError("the env id is not a string")
+        for key in ("actor", "actor_target"):
+            spec.actor_layout.flatten(data[key])
+        for key in ("critic", "critic_target"):
+            spec.critic_layout.flatten(data[key])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise CheckpointError(f"{where} is no complete model ({_reason(exc)})") from None
+    return spec, data
+
+
+# ---------------------------------------------------------------------------
+# Loading without running code
+#
+# torch.load(weights_only=True) unpickles only tensors, plain containers and numbers; a
+# pickle naming any other callable (os.system, ...) is refused instead of being called.
+# What ctoprl writes is checked against the same rule, so its own files always load.
+
+_PLAIN = (str, int, float, bool, type(None))
+
+
+class UnsafeFileError(CheckpointError):
+    """A file whose pickle holds more than tensors and plain data. ctoprl never writes one,
+    so it was made elsewhere: it is refused outright, never skipped for an older file."""
+
+
+def check_loadable(value: Any, where: str) -> None:
+    """TypeError unless ``value`` holds only what a weights-only load reads back: tensors,
+    str/int/float/bool/None and dicts, lists and tuples of them (exact types: a NumPy
+    scalar pickles as a call into NumPy and would be refused)."""
+    if type(value) in _PLAIN or isinstance(value, torch.Tensor):
+        return
+    if type(value) is dict:
+        for key, item in value.items():
+            if type(key) not in _PLAIN:
+                raise TypeError(f"{where} has a key of type {type(key).__name__}")
+            check_loadable(item, f"{where}[{key!r}]")
+        return
+    if type(value) in (list, tuple):
+        for k, item in enumerate(value):
+            check_loadable(item, f"{where}[{k}]")
+        return
+    raise TypeError(f"{where} is a {type(value).__module__}.{type(value).__qualname__}, "
+                    "which a weights-only load refuses")
+
+
+def load_weights_only(path: Path, where: str, mmap: bool = False) -> Any:
+    """``torch.load(weights_only=True)`` of a zip-format file whose every record's CRC32
+    is verified first: UnsafeFileError if its pickle would call anything else,
+    CheckpointError if it is damaged (both name the file as ``where``)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+        if bad is not None:
+            raise CheckpointError(f"{where} is corrupt (bad checksum in record {bad!r})")
+        return torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
+    except CheckpointError:
+        raise
+    except pickle.UnpicklingError as exc:  # intact records: the pickle itself is refused
+        found = re.search(r"GLOBAL (\S+)", str(exc))
+        what = f"a call of {found.group(1)}" if found else "objects other than tensors"
+        raise UnsafeFileError(f"{where} holds {what}, which could run code when loaded: "
+                              "refused (ctoprl writes only tensors and plain data, so the "
+                              "file was made elsewhere)") from None
+    except Exception as exc:  # noqa: BLE001 - any read error is a damaged file
+        raise CheckpointError(f"{where} is corrupt or truncated ({_reason(exc)})") from None
 
 
 # ---------------------------------------------------------------------------
@@ -86,10 +179,6 @@ KEEP_CHECKPOINTS = 2
 RESUME_MUTABLE = ("total_steps", "threads")
 _NAME = re.compile(r"^step_(\d+)\.pt$")
 _CHUNK = re.compile(r"^replay_(\d+)-(\d+)\.pt$")
-
-
-class CheckpointError(ConfigError):
-    """A checkpoint that cannot be used (missing, corrupt, not matching); names the file."""
 
 
 def checkpoint_dir(run_dir: str | Path) -> Path:
@@ -151,9 +240,11 @@ def write_checkpoint(path: str | Path, payload: dict) -> None:
     """Write atomically: a temporary file, flushed and fsynced, then renamed over ``path``.
 
     On an error (a full disk) the temporary file is removed and the error propagates;
-    any earlier checkpoint is untouched.
+    any earlier checkpoint is untouched. TypeError, before anything is written, if the
+    payload holds what a weights-only load would refuse.
     """
     path = Path(path)
+    check_loadable(payload, f"checkpoint payload for {path.name}")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     try:
@@ -184,16 +275,7 @@ def read_checkpoint(path: str | Path, mmap: bool = True,
     where = f"{'checkpoint' if fmt == CHECKPOINT_FORMAT else 'replay chunk'} {str(path)!r}"
     if not path.is_file():
         raise CheckpointError(f"{where} does not exist")
-    try:
-        with zipfile.ZipFile(path) as z:
-            bad = z.testzip()
-        if bad is not None:
-            raise CheckpointError(f"{where} is corrupt (bad checksum in record {bad!r})")
-        data = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
-    except CheckpointError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - any read error is a damaged file
-        raise CheckpointError(f"{where} is corrupt or truncated ({_reason(exc)})") from None
+    data = load_weights_only(path, where, mmap)
     if not isinstance(data, dict) or data.get("format") != fmt:
         raise CheckpointError(f"{where} is not a {fmt} file")
     return data
@@ -226,10 +308,13 @@ def read_agent_checkpoint(run_dir: str | Path, step: int) -> dict[str, Any]:
 def latest_checkpoint(run_dir: str | Path) -> tuple[int, Path] | None:
     """The newest valid checkpoint of an agent's run folder: (env step, file), or None.
 
-    Valid: the file and every replay chunk it needs read back with correct checksums."""
+    Valid: the file and every replay chunk it needs read back with correct checksums.
+    A damaged file is passed over; a refused one (UnsafeFileError) is raised."""
     for step, path in list_checkpoints(run_dir):
         try:
             read_agent_checkpoint(run_dir, step)
+        except UnsafeFileError:
+            raise
         except CheckpointError:
             continue
         return step, path
@@ -269,7 +354,8 @@ def _warn(message: str) -> None:
 
 
 def group_checkpoints(run_dirs: list[Path], warn=_warn) -> tuple[int, list[dict[str, Any]]]:
-    """Every member's checkpoint at the newest step they all hold and can read."""
+    """Every member's checkpoint at the newest step they all hold and can read (a damaged
+    file falls back to an older step with a warning; a refused one stops the resume)."""
     per_dir = [dict(list_checkpoints(d)) for d in run_dirs]
     for d, found in zip(run_dirs, per_dir):
         if not found:
@@ -283,6 +369,8 @@ def group_checkpoints(run_dirs: list[Path], warn=_warn) -> tuple[int, list[dict[
     for step in common:
         try:
             return step, [read_agent_checkpoint(d, step) for d in run_dirs]
+        except UnsafeFileError:
+            raise
         except CheckpointError as exc:
             first_error = first_error or exc
             older = [s for s in common if s < step]

@@ -22,10 +22,7 @@ def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0,
         raise ConfigError(f"{str(run_dir)!r} holds no final_model.pt (is the run finished?)")
     if episodes <= 0:
         raise ConfigError(f"--episodes must be positive, got {episodes}")
-    try:
-        spec, data = load_model(path)
-    except Exception as exc:  # noqa: BLE001 - a corrupt file is a user-facing error
-        raise ConfigError(f"cannot read {str(path)!r}: {type(exc).__name__}") from None
+    spec, data = load_model(path)  # weights-only; a refused or damaged file: ConfigError
     env_id = data["config"]["env"]
     envs = [make_env(env_id) for _ in range(episodes)]
     actor = spec.actor_layout.flatten(data["actor"]).to(device)

@@ -1,0 +1,168 @@
+"""What ctoprl reads back from a run folder (issue 9): models, checkpoints and replay
+chunks load weights-only, so a planted pickle is refused (one line, exit 2) without its
+code running.
+
+Everything starts from one tiny real run (TOP-TD3 on Pendulum, 60 env steps, a
+checkpoint every 30), copied per test.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ctoprl import checkpoint as ckpt
+from ctoprl.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ["--env", "Pendulum-v1", "--algo", "top-td3", "--total-steps", "60",
+        "--random-steps", "30", "--learning-starts", "30", "--batch-size", "8",
+        "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
+        "--eval-every", "60", "--eval-episodes", "1", "--checkpoint-every", "30",
+        "--no-compile", "--threads", "1", "--no-progress"]
+
+
+class RunsCode:
+    """Unpickling this runs a shell command that creates ``marker``: a crafted file."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {shlex.quote(str(self.marker))}",))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tiny") / "run"
+    assert main(["train", "--out", str(out), *TINY]) == 0
+    return out
+
+
+@pytest.fixture
+def run(tiny_run, tmp_path) -> Path:
+    return Path(shutil.copytree(tiny_run, tmp_path / "run"))
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def plant(path: Path, marker: Path) -> None:
+    """Replace ``path`` with its own content plus a code-running object, saved as torch
+    does; first show that a full (not weights-only) load really runs the code."""
+    data = torch.load(path, weights_only=True)
+    data["extra"] = [torch.zeros(2), RunsCode(marker)]
+    torch.save(data, path)
+    torch.load(path, weights_only=False)
+    assert marker.exists(), "the planted file does not run code: the test proves nothing"
+    marker.unlink()
+
+
+def one_error_line(err: str, *fragments: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("ctoprl: error: "), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+# --------------------------------------------------------------------------- real files
+def test_files_of_a_real_run_load_weights_only(tiny_run):
+    files = [tiny_run / "final_model.pt", *sorted((tiny_run / "checkpoints").glob("*.pt"))]
+    assert [p.name for p in files] == ["final_model.pt", "replay_0-30.pt", "replay_30-60.pt",
+                                       "step_30.pt", "step_60.pt"]
+    for path in files:
+        torch.load(path, map_location="cpu", weights_only=True)  # plain torch, no ctoprl
+    spec, data = ckpt.load_model(tiny_run / "final_model.pt")
+    assert spec.actor_hidden == (8,) and spec.critic_hidden == (8,) and spec.n_quantiles == 3
+    assert data["spec"]["actor_hidden"] == (8,)  # a tuple survives the weights-only load
+    assert data["config"]["env"] == "Pendulum-v1" and data["config"]["n_quantiles"] == 3
+    assert [tuple(t.shape) for t in data["actor"]] == [(1, 3, 8), (1, 8), (1, 8, 1), (1, 1)]
+
+
+def test_what_a_weights_only_load_refuses_is_never_written(tmp_path):
+    ckpt.check_loadable({"a": [torch.ones(1), (1, 2.5, "x", None, True)]}, "payload")
+    for bad, where in ((np.float64(0.5), "payload['beta']"), (tmp_path, "payload['beta']"),
+                       ([np.int64(3)], "payload['beta'][0]")):
+        with pytest.raises(TypeError, match="^" + re.escape(where)):
+            ckpt.check_loadable({"beta": bad}, "payload")
+    path = tmp_path / "checkpoints" / "step_1.pt"
+    with pytest.raises(TypeError, match="numpy"):
+        ckpt.write_checkpoint(path, {"format": ckpt.CHECKPOINT_FORMAT, "x": np.float32(1)})
+    assert not path.parent.exists()  # refused before anything, the folder too, is made
+
+
+# --------------------------------------------------------------------------- planted files
+def test_evaluate_refuses_a_planted_model_without_running_it(run, tmp_path):
+    marker = tmp_path / "pwned"
+    model = run / "final_model.pt"
+    plant(model, marker)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-m", "ctoprl", "evaluate", str(run)],
+                          capture_output=True, text=True, env=env, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    one_error_line(proc.stderr, f"model {str(model)!r}", "could run code", "refused")
+    assert proc.stdout == ""
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("planted", ["step_60.pt", "replay_30-60.pt"])
+def test_resume_refuses_a_planted_checkpoint_without_running_it(run, tmp_path, capsys,
+                                                                planted):
+    marker = tmp_path / "pwned"
+    path = run / "checkpoints" / planted
+    plant(path, marker)
+    before = snapshot(run)
+    capsys.readouterr()
+    # the run is finished: a longer --total-steps makes the resume load its checkpoints
+    assert main(["train", "--resume", str(run), "--total-steps", "90", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    what = "checkpoint" if planted.startswith("step") else "replay chunk"
+    one_error_line(err, f"{what} {str(path)!r}", "could run code", "refused")
+    assert not marker.exists()
+    # refused, not passed over for the older step_30.pt; nothing in the folder changed
+    assert snapshot(run) == before
+    with pytest.raises(ckpt.UnsafeFileError):
+        ckpt.latest_checkpoint(run)
+    assert not marker.exists()
+
+
+def test_sweep_refuses_a_planted_checkpoint(tiny_run, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    agent = Path(shutil.copytree(tiny_run, out / "Pendulum-v1" / "top-td3" / "seed_0"))
+    marker = tmp_path / "pwned"
+    plant(agent / "checkpoints" / "step_60.pt", marker)
+    before = snapshot(out)
+    argv = ["sweep", *TINY, "--total-steps", "90", "--seeds", "0", "--out", str(out),
+            "--dry-run", "--no-calibrate"]
+    capsys.readouterr()
+    assert main(argv) == 2
+    one_error_line(capsys.readouterr().err, "step_60.pt", "could run code")
+    assert not marker.exists() and snapshot(out) == before
+
+
+@pytest.mark.parametrize("damage", ["truncated", "not a zip", "another format"])
+def test_evaluate_names_a_damaged_model(run, capsys, damage):
+    model = run / "final_model.pt"
+    if damage == "truncated":
+        model.write_bytes(model.read_bytes()[:300])
+    elif damage == "not a zip":
+        model.write_bytes(b"\x80\x04not a model")
+    else:
+        torch.save({"format": "ctoprl-model-0", "actor": [torch.zeros(1)]}, model)
+    capsys.readouterr()
+    assert main(["evaluate", str(run)]) == 2
+    line = one_error_line(capsys.readouterr().err, f"model {str(model)!r}")
+    assert ("corrupt" in line) if damage != "another format" else ("not a" in line)
