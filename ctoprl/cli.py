@@ -13,7 +13,16 @@ from dataclasses import MISSING, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .config import ALGO_DEFAULTS, ALGOS, ConfigError, TrainConfig, kebab, load_config_file
+from .config import (
+    ALGO_DEFAULTS,
+    ALGOS,
+    AT_LEAST_ONE,
+    NON_NEGATIVE,
+    ConfigError,
+    TrainConfig,
+    kebab,
+    load_config_file,
+)
 
 # Options with a list form on the command line (several agents in one run).
 LIST_OPTIONS = {"algo": "comma-separated list: several learners in one run",
@@ -158,6 +167,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         write_manifest,
     )
 
+    AT_LEAST_ONE.check("--processes", args.processes)
     if args.resume is not None:
         return cmd_resume(args)
     if args.out is None:
@@ -225,6 +235,8 @@ def cmd_status(args: argparse.Namespace) -> int:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from .evaluation import evaluate_run
 
+    AT_LEAST_ONE.check("--episodes", args.episodes)
+    NON_NEGATIVE.check("--seed", args.seed)
     mean, std, returns = evaluate_run(Path(args.run_dir), episodes=args.episodes,
                                       seed=args.seed, device=args.device)
     print(f"{args.run_dir}: return {mean:.2f} ± {std:.2f} over {len(returns)} episode(s)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -22,39 +23,85 @@ class ConfigError(ValueError):
     """A user-facing configuration problem: reported as one line, exit code 2."""
 
 
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric option may take: bounds (None: unbounded), each closed unless
+    marked open; ``words`` replaces the generated description. Floats must be finite."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    words: str | None = None
+
+    def describe(self) -> str:
+        if self.words:
+            return self.words
+        if self.high is None:
+            if self.low is None:
+                return "a finite number"
+            if self.low == 0 and self.low_open:
+                return "positive"
+            return f"{'>' if self.low_open else 'at least'} {self.low:g}"
+        return (f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}"
+                f"{')' if self.high_open else ']'}")
+
+    def check(self, option: str, value: Any) -> None:
+        """ConfigError ``<option> must ... , got <value>`` unless ``value`` (not None) fits."""
+        if value is None:
+            return
+        if not math.isfinite(value):
+            raise ConfigError(f"{option} must be a finite number, got {value}")
+        below = self.low is not None and (value < self.low or
+                                          (self.low_open and value == self.low))
+        above = self.high is not None and (value > self.high or
+                                           (self.high_open and value == self.high))
+        if below or above:
+            verb = "lie" if self.describe().startswith("in ") else "be"
+            raise ConfigError(f"{option} must {verb} {self.describe()}, got {value}")
+
+
+POSITIVE = Range(0, low_open=True)
+NON_NEGATIVE = Range(0, words=">= 0")
+COUNT = Range(1, words="a positive integer")  # the config's wording of AT_LEAST_ONE
+AT_LEAST_ONE = Range(1)
+UNIT = Range(0, 1)  # [0, 1]
+FINITE = Range()
+
+
+def _opt(default: Any, text: str, allowed: Range) -> Any:
+    """A numeric config field: its help text and the range :meth:`TrainConfig.validate`
+    checks."""
+    return field(default=default, metadata={"help": text, "range": allowed})
+
+
 @dataclass
 class TrainConfig:
+    # Every int/float field carries a Range (metadata "range") that validate() checks.
     # --- run ---
     algo: str = field(default="ctop", metadata={"help": "learner: td3, top-td3 or ctop"})
     env: str = field(default="Hopper-v5", metadata={"help": "Gymnasium env id (Box actions)"})
-    seed: int = field(default=0, metadata={"help": "seed of the run (networks, envs, noise)"})
-    total_steps: int = field(default=1_000_000, metadata={"help": "env steps to train for"})
+    seed: int = _opt(0, "seed of the run (networks, envs, noise)", NON_NEGATIVE)
+    total_steps: int = _opt(1_000_000, "env steps to train for", COUNT)
 
     # --- common TD3-family (SPEC section 1) ---
-    random_steps: int | None = field(
-        default=None,
-        metadata={"help": "first env steps with uniform random actions (td3 25000, top 25000)"},
-    )
-    learning_starts: int | None = field(
-        default=None,
-        metadata={"help": "updates start once this many steps are stored (td3 25000, top 1000)"},
-    )
-    batch_size: int = field(default=256, metadata={"help": "minibatch size"})
-    gamma: float = field(default=0.99, metadata={"help": "discount"})
-    tau: float = field(default=0.005, metadata={"help": "Polyak averaging rate of targets"})
-    actor_lr: float = field(default=3e-4, metadata={"help": "Adam learning rate of the actor"})
-    critic_lr: float = field(default=3e-4, metadata={"help": "Adam learning rate of the critics"})
-    policy_delay: int = field(
-        default=2, metadata={"help": "actor and targets update every n-th critic update"}
-    )
-    exploration_noise: float = field(
-        default=0.1, metadata={"help": "std of Gaussian action noise while training"}
-    )
-    target_noise: float = field(default=0.2, metadata={"help": "std of target policy smoothing"})
-    target_noise_clip: float = field(default=0.5, metadata={"help": "clip of smoothing noise"})
-    buffer_size: int = field(
-        default=1_000_000, metadata={"help": "replay capacity (capped at total steps)"}
-    )
+    random_steps: int | None = _opt(
+        None, "first env steps with uniform random actions (td3 25000, top 25000)",
+        NON_NEGATIVE)
+    learning_starts: int | None = _opt(
+        None, "updates start once this many steps are stored (td3 25000, top 1000)",
+        NON_NEGATIVE)
+    batch_size: int = _opt(256, "minibatch size", COUNT)
+    gamma: float = _opt(0.99, "discount", UNIT)
+    tau: float = _opt(0.005, "Polyak averaging rate of targets", Range(0, 1, low_open=True))
+    actor_lr: float = _opt(3e-4, "Adam learning rate of the actor", POSITIVE)
+    critic_lr: float = _opt(3e-4, "Adam learning rate of the critics", POSITIVE)
+    policy_delay: int = _opt(2, "actor and targets update every n-th critic update", COUNT)
+    exploration_noise: float = _opt(0.1, "std of Gaussian action noise while training",
+                                    NON_NEGATIVE)
+    target_noise: float = _opt(0.2, "std of target policy smoothing", NON_NEGATIVE)
+    target_noise_clip: float = _opt(0.5, "clip of smoothing noise", NON_NEGATIVE)
+    buffer_size: int = _opt(1_000_000, "replay capacity (capped at total steps)", COUNT)
     actor_hidden: str | None = field(
         default=None, metadata={"help": "actor hidden sizes, e.g. 256,256 (td3) / 256,256,256"}
     )
@@ -63,52 +110,43 @@ class TrainConfig:
     )
 
     # --- TOP critics (SPEC section 3) ---
-    n_quantiles: int = field(default=50, metadata={"help": "quantiles per TOP critic"})
-    kappa: float = field(default=1.0, metadata={"help": "quantile Huber threshold"})
-    sigma_eps: float = field(
-        default=1e-4, metadata={"help": "added under the sqrt of the belief's sigma"}
-    )
+    n_quantiles: int = _opt(50, "quantiles per TOP critic", COUNT)
+    kappa: float = _opt(1.0, "quantile Huber threshold", POSITIVE)
+    sigma_eps: float = _opt(1e-4, "added under the sqrt of the belief's sigma", NON_NEGATIVE)
 
     # --- TOP-TD3 bandit (SPEC section 3) ---
     bandit_arms: str = field(default="-1,0", metadata={"help": "beta arms of the bandit"})
-    bandit_lr: float = field(
-        default=0.1, metadata={"help": "bandit step: w <- (1-lr) w + lr f~/max(exp(w),1e-4)"}
-    )
-    feedback_window: int = field(
-        default=5, metadata={"help": "feedbacks kept to normalise f (bandit and SPSA)"}
-    )
+    bandit_lr: float = _opt(0.1, "bandit step: w <- (1-lr) w + lr f~/max(exp(w),1e-4)", POSITIVE)
+    feedback_window: int = _opt(5, "feedbacks kept to normalise f (bandit and SPSA)", COUNT)
 
     # --- cTOP SPSA (SPEC section 4) ---
-    spsa_lr: float = field(default=0.1, metadata={"help": "SPSA step eta"})
-    spsa_decay: float | None = field(
-        default=None, metadata={"help": "SPSA averaging rho (default 1 - spsa_lr; 1 = plain)"}
-    )
-    spsa_c: float = field(default=1.0, metadata={"help": "SPSA perturbation size c"})
-    spsa_delta_clip: float = field(default=1.0, metadata={"help": "clip of Delta ~ N(0,1)"})
+    spsa_lr: float = _opt(0.1, "SPSA step eta", POSITIVE)
+    spsa_decay: float | None = _opt(None, "SPSA averaging rho (default 1 - spsa_lr; 1 = plain)",
+                                    UNIT)
+    spsa_c: float = _opt(1.0, "SPSA perturbation size c", POSITIVE)
+    # > 0: with a clip of 0 every Delta is 0, so g = f~ Delta / c is 0 and beta never learns
+    spsa_delta_clip: float = _opt(1.0, "clip of Delta ~ N(0,1)", POSITIVE)
     beta_init: str = field(
         default="uniform(-1,1)", metadata={"help": "initial beta_bar: uniform(a,b) or a number"}
     )
-    beta_min: float | None = field(default=None, metadata={"help": "lower bound of beta [ours]"})
-    beta_max: float | None = field(default=None, metadata={"help": "upper bound of beta [ours]"})
+    beta_min: float | None = _opt(None, "lower bound of beta [ours]", FINITE)
+    beta_max: float | None = _opt(None, "upper bound of beta [ours]", FINITE)
 
     # --- evaluation and logging (SPEC sections 5, 7) ---
-    eval_every: int = field(default=5000, metadata={"help": "env steps between evaluations"})
-    eval_episodes: int = field(default=10, metadata={"help": "episodes per evaluation"})
-    log_every: int = field(default=1000, metadata={"help": "env steps between train.csv rows"})
-    checkpoint_every: int = field(
-        default=50_000,
-        metadata={"help": "env steps between checkpoints (also one at the end); each writes "
-                          "only the replay data of its interval: < 2%% of training time up to "
-                          "~1000 steps/s with 5 agents (bench/checkpoint_cost.py)"},
-    )
+    eval_every: int = _opt(5000, "env steps between evaluations", COUNT)
+    eval_episodes: int = _opt(10, "episodes per evaluation", COUNT)
+    log_every: int = _opt(1000, "env steps between train.csv rows", COUNT)
+    checkpoint_every: int = _opt(
+        50_000, "env steps between checkpoints (also one at the end); each writes only the "
+                "replay data of its interval: < 2%% of training time up to ~1000 steps/s with "
+                "5 agents (bench/checkpoint_cost.py)", COUNT)
 
     # --- execution ---
     compile: bool = field(default=True, metadata={"help": "torch.compile the update"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto"})
     precision: str = field(default="f32", metadata={"help": "f32 or bf16 hidden-layer matmuls"})
-    threads: int | None = field(
-        default=None, metadata={"help": "torch threads (default: all cores of this process)"}
-    )
+    threads: int | None = _opt(None, "torch threads (0 or unset: all cores of this process)",
+                               NON_NEGATIVE)
     flush_denormal: bool = field(
         default=True,
         metadata={"help": "flush subnormal floats to zero on the CPU (FTZ/DAZ, as JAX and "
@@ -131,22 +169,17 @@ class TrainConfig:
             if getattr(out, key) is None:
                 setattr(out, key, value)
         if out.spsa_decay is None:
+            if out.spsa_lr > 1.0:  # else the error would name an option never given
+                raise ConfigError(f"--spsa-lr {out.spsa_lr} above 1 needs --spsa-decay: its "
+                                  "default 1 - spsa_lr would be negative")
             out.spsa_decay = 1.0 - out.spsa_lr
         out.validate()
         return out
 
     def validate(self) -> None:
-        positive = ("total_steps", "batch_size", "buffer_size", "eval_every", "eval_episodes",
-                    "log_every", "policy_delay", "n_quantiles", "feedback_window",
-                    "checkpoint_every")
-        for name in positive:
-            value = getattr(self, name)
-            if value is None or value <= 0:
-                raise ConfigError(f"--{kebab(name)} must be a positive integer, got {value}")
-        for name in ("random_steps", "learning_starts"):
-            value = getattr(self, name)
-            if value is not None and value < 0:
-                raise ConfigError(f"--{kebab(name)} must be >= 0, got {value}")
+        for f in fields(self):
+            if "range" in f.metadata:
+                f.metadata["range"].check(f"--{kebab(f.name)}", getattr(self, f.name))
         if self.learning_starts is not None and self.batch_size > max(self.learning_starts, 1):
             if self.learning_starts < self.total_steps:
                 raise ConfigError(
@@ -154,20 +187,14 @@ class TrainConfig:
                     f"{self.learning_starts}: the first update would sample more transitions "
                     "than are stored"
                 )
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ConfigError(f"--gamma must lie in [0, 1], got {self.gamma}")
-        if not 0.0 < self.tau <= 1.0:
-            raise ConfigError(f"--tau must lie in (0, 1], got {self.tau}")
-        for name in ("actor_lr", "critic_lr", "kappa", "spsa_c", "bandit_lr"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"--{kebab(name)} must be positive, got {getattr(self, name)}")
         if self.precision not in ("f32", "bf16"):
             raise ConfigError(f"--precision must be f32 or bf16, got {self.precision!r}")
         if self.device not in ("cpu", "cuda", "auto"):
             raise ConfigError(f"--device must be cpu, cuda or auto, got {self.device!r}")
         if (self.beta_min is not None and self.beta_max is not None
                 and self.beta_min > self.beta_max):
-            raise ConfigError("--beta-min must not exceed --beta-max")
+            raise ConfigError(f"--beta-min {self.beta_min} must not exceed --beta-max "
+                              f"{self.beta_max}")
         parse_sizes(self.actor_hidden, "actor-hidden")
         parse_sizes(self.critic_hidden, "critic-hidden")
         parse_arms(self.bandit_arms)
@@ -252,6 +279,8 @@ def parse_arms(text: str) -> tuple[float, ...]:
         raise ConfigError(f"--bandit-arms must be comma-separated numbers, got {text!r}") from None
     if not arms:
         raise ConfigError("--bandit-arms needs at least one arm")
+    if not all(math.isfinite(a) for a in arms):
+        raise ConfigError(f"--bandit-arms must be finite numbers, got {text!r}")
     return arms
 
 
@@ -263,6 +292,8 @@ def parse_beta_init(text: str | float) -> tuple[str, float, float]:
             lo, hi = (float(v) for v in s[len("uniform("):-1].split(","))
         except ValueError:
             raise ConfigError(f"--beta-init: cannot read {text!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ConfigError(f"--beta-init: the bounds must be finite, got {text!r}")
         if lo > hi:
             raise ConfigError(f"--beta-init: empty interval in {text!r}")
         return ("uniform", lo, hi)
@@ -270,6 +301,8 @@ def parse_beta_init(text: str | float) -> tuple[str, float, float]:
         x = float(s)
     except ValueError:
         raise ConfigError(f"--beta-init must be uniform(a,b) or a number, got {text!r}") from None
+    if not math.isfinite(x):
+        raise ConfigError(f"--beta-init must be a finite number, got {text!r}")
     return ("fixed", x, x)
 
 

@@ -256,8 +256,8 @@ class SPSAController(OptimismController):
         rng: np.random.Generator,
     ) -> None:
         super().__init__()
-        if c <= 0 or delta_clip < 0:
-            raise ValueError(f"need c > 0 and delta_clip >= 0, got c={c}, clip={delta_clip}")
+        if c <= 0 or delta_clip <= 0:  # a clip of 0 makes every Delta, hence g, zero
+            raise ValueError(f"need c > 0 and delta_clip > 0, got c={c}, clip={delta_clip}")
         if beta_min is not None and beta_max is not None and beta_min > beta_max:
             raise ValueError("beta_min must not exceed beta_max")
         self.eta = float(eta)

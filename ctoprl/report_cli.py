@@ -8,7 +8,10 @@ or more results folders, their comparison) and writes the files into the first f
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+
+from .config import AT_LEAST_ONE, NON_NEGATIVE, ConfigError, Range
 
 
 def _reference(text: str) -> tuple[str, float]:
@@ -56,13 +59,25 @@ def _error(message: str) -> int:
     return 2
 
 
+def check_options(args: argparse.Namespace) -> None:
+    """ConfigError (one line, exit 2) for a numeric option out of its range."""
+    AT_LEAST_ONE.check("--last-k", args.last_k)
+    AT_LEAST_ONE.check("--bootstrap-reps", args.bootstrap_reps)
+    Range(0, 1, low_open=True, high_open=True).check("--confidence", args.confidence)
+    NON_NEGATIVE.check("--seed", args.seed)  # a NumPy seed
+    for task, score in args.reference or []:
+        if not math.isfinite(score) or score == 0:  # it divides the task's scores
+            raise ConfigError(f"--reference {task}={score}: the score must be finite and "
+                              "non-zero")
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from .report import ReportError, write_report
 
-    if args.bootstrap_reps < 1:
-        return _error(f"--bootstrap-reps must be at least 1, got {args.bootstrap_reps}")
-    if not 0.0 < args.confidence < 1.0:
-        return _error(f"--confidence must lie in (0, 1), got {args.confidence}")
+    try:
+        check_options(args)
+    except ConfigError as exc:
+        return _error(str(exc))
     try:
         result = write_report(args.roots, out=args.out, last_k=args.last_k,
                               references=dict(args.reference) if args.reference else None,

@@ -46,7 +46,16 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .config import ALGOS, ConfigError, TrainConfig, kebab, load_config_file
+from .config import (
+    ALGOS,
+    AT_LEAST_ONE,
+    NON_NEGATIVE,
+    POSITIVE,
+    ConfigError,
+    TrainConfig,
+    kebab,
+    load_config_file,
+)
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's Table 1: 3 algorithms x 3 tasks x 5 seeds, 1M env steps each.
@@ -96,6 +105,8 @@ def build_grid(args: argparse.Namespace) -> Grid:
     from .cli import config_from_args
     from .runner import agent_dir, parse_seeds
 
+    AT_LEAST_ONE.check("--processes", args.processes)
+    POSITIVE.check("--gpus-per-job", args.gpus_per_job)
     preset: dict[str, Any] = {}
     if args.preset is not None:
         if args.preset not in PRESETS:
@@ -103,6 +114,7 @@ def build_grid(args: argparse.Namespace) -> Grid:
                               f"{', '.join(PRESETS)}")
         preset = PRESETS[args.preset]
     base = config_from_args(args)
+    NON_NEGATIVE.check("--seed", base.seed)  # before --seeds' parser reads it as text
     file_keys = set()
     if getattr(args, "config_file", None):
         file_keys = {k.replace("-", "_") for k in load_config_file(args.config_file)}
@@ -141,10 +153,6 @@ def build_grid(args: argparse.Namespace) -> Grid:
     out = Path(out_text).expanduser().resolve()  # Ray workers get this very path
     if out.exists() and not out.is_dir():
         raise ConfigError(f"output path {str(out)!r} exists and is not a folder")
-    if args.processes is not None and args.processes < 1:
-        raise ConfigError(f"--processes must be at least 1, got {args.processes}")
-    if args.gpus_per_job is not None and args.gpus_per_job <= 0:
-        raise ConfigError(f"--gpus-per-job must be positive, got {args.gpus_per_job}")
     if args.ray_address and args.backend != "ray":
         raise ConfigError("--ray-address needs --backend ray")
     return Grid(algos, envs, seeds, base, out, configs, [agent_dir(out, c) for c in configs])

@@ -62,7 +62,7 @@ def test_report_compares_two_sweeps(tmp_path, capsys):
 @pytest.mark.parametrize("argv, message", [
     (["{missing}"], "results folder not found"),
     (["{empty}"], "no run folders"),
-    (["{grid}", "--last-k", "0"], "last_k must be at least 1"),
+    (["{grid}", "--last-k", "0"], "--last-k must be at least 1"),
     (["{grid}", "--bootstrap-reps", "0"], "--bootstrap-reps must be at least 1"),
     (["{grid}", "--confidence", "1.5"], "--confidence must lie in (0, 1)"),
 ])
