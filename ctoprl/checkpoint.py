@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from .config import ConfigError, TrainConfig, kebab
+from .config import ConfigError, TrainConfig, kebab, saved_config
 from .learner import AgentState, LearnerSpec, actor_params, critic_params
 
 if TYPE_CHECKING:
@@ -387,6 +387,7 @@ def config_differences(saved: dict[str, Any], new: dict[str, Any],
                        mutable: tuple[str, ...] = RESUME_MUTABLE) -> list[str]:
     """Options (kebab case) whose values differ, ignoring ``mutable`` ones."""
     defaults = {f.name: f.default for f in fields(TrainConfig)}
+    saved = saved_config(saved)
     diffs = []
     for name in defaults:
         if name in mutable:

@@ -116,7 +116,11 @@ class TrainConfig:
 
     # --- TOP-TD3 bandit (SPEC section 3) ---
     bandit_arms: str = field(default="-1,0", metadata={"help": "beta arms of the bandit"})
-    bandit_lr: float = _opt(0.1, "bandit step: w <- (1-lr) w + lr f~/max(exp(w),1e-4)", POSITIVE)
+    bandit_lr: float = _opt(0.1, "bandit step lr in w_k <- decay*w_k + lr*f~/max(exp(w_k),1e-4)",
+                            POSITIVE)
+    bandit_decay: float = _opt(
+        0.9, "bandit decay in w_k <- decay*w_k + lr*f~/max(exp(w_k),1e-4), independent of "
+             "--bandit-lr (the TOP reference's ExpWeights default)", UNIT)
     feedback_window: int = _opt(5, "feedbacks kept to normalise f (bandit and SPSA)", COUNT)
 
     # --- cTOP SPSA (SPEC section 4) ---
@@ -243,6 +247,14 @@ def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
         except (TypeError, ValueError):
             raise bad from None
     return str(value)
+
+
+def saved_config(data: dict[str, Any]) -> dict[str, Any]:
+    """A run's saved config with the fields added since filled in as that run used them:
+    before ``bandit_decay`` was an option, the bandit decayed by 1 - bandit_lr."""
+    if "bandit_decay" in data or "bandit_lr" not in data:
+        return data
+    return {**data, "bandit_decay": 1.0 - float(data["bandit_lr"])}
 
 
 # Algorithm-dependent defaults (SPEC sections 2 and 3).

@@ -162,7 +162,9 @@ class ExpWeightsBandit(OptimismController):
     exactly one draw, u = rng.random(); the arm is the first k with u < p_0 + ... + p_k.
     ``end_episode`` makes no draw: with f~ from :class:`FeedbackNormaliser`, only the played
     arm k changes, as in the reference code (the exp uses the already decayed weight):
-    w_k <- decay * w_k, then w_k <- w_k + lr * f~ / max(exp(w_k), 1e-4); decay = 1 - lr.
+    w_k <- decay * w_k, then w_k <- w_k + lr * f~ / max(exp(w_k), 1e-4). ``decay`` and
+    ``lr`` are independent, with the defaults of the TOP reference's ``ExpWeights``
+    (decay 0.9) and of its TOP-TD3 agent (lr 0.1).
     """
 
     name = "exp-weights"
@@ -172,16 +174,18 @@ class ExpWeightsBandit(OptimismController):
         arms: Sequence[float] = (-1.0, 0.0),
         lr: float = 0.1,
         window: int = 5,
-        decay: float | None = None,
+        decay: float = 0.9,
         *,
         rng: np.random.Generator,
     ) -> None:
         super().__init__()
         if len(arms) == 0:
             raise ValueError("the bandit needs at least one arm")
+        if not 0.0 <= decay <= 1.0:
+            raise ValueError(f"the bandit's decay must lie in [0, 1], got {decay}")
         self.arms = tuple(float(a) for a in arms)
         self.lr = float(lr)
-        self.decay = 1.0 - self.lr if decay is None else float(decay)
+        self.decay = float(decay)
         self.rng = rng
         self.normaliser = FeedbackNormaliser(window)
         self.log_weights = np.zeros(len(self.arms), dtype=np.float64)
@@ -317,7 +321,8 @@ def make_controller(config: Any, rng: np.random.Generator) -> OptimismController
         return NoController()
     if config.algo == "top-td3":
         return ExpWeightsBandit(parse_arms(config.bandit_arms), lr=config.bandit_lr,
-                                window=config.feedback_window, rng=rng)
+                                window=config.feedback_window, decay=config.bandit_decay,
+                                rng=rng)
     if config.algo == "ctop":
         return SPSAController(eta=config.spsa_lr, rho=config.spsa_decay, c=config.spsa_c,
                               delta_clip=config.spsa_delta_clip, beta_init=config.beta_init,

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from .config import ConfigError, TrainConfig
+from .config import ConfigError, TrainConfig, saved_config
 from .envs import env_dims, make_env
 from .replay import StackedReplay
 from .trainer import group_key, train_group
@@ -260,9 +260,9 @@ def load_run_config(run_dir: Path, fallback: dict | None = None) -> TrainConfig:
     path = Path(run_dir) / "config.json"
     try:
         if not path.is_file() and fallback is not None:
-            return TrainConfig.from_dict(fallback, source=MANIFEST).resolved()
+            return TrainConfig.from_dict(saved_config(fallback), source=MANIFEST).resolved()
         data = json.loads(path.read_text())["config"]
-        return TrainConfig.from_dict(data, source=str(path)).resolved()
+        return TrainConfig.from_dict(saved_config(data), source=str(path)).resolved()
     except ConfigError:
         raise
     except (OSError, ValueError, KeyError, TypeError) as exc:

@@ -55,6 +55,7 @@ from .config import (
     TrainConfig,
     kebab,
     load_config_file,
+    saved_config,
 )
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -182,6 +183,7 @@ def _read_json(path: Path) -> dict | None:
 def identity_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]:
     """Options (other than execution ones and total_steps) whose values differ."""
     want = config.to_dict()
+    saved = saved_config(saved)
     diffs = []
     for f in fields(TrainConfig):
         if f.name in EXECUTION_FIELDS or f.name == "total_steps" or f.name not in saved:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import re
@@ -13,8 +14,9 @@ import numpy as np
 import pytest
 import torch
 
-from ctoprl.cli import main
+from ctoprl.cli import build_parser, config_from_args, main
 from ctoprl.config import TrainConfig
+from ctoprl.controllers import make_controller
 
 # A tiny, fast run on Pendulum (200-step episodes): 60 env steps, one eval episode.
 TINY = ["--env", "Pendulum-v1", "--algo", "td3", "--total-steps", "60", "--random-steps", "30",
@@ -136,6 +138,8 @@ OUT_OF_RANGE = [
                          "would be negative"),
     (["--bandit-lr", "0"], "--bandit-lr must be positive, got 0.0"),
     (["--bandit-lr", "-0.1"], "--bandit-lr must be positive, got -0.1"),
+    (["--bandit-decay", "1.1"], "--bandit-decay must lie in [0, 1], got 1.1"),
+    (["--bandit-decay", "-0.5"], "--bandit-decay must lie in [0, 1], got -0.5"),
     (["--spsa-decay", "1.5"], "--spsa-decay must lie in [0, 1], got 1.5"),
     (["--spsa-decay", "-0.1"], "--spsa-decay must lie in [0, 1], got -0.1"),
     (["--tau", "0"], "--tau must lie in (0, 1], got 0.0"),
@@ -188,7 +192,7 @@ def test_out_of_range_option_is_one_line_exit_2_and_writes_nothing(tmp_path, cap
 
 def test_every_numeric_option_has_a_range_in_the_table():
     numeric = [f for f in fields(TrainConfig) if str(f.type).split()[0] in ("int", "float")]
-    assert len(numeric) == 30  # the filter finds them all
+    assert len(numeric) == 31  # the filter finds them all
     tested = {a.split("=")[0] for extra, _ in OUT_OF_RANGE for a in extra if a.startswith("--")}
     for f in numeric:
         assert "range" in f.metadata, f.name  # what TrainConfig.validate checks
@@ -242,7 +246,7 @@ def test_out_of_range_option_of_other_commands(tmp_path, capsys, name):
     ("yaml", "spsa_lr", ".nan", "--spsa-lr must be a finite number, got nan"),
     ("yaml", "policy_delay", "0", "--policy-delay must be a positive integer, got 0"),
     ("json", "exploration-noise", "-0.1", "--exploration-noise must be >= 0, got -0.1"),
-    ("json", "spsa_c", "Infinity", "--spsa-c must be a finite number, got inf"),
+    ("json", "bandit_decay", "Infinity", "--bandit-decay must be a finite number, got inf"),
 ])
 def test_out_of_range_value_in_config_file(tmp_path, capsys, suffix, key, text, message):
     path = tmp_path / f"conf.{suffix}"
@@ -376,6 +380,56 @@ def test_train_then_evaluate(tmp_path, capsys):
     match = re.search(r"return (-?[\d.]+) ± ([\d.]+) over 2 episode", line)
     assert match, line
     assert math.isfinite(float(match.group(1))) and -3300 < float(match.group(1)) <= 0
+
+
+def _bandit_probabilities(rows: list[dict], lr: float, decay: float) -> list[list[float]]:
+    """Each episode's arm probabilities, recomputed from the logged returns and arms:
+    f~ over the last 5 feedbacks (population std), then w_k <- decay w_k and
+    w_k <- w_k + lr f~ / max(exp(w_k), 1e-4) for the played arm k."""
+    w, window, prev, out = [0.0, 0.0], [], 0.0, []
+    for row in rows:
+        total = math.exp(w[0]) + math.exp(w[1])
+        out.append([math.exp(w[0]) / total, math.exp(w[1]) / total])
+        ret = float(row["return"])
+        window = (window + [ret - prev])[-5:]
+        prev = ret
+        mean = sum(window) / len(window)
+        std = math.sqrt(sum((x - mean) ** 2 for x in window) / len(window))
+        fn = (window[-1] - mean) / std if len(window) > 1 and std > 0 else 0.0
+        k = int(row["arm"])
+        w[k] *= decay
+        w[k] += lr * fn / max(math.exp(w[k]), 1e-4)
+    return out
+
+
+def test_bandit_decay_reaches_the_controller_of_a_run(tmp_path):
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), *TINY, "--algo", "top-td3", "--n-quantiles", "3",
+            "--total-steps", "1000", "--eval-every", "1000", "--bandit-lr", "0.2",
+            "--bandit-decay", "0.5"]
+    assert main(argv) == 0
+    assert json.loads((out / "config.json").read_text())["config"]["bandit_decay"] == 0.5
+    with open(out / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 5  # 200-step episodes
+    logged = [float(r[f"p_{k}"]) for r in rows for k in (0, 1)]
+
+    def expected(decay: float) -> list[float]:
+        return [p for ps in _bandit_probabilities(rows, 0.2, decay) for p in ps]
+
+    assert logged == pytest.approx(expected(0.5), rel=1e-12)
+    # the log tells the decays apart: 0.8 (a tie to the lr) or 0.9 would not match it
+    for decay in (0.8, 0.9):
+        assert logged != pytest.approx(expected(decay), rel=1e-6)
+
+
+def test_bandit_decay_from_a_config_file(tmp_path):
+    path = tmp_path / "conf.yaml"
+    path.write_text("algo: top-td3\nbandit_lr: 0.3\nbandit_decay: 0.75\n")
+    args = build_parser().parse_args(["train", "--config", str(path), "--bandit-lr", "0.2"])
+    config = config_from_args(args).resolved()
+    bandit = make_controller(config, np.random.default_rng(0))
+    assert (bandit.lr, bandit.decay) == (0.2, 0.75)
 
 
 def test_evaluate_without_model_is_a_user_error(tmp_path, capsys):

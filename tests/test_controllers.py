@@ -140,6 +140,29 @@ def test_bandit_huge_weights_do_not_overflow() -> None:
     assert bandit.log_weights.tolist() == [1620.0, -50.0]
 
 
+def test_bandit_decay_is_independent_of_lr() -> None:
+    """lr 0.2 with the reference's decay 0.9 (not the 1 - lr = 0.8 a tie would give); one
+    arm, so that p = 1 and the played arm is known."""
+    bandit = ExpWeightsBandit((0.5,), lr=0.2, decay=0.9, window=5,
+                              rng=np.random.default_rng(0))
+    assert (bandit.lr, bandit.decay) == (0.2, 0.9)
+    got = []
+    for ret in (10.0, 25.0, 20.0):
+        assert bandit.begin_episode() == 0.5
+        assert bandit.end_episode(ret) == {"beta": 0.5, "arm": 0, "p_0": 1.0}
+        got.append(float(bandit.log_weights[0]))
+    # 1: f = 10, window [10]: f~ = 0, so w = 0.9 * 0 + 0 = 0
+    # 2: f = 15, window [10, 15]: mean 12.5, std 2.5, f~ = 1; w = 0.9 * 0 + 0.2 * 1 / e^0
+    # 3: f = -5, window [10, 15, -5]: mean 20/3, deviations 10/3, 25/3, -35/3, variance
+    #    650/9, f~ = (-35/3) / sqrt(650/9) = -35 / sqrt(650) = -1.3728129...;
+    #    w = 0.9 * 0.2 = 0.18, then 0.18 + 0.2 * f~ / e^0.18 = 0.18 - 0.27456259 / 1.19721736
+    assert got[:2] == [0.0, pytest.approx(0.2, abs=1e-15)]
+    assert got[2] == pytest.approx(-0.04933395, abs=1e-8)
+    assert got[2] != pytest.approx(0.16 - 0.27456259 / math.exp(0.16), abs=1e-3)  # decay 0.8
+    with pytest.raises(ValueError, match="decay"):
+        ExpWeightsBandit((0.0,), decay=1.5, rng=np.random.default_rng(0))
+
+
 # --------------------------------------------------------------------------- SPSA
 def hand_spsa(seed: int, returns: list[float], eta: float = 0.1, rho: float = 0.9,
               c: float = 1.0, clip: float = 1.0, init: float | None = None,
@@ -291,6 +314,10 @@ def test_make_controller_from_config() -> None:
     assert type(top) is ExpWeightsBandit
     assert top.columns == ("beta", "arm", "p_0", "p_1") and top.arms == (-1.0, 0.0)
     assert (top.lr, top.decay, top.normaliser.window) == (0.1, 0.9, 5)
+    other = make_controller(TrainConfig(algo="top-td3", bandit_lr=0.2).resolved(), rng)
+    assert (other.lr, other.decay) == (0.2, 0.9)  # the decay does not follow the lr
+    other = make_controller(TrainConfig(algo="top-td3", bandit_decay=0.5).resolved(), rng)
+    assert (other.lr, other.decay) == (0.1, 0.5)
 
     ctop = make_controller(TrainConfig(algo="ctop").resolved(), rng)
     assert type(ctop) is SPSAController

@@ -1,6 +1,6 @@
 """What ctoprl reads back from a run folder (issue 9): models, checkpoints and replay
 chunks load weights-only, so a planted pickle is refused (one line, exit 2) without its
-code running.
+code running; and a config saved before ``bandit_decay`` existed still resumes.
 
 Everything starts from one tiny real run (TOP-TD3 on Pendulum, 60 env steps, a
 checkpoint every 30), copied per test.
@@ -8,6 +8,7 @@ checkpoint every 30), copied per test.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -22,13 +23,19 @@ import torch
 
 from ctoprl import checkpoint as ckpt
 from ctoprl.cli import main
+from ctoprl.config import TrainConfig
+from ctoprl.runner import load_run_config
+from ctoprl.sweep import identity_differences
+from ctoprl.trainer import GroupTrainer
 
 ROOT = Path(__file__).resolve().parent.parent
+# bandit_lr 0.2 with decay 0.8 = 1 - lr: what a run made before bandit_decay existed did
 TINY = ["--env", "Pendulum-v1", "--algo", "top-td3", "--total-steps", "60",
         "--random-steps", "30", "--learning-starts", "30", "--batch-size", "8",
         "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
         "--eval-every", "60", "--eval-episodes", "1", "--checkpoint-every", "30",
-        "--no-compile", "--threads", "1", "--no-progress"]
+        "--bandit-lr", "0.2", "--bandit-decay", "0.8", "--no-compile", "--threads", "1",
+        "--no-progress"]
 
 
 class RunsCode:
@@ -88,7 +95,7 @@ def test_files_of_a_real_run_load_weights_only(tiny_run):
     spec, data = ckpt.load_model(tiny_run / "final_model.pt")
     assert spec.actor_hidden == (8,) and spec.critic_hidden == (8,) and spec.n_quantiles == 3
     assert data["spec"]["actor_hidden"] == (8,)  # a tuple survives the weights-only load
-    assert data["config"]["env"] == "Pendulum-v1" and data["config"]["n_quantiles"] == 3
+    assert data["config"]["env"] == "Pendulum-v1" and data["config"]["bandit_decay"] == 0.8
     assert [tuple(t.shape) for t in data["actor"]] == [(1, 3, 8), (1, 8), (1, 8, 1), (1, 1)]
 
 
@@ -166,3 +173,48 @@ def test_evaluate_names_a_damaged_model(run, capsys, damage):
     assert main(["evaluate", str(run)]) == 2
     line = one_error_line(capsys.readouterr().err, f"model {str(model)!r}")
     assert ("corrupt" in line) if damage != "another format" else ("not a" in line)
+
+
+# --------------------------------------------------------------------------- old configs
+def _strip_bandit_decay(run: Path) -> None:
+    """Make the run look as one saved before the option existed."""
+    path = run / "config.json"
+    meta = json.loads(path.read_text())
+    del meta["config"]["bandit_decay"]
+    path.write_text(json.dumps(meta))
+    for _, step_file in ckpt.list_checkpoints(run):
+        payload = ckpt.read_checkpoint(step_file, mmap=False)
+        del payload["config"]["bandit_decay"]
+        ckpt.write_checkpoint(step_file, payload)
+
+
+def test_run_without_bandit_decay_resumes_with_the_decay_it_used(run, capsys):
+    _strip_bandit_decay(run)
+    config = load_run_config(run)
+    assert (config.bandit_lr, config.bandit_decay) == (0.2, 0.8)  # 1 - lr, as it ran
+    trainer = GroupTrainer([config], [run], resume=True, progress=False, tensorboard=False)
+    assert trainer.env_step == 60 and trainer.agents[0].controller.decay == 0.8
+    del trainer
+    # another decay is refused as any other change; the same one, or none, resumes
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--bandit-decay", "0.9", "--no-progress"]) == 2
+    one_error_line(capsys.readouterr().err, "--bandit-decay (0.8 in the run, 0.9 now)")
+    assert main(["train", "--resume", str(run), "--total-steps", "90", "--no-progress"]) == 0
+    saved = json.loads((run / "config.json").read_text())["config"]
+    assert saved["total_steps"] == 90 and saved["bandit_decay"] == 0.8
+    assert ckpt.list_checkpoints(run)[0][0] == 90
+
+
+def test_resume_refuses_another_bandit_decay(run, capsys):
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--bandit-decay", "0.5", "--no-progress"]) == 2
+    one_error_line(capsys.readouterr().err, "--bandit-decay (0.8 in the run, 0.5 now)")
+
+
+def test_sweep_identity_fills_in_an_old_bandit_decay():
+    new = TrainConfig(algo="top-td3", bandit_lr=0.2).resolved()
+    saved = new.to_dict()
+    del saved["bandit_decay"]
+    assert identity_differences(saved, new) == ["--bandit-decay 0.8 (now 0.9)"]
+    saved["bandit_lr"] = 0.1  # a default run: 1 - 0.1 is the new default, 0.9
+    assert identity_differences(saved, TrainConfig(algo="top-td3").resolved()) == []
