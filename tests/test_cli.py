@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import re
@@ -13,8 +14,9 @@ import numpy as np
 import pytest
 import torch
 
-from ctoprl.cli import main
+from ctoprl.cli import build_parser, config_from_args, main
 from ctoprl.config import TrainConfig
+from ctoprl.controllers import make_controller
 
 # A tiny, fast run on Pendulum (200-step episodes): 60 env steps, one eval episode.
 TINY = ["--env", "Pendulum-v1", "--algo", "td3", "--total-steps", "60", "--random-steps", "30",
@@ -122,6 +124,137 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, name)
     expect_user_error(capsys, argv, *fragments)
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+# Every numeric option out of its range (issue 9): (options, the whole error message).
+OUT_OF_RANGE = [
+    (["--actor-lr", "0"], "--actor-lr must be positive, got 0.0"),
+    (["--actor-lr", "inf"], "--actor-lr must be a finite number, got inf"),
+    (["--critic-lr", "-0.0003"], "--critic-lr must be positive, got -0.0003"),
+    (["--spsa-lr", "-1"], "--spsa-lr must be positive, got -1.0"),
+    (["--spsa-lr", "0"], "--spsa-lr must be positive, got 0.0"),
+    (["--spsa-lr", "nan"], "--spsa-lr must be a finite number, got nan"),
+    (["--spsa-lr", "2"], "--spsa-lr 2.0 above 1 needs --spsa-decay: its default 1 - spsa_lr "
+                         "would be negative"),
+    (["--bandit-lr", "0"], "--bandit-lr must be positive, got 0.0"),
+    (["--bandit-lr", "-0.1"], "--bandit-lr must be positive, got -0.1"),
+    (["--bandit-decay", "1.1"], "--bandit-decay must lie in [0, 1], got 1.1"),
+    (["--bandit-decay", "-0.5"], "--bandit-decay must lie in [0, 1], got -0.5"),
+    (["--spsa-decay", "1.5"], "--spsa-decay must lie in [0, 1], got 1.5"),
+    (["--spsa-decay", "-0.1"], "--spsa-decay must lie in [0, 1], got -0.1"),
+    (["--tau", "0"], "--tau must lie in (0, 1], got 0.0"),
+    (["--tau", "1.5"], "--tau must lie in (0, 1], got 1.5"),
+    (["--tau", "nan"], "--tau must be a finite number, got nan"),
+    (["--gamma", "1.01"], "--gamma must lie in [0, 1], got 1.01"),
+    (["--gamma=-inf"], "--gamma must be a finite number, got -inf"),
+    (["--policy-delay", "0"], "--policy-delay must be a positive integer, got 0"),
+    (["--feedback-window", "0"], "--feedback-window must be a positive integer, got 0"),
+    (["--spsa-c", "0"], "--spsa-c must be positive, got 0.0"),
+    (["--spsa-delta-clip", "0"], "--spsa-delta-clip must be positive, got 0.0"),
+    (["--kappa", "0"], "--kappa must be positive, got 0.0"),
+    (["--kappa", "nan"], "--kappa must be a finite number, got nan"),
+    (["--sigma-eps", "-0.0001"], "--sigma-eps must be >= 0, got -0.0001"),
+    (["--exploration-noise", "-0.1"], "--exploration-noise must be >= 0, got -0.1"),
+    (["--target-noise", "-0.2"], "--target-noise must be >= 0, got -0.2"),
+    (["--target-noise-clip", "-0.5"], "--target-noise-clip must be >= 0, got -0.5"),
+    (["--beta-min", "1", "--beta-max", "0.5"], "--beta-min 1.0 must not exceed --beta-max 0.5"),
+    (["--beta-min", "nan"], "--beta-min must be a finite number, got nan"),
+    (["--beta-max", "inf"], "--beta-max must be a finite number, got inf"),
+    (["--beta-init", "uniform(-inf,1)"],
+     "--beta-init: the bounds must be finite, got 'uniform(-inf,1)'"),
+    (["--beta-init", "nan"], "--beta-init must be a finite number, got 'nan'"),
+    (["--bandit-arms=-1,inf"], "--bandit-arms must be finite numbers, got '-1,inf'"),
+    (["--threads", "-2"], "--threads must be >= 0, got -2"),
+    (["--checkpoint-every", "0"], "--checkpoint-every must be a positive integer, got 0"),
+    (["--n-quantiles", "0"], "--n-quantiles must be a positive integer, got 0"),
+    (["--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["--total-steps", "0"], "--total-steps must be a positive integer, got 0"),
+    (["--batch-size", "-8"], "--batch-size must be a positive integer, got -8"),
+    (["--random-steps", "-1"], "--random-steps must be >= 0, got -1"),
+    (["--learning-starts", "-8"], "--learning-starts must be >= 0, got -8"),
+    (["--buffer-size", "0"], "--buffer-size must be a positive integer, got 0"),
+    (["--eval-every", "0"], "--eval-every must be a positive integer, got 0"),
+    (["--eval-episodes", "0"], "--eval-episodes must be a positive integer, got 0"),
+    (["--log-every", "-1"], "--log-every must be a positive integer, got -1"),
+    (["--processes", "0"], "--processes must be at least 1, got 0"),
+    (["--processes", "-3"], "--processes must be at least 1, got -3"),
+]
+
+
+@pytest.mark.parametrize("extra, message", OUT_OF_RANGE, ids=[" ".join(e) for e, _ in OUT_OF_RANGE])
+def test_out_of_range_option_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, extra,
+                                                                   message):
+    out = tmp_path / "run"
+    line = expect_user_error(capsys, ["train", "--out", str(out), *TINY, *extra])
+    assert line == f"ctoprl: error: {message}"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_every_numeric_option_has_a_range_in_the_table():
+    numeric = [f for f in fields(TrainConfig) if str(f.type).split()[0] in ("int", "float")]
+    assert len(numeric) == 31  # the filter finds them all
+    tested = {a.split("=")[0] for extra, _ in OUT_OF_RANGE for a in extra if a.startswith("--")}
+    for f in numeric:
+        assert "range" in f.metadata, f.name  # what TrainConfig.validate checks
+        assert "--" + f.name.replace("_", "-") in tested, f.name
+
+
+# The numeric options of the other subcommands (and a config option through `sweep`).
+OTHER_COMMANDS = {
+    "evaluate --episodes 0": (["evaluate", "{dir}", "--episodes", "0"],
+                              "--episodes must be at least 1, got 0"),
+    "evaluate --seed -1": (["evaluate", "{dir}", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    "sweep --processes 0": (["sweep", "--out", "{dir}", "--processes", "0"],
+                            "--processes must be at least 1, got 0"),
+    "sweep --gpus-per-job 0": (["sweep", "--out", "{dir}", "--gpus-per-job", "0"],
+                               "--gpus-per-job must be positive, got 0.0"),
+    "sweep --gpus-per-job nan": (["sweep", "--out", "{dir}", "--gpus-per-job", "nan"],
+                                 "--gpus-per-job must be a finite number, got nan"),
+    "sweep --tau 2": (["sweep", "--out", "{dir}", "--tau", "2"],
+                      "--tau must lie in (0, 1], got 2.0"),
+    "sweep --seed -2": (["sweep", "--out", "{dir}", "--seed", "-2"],
+                        "--seed must be >= 0, got -2"),
+    "report --last-k 0": (["report", "{dir}", "--last-k", "0"],
+                          "--last-k must be at least 1, got 0"),
+    "report --bootstrap-reps -5": (["report", "{dir}", "--bootstrap-reps", "-5"],
+                                   "--bootstrap-reps must be at least 1, got -5"),
+    "report --confidence nan": (["report", "{dir}", "--confidence", "nan"],
+                                "--confidence must be a finite number, got nan"),
+    "report --confidence 1": (["report", "{dir}", "--confidence", "1"],
+                              "--confidence must lie in (0, 1), got 1.0"),
+    "report --seed -1": (["report", "{dir}", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    "report --reference Hopper=0": (["report", "{dir}", "--reference", "Hopper=0"],
+                                    "--reference Hopper=0.0: the score must be finite and "
+                                    "non-zero"),
+    "report --reference Hopper=nan": (["report", "{dir}", "--reference", "Hopper=nan"],
+                                      "--reference Hopper=nan: the score must be finite and "
+                                      "non-zero"),
+}
+
+
+@pytest.mark.parametrize("name", list(OTHER_COMMANDS))
+def test_out_of_range_option_of_other_commands(tmp_path, capsys, name):
+    argv, message = OTHER_COMMANDS[name]
+    folder = tmp_path / "folder"  # evaluate/report read it, sweep writes into it
+    line = expect_user_error(capsys, [a.format(dir=folder) for a in argv])
+    assert line == f"ctoprl: error: {message}"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("suffix, key, text, message", [
+    ("yaml", "tau", "1.5", "--tau must lie in (0, 1], got 1.5"),
+    ("yaml", "spsa_lr", ".nan", "--spsa-lr must be a finite number, got nan"),
+    ("yaml", "policy_delay", "0", "--policy-delay must be a positive integer, got 0"),
+    ("json", "exploration-noise", "-0.1", "--exploration-noise must be >= 0, got -0.1"),
+    ("json", "bandit_decay", "Infinity", "--bandit-decay must be a finite number, got inf"),
+])
+def test_out_of_range_value_in_config_file(tmp_path, capsys, suffix, key, text, message):
+    path = tmp_path / f"conf.{suffix}"
+    path.write_text(f'{{"{key}": {text}}}' if suffix == "json" else f"{key}: {text}\n")
+    out = tmp_path / "run"
+    line = expect_user_error(capsys, ["train", "--out", str(out), *TINY, "--config", str(path)])
+    assert line == f"ctoprl: error: {message}"
+    assert sorted(tmp_path.iterdir()) == [path]
 
 
 @pytest.mark.parametrize("suffix", ["yaml", "json"])
@@ -247,6 +380,56 @@ def test_train_then_evaluate(tmp_path, capsys):
     match = re.search(r"return (-?[\d.]+) ± ([\d.]+) over 2 episode", line)
     assert match, line
     assert math.isfinite(float(match.group(1))) and -3300 < float(match.group(1)) <= 0
+
+
+def _bandit_probabilities(rows: list[dict], lr: float, decay: float) -> list[list[float]]:
+    """Each episode's arm probabilities, recomputed from the logged returns and arms:
+    f~ over the last 5 feedbacks (population std), then w_k <- decay w_k and
+    w_k <- w_k + lr f~ / max(exp(w_k), 1e-4) for the played arm k."""
+    w, window, prev, out = [0.0, 0.0], [], 0.0, []
+    for row in rows:
+        total = math.exp(w[0]) + math.exp(w[1])
+        out.append([math.exp(w[0]) / total, math.exp(w[1]) / total])
+        ret = float(row["return"])
+        window = (window + [ret - prev])[-5:]
+        prev = ret
+        mean = sum(window) / len(window)
+        std = math.sqrt(sum((x - mean) ** 2 for x in window) / len(window))
+        fn = (window[-1] - mean) / std if len(window) > 1 and std > 0 else 0.0
+        k = int(row["arm"])
+        w[k] *= decay
+        w[k] += lr * fn / max(math.exp(w[k]), 1e-4)
+    return out
+
+
+def test_bandit_decay_reaches_the_controller_of_a_run(tmp_path):
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), *TINY, "--algo", "top-td3", "--n-quantiles", "3",
+            "--total-steps", "1000", "--eval-every", "1000", "--bandit-lr", "0.2",
+            "--bandit-decay", "0.5"]
+    assert main(argv) == 0
+    assert json.loads((out / "config.json").read_text())["config"]["bandit_decay"] == 0.5
+    with open(out / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 5  # 200-step episodes
+    logged = [float(r[f"p_{k}"]) for r in rows for k in (0, 1)]
+
+    def expected(decay: float) -> list[float]:
+        return [p for ps in _bandit_probabilities(rows, 0.2, decay) for p in ps]
+
+    assert logged == pytest.approx(expected(0.5), rel=1e-12)
+    # the log tells the decays apart: 0.8 (a tie to the lr) or 0.9 would not match it
+    for decay in (0.8, 0.9):
+        assert logged != pytest.approx(expected(decay), rel=1e-6)
+
+
+def test_bandit_decay_from_a_config_file(tmp_path):
+    path = tmp_path / "conf.yaml"
+    path.write_text("algo: top-td3\nbandit_lr: 0.3\nbandit_decay: 0.75\n")
+    args = build_parser().parse_args(["train", "--config", str(path), "--bandit-lr", "0.2"])
+    config = config_from_args(args).resolved()
+    bandit = make_controller(config, np.random.default_rng(0))
+    assert (bandit.lr, bandit.decay) == (0.2, 0.75)
 
 
 def test_evaluate_without_model_is_a_user_error(tmp_path, capsys):
