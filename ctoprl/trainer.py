@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from .algo.controllers import OptimismController
 from .algo.learner import init_agent_state, make_act_fn, make_update_fn
 from .config import ConfigError, TrainConfig
-from .controllers import OptimismController, make_controller
 from .storage.logs import RunLogger
 from .storage.runfolder import is_run_dir
-from .training.builder import learner_spec
+from .training.builder import learner_spec, make_controller
 from .training.envs import ActionScaler, env_dims, make_env
 from .training.replay import StackedReplay
 

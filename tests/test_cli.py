@@ -16,7 +16,7 @@ import torch
 
 from ctoprl.cli import build_parser, config_from_args, main
 from ctoprl.config import TrainConfig
-from ctoprl.controllers import make_controller
+from ctoprl.training.builder import make_controller
 
 # A tiny, fast run on Pendulum (200-step episodes): 60 env steps, one eval episode.
 TINY = ["--env", "Pendulum-v1", "--algo", "td3", "--total-steps", "60", "--random-steps", "30",

@@ -13,15 +13,15 @@ import math
 import numpy as np
 import pytest
 
-from ctoprl.config import TrainConfig
-from ctoprl.controllers import (
+from ctoprl.algo.controllers import (
     ExpWeightsBandit,
     FeedbackNormaliser,
     NoController,
     OptimismController,
     SPSAController,
-    make_controller,
 )
+from ctoprl.config import TrainConfig
+from ctoprl.training.builder import make_controller
 
 RETURNS = [10.0, 25.0, 20.0, 40.0, 38.0, 60.0, 55.0, 57.0]
 
@@ -229,7 +229,7 @@ def test_spsa_rho_one_throughout() -> None:
 
 
 def test_spsa_fixed_init_c_and_delta_clip() -> None:
-    spsa = SPSAController(eta=0.2, c=0.5, delta_clip=0.3, beta_init="0.25",
+    spsa = SPSAController(eta=0.2, c=0.5, delta_clip=0.3, beta_init=0.25,
                           rng=np.random.default_rng(5))
     rows = run(spsa, RETURNS[:5])
     assert_rows(rows, hand_spsa(5, RETURNS[:5], eta=0.2, rho=0.8, c=0.5, clip=0.3, init=0.25))
@@ -241,7 +241,7 @@ def test_spsa_fixed_init_c_and_delta_clip() -> None:
 
 
 def test_spsa_beta_bounds_clip_centre_and_beta() -> None:
-    kw = dict(eta=1.0, rho=0.5, beta_init="uniform(-1,1)", beta_min=-0.2, beta_max=0.3)
+    kw = dict(eta=1.0, rho=0.5, beta_init=(-1.0, 1.0), beta_min=-0.2, beta_max=0.3)
     spsa = SPSAController(**kw, rng=np.random.default_rng(2))
     rows = run(spsa, RETURNS)
     want = hand_spsa(2, RETURNS, eta=1.0, rho=0.5, lo=-0.2, hi=0.3)

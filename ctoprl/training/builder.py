@@ -6,8 +6,16 @@ The one place that reads :class:`~ctoprl.config.TrainConfig` for the pure algori
 
 from __future__ import annotations
 
+import numpy as np
+
+from ..algo.controllers import (
+    ExpWeightsBandit,
+    NoController,
+    OptimismController,
+    SPSAController,
+)
 from ..algo.learner import LearnerSpec
-from ..config import TrainConfig, parse_sizes
+from ..config import ConfigError, TrainConfig, parse_arms, parse_beta_init, parse_sizes
 
 
 def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec:
@@ -23,3 +31,21 @@ def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec
         target_noise=config.target_noise, target_noise_clip=config.target_noise_clip,
         kappa=config.kappa, sigma_eps=config.sigma_eps, precision=config.precision,
     )
+
+
+def make_controller(config: TrainConfig, rng: np.random.Generator) -> OptimismController:
+    """The optimism controller of a resolved config's algorithm, drawing from ``rng``."""
+    if config.algo == "td3":
+        return NoController()
+    if config.algo == "top-td3":
+        return ExpWeightsBandit(parse_arms(config.bandit_arms), lr=config.bandit_lr,
+                                window=config.feedback_window, decay=config.bandit_decay,
+                                rng=rng)
+    if config.algo == "ctop":
+        kind, lo, hi = parse_beta_init(config.beta_init)
+        return SPSAController(eta=config.spsa_lr, rho=config.spsa_decay, c=config.spsa_c,
+                              delta_clip=config.spsa_delta_clip,
+                              beta_init=(lo, hi) if kind == "uniform" else lo,
+                              window=config.feedback_window, beta_min=config.beta_min,
+                              beta_max=config.beta_max, rng=rng)
+    raise ConfigError(f"no optimism controller for algorithm {config.algo!r}")

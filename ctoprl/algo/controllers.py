@@ -22,8 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from ctoprl.config import ConfigError, parse_arms, parse_beta_init
-
 
 def _plain(value: Any) -> Any:
     """NumPy containers/scalars -> plain Python, so a state dict is JSON-able."""
@@ -235,7 +233,7 @@ class SPSAController(OptimismController):
     """cTOP's one-sided SPSA on the centre beta_bar (SPEC section 4).
 
     Draws, in order: at construction, beta_bar_1 = rng.uniform(lo, hi) when ``beta_init`` is
-    "uniform(lo,hi)" (no draw for a number); in each ``begin_episode``, one
+    the interval ``(lo, hi)`` (no draw for a number); in each ``begin_episode``, one
     Delta_m = clip(rng.standard_normal(), -delta_clip, delta_clip), and beta_m =
     beta_bar_m + c * Delta_m. ``end_episode`` makes no draw: g_m = f~_m * Delta_m / c and
     beta_bar_{m+1} = rho_m * beta_bar_m + eta * g_m, with rho_1 = 1 (as the authors' code)
@@ -252,7 +250,7 @@ class SPSAController(OptimismController):
         rho: float | None = None,
         c: float = 1.0,
         delta_clip: float = 1.0,
-        beta_init: str | float = "uniform(-1,1)",
+        beta_init: float | tuple[float, float] = (-1.0, 1.0),
         window: int = 5,
         beta_min: float | None = None,
         beta_max: float | None = None,
@@ -272,8 +270,11 @@ class SPSAController(OptimismController):
         self.beta_max = beta_max
         self.rng = rng
         self.normaliser = FeedbackNormaliser(window)
-        kind, lo, hi = parse_beta_init(beta_init)
-        self.beta_bar = self._clip(float(rng.uniform(lo, hi)) if kind == "uniform" else lo)
+        if isinstance(beta_init, tuple):
+            lo, hi = beta_init
+            self.beta_bar = self._clip(float(rng.uniform(lo, hi)))
+        else:
+            self.beta_bar = self._clip(float(beta_init))
         self.n_updates = 0
         self._delta = 0.0
         self._episode_beta_bar = self.beta_bar
@@ -313,19 +314,3 @@ class SPSAController(OptimismController):
         self._delta = float(state["delta"])
         self._episode_beta_bar = float(state["episode_beta_bar"])
         self.normaliser.load_state_dict(state["normaliser"])
-
-
-def make_controller(config: Any, rng: np.random.Generator) -> OptimismController:
-    """The controller of a resolved :class:`ctoprl.config.TrainConfig`'s algorithm."""
-    if config.algo == "td3":
-        return NoController()
-    if config.algo == "top-td3":
-        return ExpWeightsBandit(parse_arms(config.bandit_arms), lr=config.bandit_lr,
-                                window=config.feedback_window, decay=config.bandit_decay,
-                                rng=rng)
-    if config.algo == "ctop":
-        return SPSAController(eta=config.spsa_lr, rho=config.spsa_decay, c=config.spsa_c,
-                              delta_clip=config.spsa_delta_clip, beta_init=config.beta_init,
-                              window=config.feedback_window, beta_min=config.beta_min,
-                              beta_max=config.beta_max, rng=rng)
-    raise ConfigError(f"no optimism controller for algorithm {config.algo!r}")
