@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from .algo.learner import AgentState, LearnerSpec, actor_params, critic_params
-from .config import ConfigError, TrainConfig, kebab, saved_config
+from .config import RESUME_MUTABLE, ConfigError, TrainConfig, differences
 
 if TYPE_CHECKING:
     from .trainer import AgentRun, GroupTrainer
@@ -176,7 +176,8 @@ REPLAY_FORMAT = "ctoprl-replay-1"
 CHECKPOINT_DIR = "checkpoints"
 KEEP_CHECKPOINTS = 2
 # Options a resumed run may change: the length of the run, and the cores it uses.
-RESUME_MUTABLE = ("total_steps", "threads")
+# What a resumed run must keep: every option but the resume-mutable ones.
+RESUME_CHECKED = tuple(f.name for f in fields(TrainConfig) if f.name not in RESUME_MUTABLE)
 _NAME = re.compile(r"^step_(\d+)\.pt$")
 _CHUNK = re.compile(r"^replay_(\d+)-(\d+)\.pt$")
 
@@ -383,25 +384,10 @@ def group_checkpoints(run_dirs: list[Path], warn=_warn) -> tuple[int, list[dict[
 # Resume rules for configs
 
 
-def config_differences(saved: dict[str, Any], new: dict[str, Any],
-                       mutable: tuple[str, ...] = RESUME_MUTABLE) -> list[str]:
-    """Options (kebab case) whose values differ, ignoring ``mutable`` ones."""
-    defaults = {f.name: f.default for f in fields(TrainConfig)}
-    saved = saved_config(saved)
-    diffs = []
-    for name in defaults:
-        if name in mutable:
-            continue
-        a, b = saved.get(name, defaults[name]), new.get(name, defaults[name])
-        if a != b:
-            diffs.append(f"--{kebab(name)} ({a!r} in the run, {b!r} now)")
-    return diffs
-
-
 def check_resume_config(saved: dict[str, Any], new: TrainConfig, where: str | Path,
                         env_step: int = 0) -> None:
     """Refuse to resume with a config that is not the run's, but for a longer run."""
-    diffs = config_differences(saved, new.to_dict())
+    diffs = differences(saved, new, RESUME_CHECKED)
     if diffs:
         raise ConfigError(f"cannot resume {str(where)!r}: the config differs from the run's "
                           f"in {'; '.join(diffs)}; only --total-steps may change")

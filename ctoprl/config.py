@@ -69,94 +69,121 @@ UNIT = Range(0, 1)  # [0, 1]
 FINITE = Range()
 
 
-def _opt(default: Any, text: str, allowed: Range) -> Any:
-    """A numeric config field: its help text and the range :meth:`TrainConfig.validate`
-    checks."""
-    return field(default=default, metadata={"help": text, "range": allowed})
+# The role of each field, declared once on the field (metadata "role"); what a role means
+# for a stack, a resume and a sweep is decided here and nowhere else.
+AGENT = "agent"            # who the agent is (algorithm, seed): per agent
+ENV = "env"                # the task: shared by a stack
+LENGTH = "length"          # how long to train: shared; a resume may raise it
+LEARNER = "learner"        # the update's math and shapes: shared by a stack
+SCHEDULE = "schedule"      # warm-up, exploration, replay size, evaluations, logs: shared
+CONTROLLER = "controller"  # the optimism controller's options: per agent
+EXECUTION = "execution"    # how the update runs (compile, device, checkpoints): shared; not
+                           # part of what a run computes, so a sweep may rerun with others
+PROCESS = "process"        # set per worker process (threads): a resume may change it
+ROLES = (AGENT, ENV, LENGTH, LEARNER, SCHEDULE, CONTROLLER, EXECUTION, PROCESS)
+# Roles whose fields must be equal for agents to share a stack (one update, one loop).
+STACK_ROLES = (ENV, LENGTH, LEARNER, SCHEDULE, EXECUTION)
+# Roles whose fields a resumed run may change: the rest must be the run's own.
+RESUME_MUTABLE_ROLES = (LENGTH, PROCESS)
+# Roles outside a run's identity (what it computes): a sweep reruns a run with other values.
+NOT_IDENTITY_ROLES = (LENGTH, EXECUTION, PROCESS)
+
+
+def _opt(default: Any, text: str, allowed: Range, role: str, cost: bool = False) -> Any:
+    """A numeric config field: its help text, the range :meth:`TrainConfig.validate`
+    checks, its role and whether it changes the cost of an update (``cost``)."""
+    return field(default=default,
+                 metadata={"help": text, "range": allowed, "role": role, "cost": cost})
+
+
+def _text(default: Any, text: str, role: str, cost: bool = False) -> Any:
+    """A text or switch config field with its help text, role and ``cost`` flag."""
+    return field(default=default, metadata={"help": text, "role": role, "cost": cost})
 
 
 @dataclass
 class TrainConfig:
-    # Every int/float field carries a Range (metadata "range") that validate() checks.
+    # Every int/float field carries a Range (metadata "range") that validate() checks, and
+    # every field a role (metadata "role", see ROLES above).
     # --- run ---
-    algo: str = field(default="ctop", metadata={"help": "learner: td3, top-td3 or ctop"})
-    env: str = field(default="Hopper-v5", metadata={"help": "Gymnasium env id (Box actions)"})
-    seed: int = _opt(0, "seed of the run (networks, envs, noise)", NON_NEGATIVE)
-    total_steps: int = _opt(1_000_000, "env steps to train for", COUNT)
+    algo: str = _text("ctop", "learner: td3, top-td3 or ctop", AGENT)
+    env: str = _text("Hopper-v5", "Gymnasium env id (Box actions)", ENV)
+    seed: int = _opt(0, "seed of the run (networks, envs, noise)", NON_NEGATIVE, AGENT)
+    total_steps: int = _opt(1_000_000, "env steps to train for", COUNT, LENGTH)
 
     # --- common TD3-family (SPEC section 1) ---
     random_steps: int | None = _opt(
         None, "first env steps with uniform random actions (td3 25000, top 25000)",
-        NON_NEGATIVE)
+        NON_NEGATIVE, SCHEDULE)
     learning_starts: int | None = _opt(
         None, "updates start once this many steps are stored (td3 25000, top 1000)",
-        NON_NEGATIVE)
-    batch_size: int = _opt(256, "minibatch size", COUNT)
-    gamma: float = _opt(0.99, "discount", UNIT)
-    tau: float = _opt(0.005, "Polyak averaging rate of targets", Range(0, 1, low_open=True))
-    actor_lr: float = _opt(3e-4, "Adam learning rate of the actor", POSITIVE)
-    critic_lr: float = _opt(3e-4, "Adam learning rate of the critics", POSITIVE)
-    policy_delay: int = _opt(2, "actor and targets update every n-th critic update", COUNT)
+        NON_NEGATIVE, SCHEDULE)
+    batch_size: int = _opt(256, "minibatch size", COUNT, LEARNER, cost=True)
+    gamma: float = _opt(0.99, "discount", UNIT, LEARNER)
+    tau: float = _opt(0.005, "Polyak averaging rate of targets", Range(0, 1, low_open=True),
+                      LEARNER)
+    actor_lr: float = _opt(3e-4, "Adam learning rate of the actor", POSITIVE, LEARNER)
+    critic_lr: float = _opt(3e-4, "Adam learning rate of the critics", POSITIVE, LEARNER)
+    policy_delay: int = _opt(2, "actor and targets update every n-th critic update", COUNT,
+                             LEARNER, cost=True)
     exploration_noise: float = _opt(0.1, "std of Gaussian action noise while training",
-                                    NON_NEGATIVE)
-    target_noise: float = _opt(0.2, "std of target policy smoothing", NON_NEGATIVE)
-    target_noise_clip: float = _opt(0.5, "clip of smoothing noise", NON_NEGATIVE)
-    buffer_size: int = _opt(1_000_000, "replay capacity (capped at total steps)", COUNT)
-    actor_hidden: str | None = field(
-        default=None, metadata={"help": "actor hidden sizes, e.g. 256,256 (td3) / 256,256,256"}
-    )
-    critic_hidden: str | None = field(
-        default=None, metadata={"help": "critic hidden sizes (td3 256,256; top 256,256,256)"}
-    )
+                                    NON_NEGATIVE, SCHEDULE)
+    target_noise: float = _opt(0.2, "std of target policy smoothing", NON_NEGATIVE, LEARNER)
+    target_noise_clip: float = _opt(0.5, "clip of smoothing noise", NON_NEGATIVE, LEARNER)
+    buffer_size: int = _opt(1_000_000, "replay capacity (capped at total steps)", COUNT,
+                            SCHEDULE)
+    actor_hidden: str | None = _text(
+        None, "actor hidden sizes, e.g. 256,256 (td3) / 256,256,256", LEARNER, cost=True)
+    critic_hidden: str | None = _text(
+        None, "critic hidden sizes (td3 256,256; top 256,256,256)", LEARNER, cost=True)
 
     # --- TOP critics (SPEC section 3) ---
-    n_quantiles: int = _opt(50, "quantiles per TOP critic", COUNT)
-    kappa: float = _opt(1.0, "quantile Huber threshold", POSITIVE)
-    sigma_eps: float = _opt(1e-4, "added under the sqrt of the belief's sigma", NON_NEGATIVE)
+    n_quantiles: int = _opt(50, "quantiles per TOP critic", COUNT, LEARNER, cost=True)
+    kappa: float = _opt(1.0, "quantile Huber threshold", POSITIVE, LEARNER)
+    sigma_eps: float = _opt(1e-4, "added under the sqrt of the belief's sigma", NON_NEGATIVE,
+                            LEARNER)
 
     # --- TOP-TD3 bandit (SPEC section 3) ---
-    bandit_arms: str = field(default="-1,0", metadata={"help": "beta arms of the bandit"})
+    bandit_arms: str = _text("-1,0", "beta arms of the bandit", CONTROLLER)
     bandit_lr: float = _opt(0.1, "bandit step lr in w_k <- decay*w_k + lr*f~/max(exp(w_k),1e-4)",
-                            POSITIVE)
+                            POSITIVE, CONTROLLER)
     bandit_decay: float = _opt(
         0.9, "bandit decay in w_k <- decay*w_k + lr*f~/max(exp(w_k),1e-4), independent of "
-             "--bandit-lr (the TOP reference's ExpWeights default)", UNIT)
-    feedback_window: int = _opt(5, "feedbacks kept to normalise f (bandit and SPSA)", COUNT)
+             "--bandit-lr (the TOP reference's ExpWeights default)", UNIT, CONTROLLER)
+    feedback_window: int = _opt(5, "feedbacks kept to normalise f (bandit and SPSA)", COUNT,
+                                CONTROLLER)
 
     # --- cTOP SPSA (SPEC section 4) ---
-    spsa_lr: float = _opt(0.1, "SPSA step eta", POSITIVE)
+    spsa_lr: float = _opt(0.1, "SPSA step eta", POSITIVE, CONTROLLER)
     spsa_decay: float | None = _opt(None, "SPSA averaging rho (default 1 - spsa_lr; 1 = plain)",
-                                    UNIT)
-    spsa_c: float = _opt(1.0, "SPSA perturbation size c", POSITIVE)
+                                    UNIT, CONTROLLER)
+    spsa_c: float = _opt(1.0, "SPSA perturbation size c", POSITIVE, CONTROLLER)
     # > 0: with a clip of 0 every Delta is 0, so g = f~ Delta / c is 0 and beta never learns
-    spsa_delta_clip: float = _opt(1.0, "clip of Delta ~ N(0,1)", POSITIVE)
-    beta_init: str = field(
-        default="uniform(-1,1)", metadata={"help": "initial beta_bar: uniform(a,b) or a number"}
-    )
-    beta_min: float | None = _opt(None, "lower bound of beta [ours]", FINITE)
-    beta_max: float | None = _opt(None, "upper bound of beta [ours]", FINITE)
+    spsa_delta_clip: float = _opt(1.0, "clip of Delta ~ N(0,1)", POSITIVE, CONTROLLER)
+    beta_init: str = _text("uniform(-1,1)", "initial beta_bar: uniform(a,b) or a number",
+                           CONTROLLER)
+    beta_min: float | None = _opt(None, "lower bound of beta [ours]", FINITE, CONTROLLER)
+    beta_max: float | None = _opt(None, "upper bound of beta [ours]", FINITE, CONTROLLER)
 
     # --- evaluation and logging (SPEC sections 5, 7) ---
-    eval_every: int = _opt(5000, "env steps between evaluations", COUNT)
-    eval_episodes: int = _opt(10, "episodes per evaluation", COUNT)
-    log_every: int = _opt(1000, "env steps between train.csv rows", COUNT)
+    eval_every: int = _opt(5000, "env steps between evaluations", COUNT, SCHEDULE)
+    eval_episodes: int = _opt(10, "episodes per evaluation", COUNT, SCHEDULE, cost=True)
+    log_every: int = _opt(1000, "env steps between train.csv rows", COUNT, SCHEDULE)
     checkpoint_every: int = _opt(
         50_000, "env steps between checkpoints (also one at the end); each writes only the "
                 "replay data of its interval: < 2%% of training time up to ~1000 steps/s with "
-                "5 agents (bench/checkpoint_cost.py)", COUNT)
+                "5 agents (bench/checkpoint_cost.py)", COUNT, EXECUTION)
 
     # --- execution ---
-    compile: bool = field(default=True, metadata={"help": "torch.compile the update"})
-    device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto"})
-    precision: str = field(default="f32", metadata={"help": "f32 or bf16 hidden-layer matmuls"})
+    compile: bool = _text(True, "torch.compile the update", EXECUTION, cost=True)
+    device: str = _text("cpu", "cpu, cuda or auto", EXECUTION, cost=True)
+    precision: str = _text("f32", "f32 or bf16 hidden-layer matmuls", LEARNER, cost=True)
     threads: int | None = _opt(None, "torch threads (0 or unset: all cores of this process)",
-                               NON_NEGATIVE)
-    flush_denormal: bool = field(
-        default=True,
-        metadata={"help": "flush subnormal floats to zero on the CPU (FTZ/DAZ, as JAX and "
-                          "TensorFlow do on CPUs): Adam moments of dead units decay into "
-                          "subnormals, whose slow arithmetic otherwise costs ~1.4x per update"},
-    )
+                               NON_NEGATIVE, PROCESS)
+    flush_denormal: bool = _text(
+        True, "flush subnormal floats to zero on the CPU (FTZ/DAZ, as JAX and TensorFlow do "
+              "on CPUs): Adam moments of dead units decay into subnormals, whose slow "
+              "arithmetic otherwise costs ~1.4x per update", LEARNER)
 
     # ---- derived values --------------------------------------------------
     @property
@@ -255,6 +282,40 @@ def saved_config(data: dict[str, Any]) -> dict[str, Any]:
     if "bandit_decay" in data or "bandit_lr" not in data:
         return data
     return {**data, "bandit_decay": 1.0 - float(data["bandit_lr"])}
+
+
+def field_names(*roles: str) -> tuple[str, ...]:
+    """The TrainConfig fields of these roles, in declaration order."""
+    return tuple(f.name for f in fields(TrainConfig) if f.metadata["role"] in roles)
+
+
+def stack_key(config: TrainConfig) -> tuple:
+    """Agents with equal keys share shapes, math and schedule, so they can share a stack:
+    the kind of critic (TD3's or TOP's) and every field of a shared role (STACK_ROLES)."""
+    return (config.is_top, *(getattr(config, name) for name in field_names(*STACK_ROLES)))
+
+
+def cost_key(config: TrainConfig, threads: int) -> tuple:
+    """Stacks with equal keys cost the same per agent and update (env dims aside): the
+    kind of critic, the threads and every field marked ``cost``."""
+    costly = (f.name for f in fields(TrainConfig) if f.metadata["cost"])
+    return (config.is_top, threads, *(getattr(config, name) for name in costly))
+
+
+RESUME_MUTABLE = field_names(*RESUME_MUTABLE_ROLES)
+IDENTITY_FIELDS = tuple(n for n in field_names(*ROLES)
+                        if n not in field_names(*NOT_IDENTITY_ROLES))
+
+
+def differences(saved: dict[str, Any], config: TrainConfig,
+                names: tuple[str, ...]) -> list[str]:
+    """``--option (saved in the run, new now)`` for each of ``names`` whose value in a run's
+    saved config (its missing keys: the defaults; see :func:`saved_config`) differs: the
+    one comparison of a saved run with a config (resume, sweep)."""
+    defaults = {f.name: f.default for f in fields(TrainConfig)}
+    saved, now = saved_config(saved), config.to_dict()
+    return [f"--{kebab(n)} ({saved.get(n, defaults[n])!r} in the run, {now[n]!r} now)"
+            for n in names if saved.get(n, defaults[n]) != now[n]]
 
 
 # Algorithm-dependent defaults (SPEC sections 2 and 3).

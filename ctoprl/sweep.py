@@ -42,20 +42,23 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from .config import (
     ALGOS,
     AT_LEAST_ONE,
+    EXECUTION,
+    IDENTITY_FIELDS,
     NON_NEGATIVE,
     POSITIVE,
     ConfigError,
     TrainConfig,
-    kebab,
+    cost_key,
+    differences,
+    field_names,
     load_config_file,
-    saved_config,
 )
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -63,9 +66,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "table1": {"algos": "td3,top-td3,ctop", "envs": "Hopper-v5,Walker2d-v5,HalfCheetah-v5",
                "seeds": "0-4", "total_steps": 1_000_000, "out": "results/table1"},
 }
-# Options that do not change what a run computes: a rerun may give other values; a resumed
-# run keeps the ones it was started with (its checkpoints require them).
-EXECUTION_FIELDS = ("threads", "compile", "device", "checkpoint_every")
 RUN_LOCK = ".ctoprl.lock"
 SWEEP_LOCK = ".ctoprl-sweep.lock"
 SWEEP_FILE = "sweep.json"
@@ -180,19 +180,6 @@ def _read_json(path: Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
-def identity_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]:
-    """Options (other than execution ones and total_steps) whose values differ."""
-    want = config.to_dict()
-    saved = saved_config(saved)
-    diffs = []
-    for f in fields(TrainConfig):
-        if f.name in EXECUTION_FIELDS or f.name == "total_steps" or f.name not in saved:
-            continue
-        if saved[f.name] != want[f.name]:
-            diffs.append(f"--{kebab(f.name)} {saved[f.name]!r} (now {want[f.name]!r})")
-    return diffs
-
-
 def _latest_checkpoint(run_dir: Path) -> tuple[int, Path] | None:
     try:
         from .checkpoint import latest_checkpoint
@@ -241,7 +228,7 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
     status = read_status(run_dir) or {}
     if not isinstance(saved, dict):
         return RunState(config, run_dir, "redo", "no readable config.json")
-    diffs = identity_differences(saved, config)
+    diffs = differences(saved, config, IDENTITY_FIELDS)
     if diffs:
         raise ConfigError(f"{str(run_dir)!r} holds a run with other options: "
                           f"{'; '.join(diffs[:3])}; use another --out, or --overwrite to "
@@ -264,7 +251,7 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
         why = "finished" if state == "finished" else "running" if state == "running" else state
         return RunState(config, run_dir, "redo", f"{why}, no checkpoint")
     # A resumed run keeps the execution options its checkpoints were written with.
-    kept = {k: saved[k] for k in ("compile", "device", "checkpoint_every")
+    kept = {k: saved[k] for k in field_names(EXECUTION)
             if k in saved and hasattr(config, k)}
     resumed = replace(config, **kept).resolved()
     why = "extend" if state == "finished" else "killed" if state == "running" else state
@@ -459,14 +446,6 @@ def makespan(durations: Sequence[float], workers: int) -> float:
 # Calibration and the cost model
 
 
-def _kind_key(config: TrainConfig, threads: int) -> tuple:
-    """Stacks that share this key share the per-agent update cost (dims aside)."""
-    c = config
-    return (c.is_top, c.actor_hidden, c.critic_hidden, c.n_quantiles if c.is_top else 1,
-            c.batch_size, c.policy_delay, c.compile, c.device, c.precision, threads,
-            c.eval_episodes)
-
-
 def _median_seconds(step: Callable[[], None], budget_s: float, least: int = 10,
                     most: int = 400, chunk_s: float = 0.05) -> float:
     """Seconds per call: the median over chunks of ~``chunk_s``, so that a burst of load
@@ -612,7 +591,7 @@ def calibrate(jobs: list[SweepJob], workers: int) -> dict[tuple, dict]:
     kinds: dict[tuple, tuple[TrainConfig, int, int, set]] = {}
     for sj in jobs:
         c = sj.job.configs[0]
-        key = _kind_key(c, sj.job.threads)
+        key = cost_key(c, sj.job.threads)
         cfg, n, threads, envs = kinds.get(key, (c, 0, sj.job.threads, set()))
         envs.add(c.env)
         kinds[key] = (cfg, max(n, len(sj.job.configs)), threads, envs)
@@ -690,7 +669,7 @@ def job_seconds(config: TrainConfig, n: int, rates: dict[str, Any], start: int =
 def estimate(plan: Plan, calibration: dict[tuple, dict]) -> None:
     for sj in plan.jobs:
         c = sj.job.configs[0]
-        rates = calibration[_kind_key(c, sj.job.threads)]
+        rates = calibration[cost_key(c, sj.job.threads)]
         sj.estimate_s = job_seconds(c, len(sj.job.configs), rates, sj.step)
     plan.jobs = order_jobs(plan.jobs)
     plan.calibration = calibration
@@ -1221,7 +1200,7 @@ def _sweep(args: argparse.Namespace, grid: Grid, backend) -> int:
                               "is free; lower --processes or --buffer-size")
         plan.jobs = order_jobs(plan.jobs)
         if plan.jobs and args.calibrate:
-            kinds = len({_kind_key(j.job.configs[0], j.job.threads) for j in plan.jobs})
+            kinds = len({cost_key(j.job.configs[0], j.job.threads) for j in plan.jobs})
             print(f"sweep: calibrating {kinds} stack kind(s) for the estimate "
                   "(--no-calibrate skips this) ...", flush=True)
             try:

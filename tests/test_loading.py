@@ -23,9 +23,8 @@ import torch
 
 from ctoprl import checkpoint as ckpt
 from ctoprl.cli import main
-from ctoprl.config import TrainConfig
+from ctoprl.config import IDENTITY_FIELDS, TrainConfig, differences
 from ctoprl.runner import load_run_config
-from ctoprl.sweep import identity_differences
 from ctoprl.trainer import GroupTrainer
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -215,6 +214,7 @@ def test_sweep_identity_fills_in_an_old_bandit_decay():
     new = TrainConfig(algo="top-td3", bandit_lr=0.2).resolved()
     saved = new.to_dict()
     del saved["bandit_decay"]
-    assert identity_differences(saved, new) == ["--bandit-decay 0.8 (now 0.9)"]
+    assert differences(saved, new, IDENTITY_FIELDS) == [
+        "--bandit-decay (0.8 in the run, 0.9 now)"]
     saved["bandit_lr"] = 0.1  # a default run: 1 - 0.1 is the new default, 0.9
-    assert identity_differences(saved, TrainConfig(algo="top-td3").resolved()) == []
+    assert differences(saved, TrainConfig(algo="top-td3").resolved(), IDENTITY_FIELDS) == []

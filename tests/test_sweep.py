@@ -244,7 +244,7 @@ def test_plan_groups_resumes_by_checkpoint_step(tmp_path, monkeypatch):
     # A run with other hyperparameters is refused, naming the option.
     other = sweep_mod.build_grid(parse([*TINY, "--algos", "ctop", "--seeds", "0-3",
                                         "--batch-size", "64", "--out", str(tmp_path)]))
-    with pytest.raises(sweep_mod.ConfigError, match="--batch-size 32 \\(now 64\\)"):
+    with pytest.raises(sweep_mod.ConfigError, match="--batch-size \\(32 in the run, 64 now\\)"):
         sweep_mod.make_plan(other, sweep_mod.Resources("local", 2))
 
 

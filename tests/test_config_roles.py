@@ -1,0 +1,82 @@
+"""Each config field declares its role once; stacks, resumes and sweeps derive from it."""
+
+from __future__ import annotations
+
+from dataclasses import fields, replace
+from pathlib import Path
+
+import pytest
+
+from ctoprl import config as cfg
+from ctoprl.config import TrainConfig
+from ctoprl.runner import make_jobs
+
+BASE = TrainConfig(algo="ctop", env="Hopper-v5").resolved()
+
+
+def other_value(name: str):
+    """A valid value of field ``name`` other than BASE's."""
+    value = getattr(BASE, name)
+    special = {"env": "Walker2d-v5", "actor_hidden": "64,64", "critic_hidden": "64,64",
+               "precision": "bf16", "device": "auto", "beta_init": "0.5",
+               "bandit_arms": "-1,0,0.5", "algo": "top-td3"}
+    if name in special:
+        return special[name]
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        return value + 1
+    if isinstance(value, float):
+        return value / 2
+    if value is None:
+        return 0.5
+    raise AssertionError(f"no other value for {name}")
+
+
+def test_every_field_has_a_known_role() -> None:
+    roles = {f.name: f.metadata.get("role") for f in fields(TrainConfig)}
+    assert {n: r for n, r in roles.items() if r not in cfg.ROLES} == {}
+
+
+def test_derived_sets() -> None:
+    assert cfg.RESUME_MUTABLE == ("total_steps", "threads")
+    assert set(cfg.field_names(cfg.EXECUTION)) == {"compile", "device", "checkpoint_every"}
+    assert "seed" in cfg.IDENTITY_FIELDS and "bandit_decay" in cfg.IDENTITY_FIELDS
+    assert not set(cfg.IDENTITY_FIELDS) & {"total_steps", "threads", "compile", "device"}
+
+
+@pytest.mark.parametrize("name", cfg.field_names(*cfg.STACK_ROLES))
+def test_configs_differing_in_a_shared_field_never_share_a_stack(name: str) -> None:
+    other = replace(BASE, seed=1, **{name: other_value(name)}).resolved()
+    assert cfg.stack_key(BASE) != cfg.stack_key(other)
+    jobs = make_jobs([BASE, other], [Path("a"), Path("b")], processes=1)
+    assert [len(j.configs) for j in jobs] == [1, 1]
+
+
+@pytest.mark.parametrize("name", cfg.field_names(cfg.AGENT, cfg.CONTROLLER, cfg.PROCESS))
+def test_per_agent_fields_do_not_split_a_stack(name: str) -> None:
+    if name == "algo":  # cTOP and TOP-TD3 share a stack; TD3 does not
+        other = replace(BASE, algo="top-td3").resolved()
+    else:
+        other = replace(BASE, **{name: other_value(name)}).resolved()
+    assert cfg.stack_key(BASE) == cfg.stack_key(other)
+    jobs = make_jobs([BASE, other], [Path("a"), Path("b")], processes=1)
+    assert [len(j.configs) for j in jobs] == [2]
+
+
+def test_td3_and_top_never_share_a_stack() -> None:
+    td3 = replace(BASE, algo="td3", actor_hidden="256,256,256", critic_hidden="256,256,256",
+                  random_steps=BASE.random_steps, learning_starts=BASE.learning_starts)
+    assert cfg.stack_key(BASE) != cfg.stack_key(td3.resolved())
+
+
+def test_differences_names_each_changed_identity_field() -> None:
+    saved = BASE.to_dict()
+    changed = replace(BASE, gamma=0.9, total_steps=5, threads=3)
+    assert cfg.differences(saved, changed, cfg.IDENTITY_FIELDS) == [
+        "--gamma (0.99 in the run, 0.9 now)"]
+    # a saved config from before bandit_decay: the decay that run used, 1 - lr
+    old = {k: v for k, v in saved.items() if k != "bandit_decay"}
+    old["bandit_lr"] = 0.2
+    now = replace(BASE, bandit_lr=0.2, bandit_decay=0.8)
+    assert cfg.differences(old, now, cfg.IDENTITY_FIELDS) == []
