@@ -205,8 +205,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     """Per agent: state, env steps done, last evaluation score and last checkpoint."""
-    from .checkpoint import list_checkpoints
     from .runner import run_agent_dirs
+    from .storage.checkpoints import list_checkpoints
     from .storage.runfolder import effective_state, read_status
 
     run = Path(args.run_dir)

@@ -318,6 +318,26 @@ def differences(saved: dict[str, Any], config: TrainConfig,
             for n in names if saved.get(n, defaults[n]) != now[n]]
 
 
+# What a resumed run must keep: every option but the resume-mutable ones.
+RESUME_CHECKED = tuple(f.name for f in fields(TrainConfig) if f.name not in RESUME_MUTABLE)
+
+
+def check_resume_config(saved: dict[str, Any], new: TrainConfig, where: str | Path,
+                        env_step: int = 0) -> None:
+    """Refuse to resume with a config that is not the run's, but for a longer run."""
+    diffs = differences(saved, new, RESUME_CHECKED)
+    if diffs:
+        raise ConfigError(f"cannot resume {str(where)!r}: the config differs from the run's "
+                          f"in {'; '.join(diffs)}; only --total-steps may change")
+    old_total = int(saved.get("total_steps", new.total_steps))
+    if new.total_steps < old_total:
+        raise ConfigError(f"cannot resume {str(where)!r}: --total-steps may only be raised "
+                          f"(the run's is {old_total}, got {new.total_steps})")
+    if new.total_steps < env_step:
+        raise ConfigError(f"cannot resume {str(where)!r} at env step {env_step} with "
+                          f"--total-steps {new.total_steps}")
+
+
 # Algorithm-dependent defaults (SPEC sections 2 and 3).
 ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
     "td3": dict(random_steps=25_000, learning_starts=25_000,

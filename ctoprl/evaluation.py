@@ -8,10 +8,10 @@ import numpy as np
 import torch
 
 from .algo.learner import make_act_fn
-from .checkpoint import load_model
 from .config import ConfigError
 from .trainer import evaluate_policies
 from .training.envs import ActionScaler, make_env
+from .training.models import load_model
 
 
 def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0,

@@ -283,7 +283,7 @@ def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
 
     The agents keep their stacks and threads (from run.json); ``changes`` may only raise
     ``total_steps`` (or set ``threads``); anything else that differs is a ConfigError."""
-    from .checkpoint import check_resume_config
+    from .config import check_resume_config
 
     run_dir = Path(run_dir)
     dirs, saved, manifest = run_configs(run_dir)
@@ -309,7 +309,7 @@ def resume_action(job: Job) -> str:
     """How ``run_jobs(resume=True)`` treats a job: "resume" from its checkpoints, "skip"
     (every agent finished at its total_steps), or "start" (no checkpoint written yet:
     a job not started, or killed before or during its first checkpoint)."""
-    from .checkpoint import list_checkpoints
+    from .storage.checkpoints import list_checkpoints
     from .storage.runfolder import read_status
 
     found = [list_checkpoints(d) for d in job.run_dirs]

@@ -182,7 +182,7 @@ def _read_json(path: Path) -> dict | None:
 
 def _latest_checkpoint(run_dir: Path) -> tuple[int, Path] | None:
     try:
-        from .checkpoint import latest_checkpoint
+        from .storage.checkpoints import latest_checkpoint
     except ImportError:  # a version without checkpoints: every unfinished run is redone
         return None
     return latest_checkpoint(run_dir)

@@ -206,7 +206,8 @@ class GroupTrainer:
         self.env_step = 0
         self.eval_index = 0
         if self.resume:
-            from .checkpoint import group_checkpoints, restore_group
+            from .storage.checkpoints import group_checkpoints
+            from .training.snapshot import restore_group
 
             step, payloads = group_checkpoints(self.run_dirs)
             restore_group(self, step, payloads)
@@ -271,7 +272,7 @@ class GroupTrainer:
 
     def _reopen(self) -> None:
         """A resume: cut the logs back to the checkpoint and go on writing them."""
-        from .checkpoint import prune_checkpoints
+        from .storage.checkpoints import prune_checkpoints
         from .storage.logs import LogPositionError
 
         info = self.resume_info
@@ -292,7 +293,8 @@ class GroupTrainer:
 
     def _checkpoint(self, metric_sums: torch.Tensor, counts: list[int]) -> None:
         """Write every agent's checkpoint of this env step, then drop the old ones."""
-        from .checkpoint import prune_checkpoints, write_agent_checkpoint
+        from .storage.checkpoints import prune_checkpoints
+        from .training.snapshot import write_agent_checkpoint
 
         positions = [a.logger.positions() for a in self.agents]
         wall_s = time.perf_counter() - self._t0
@@ -514,7 +516,7 @@ class GroupTrainer:
                 e.close()
 
     def _save_model(self, i: int, agent: AgentRun) -> None:
-        from .checkpoint import save_model
+        from .training.models import save_model
 
         save_model(agent.run_dir / "final_model.pt", self.spec, self.state, i, agent.config)
 

@@ -21,13 +21,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ctoprl import checkpoint as ckpt
 from ctoprl.cli import main as cli_main
 from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.logs import CsvLog
 from ctoprl.storage.runfolder import read_status
 from ctoprl.trainer import GroupTrainer, OutputError, train
 from ctoprl.training.envs import make_env
+from ctoprl.training.snapshot import restore_env
 
 TOTAL = 600
 EVERY = 200
@@ -203,7 +204,7 @@ def test_env_is_restored_exactly_by_replaying_actions():
                 reset, actions = {"rng": env.unwrapped.np_random.bit_generator.state}, []
                 obs, _ = env.reset()
         twin = make_env(env_id)
-        ckpt.restore_env(twin, reset, np.array(actions).reshape(-1, *env.action_space.shape),
+        restore_env(twin, reset, np.array(actions).reshape(-1, *env.action_space.shape),
                          np.asarray(obs, dtype=np.float32), "test")
         for _ in range(300):  # the two go on identically, resets included
             a = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
@@ -212,7 +213,7 @@ def test_env_is_restored_exactly_by_replaying_actions():
             if s1[2] or s1[3]:
                 assert np.array_equal(env.reset()[0], twin.reset()[0])
         with pytest.raises(ckpt.CheckpointError, match="deterministic"):
-            ckpt.restore_env(make_env(env_id), reset, np.array(actions),
+            restore_env(make_env(env_id), reset, np.array(actions),
                              np.asarray(obs, dtype=np.float32) + 1, "test")
 
 

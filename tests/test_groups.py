@@ -11,10 +11,10 @@ import torch
 
 from ctoprl import TrainConfig
 from ctoprl.algo.learner import init_agent_state, make_update_fn
-from ctoprl.checkpoint import load_model
 from ctoprl.runner import Job, make_jobs, parse_seeds
 from ctoprl.trainer import group_key, train, train_group
 from ctoprl.training.builder import learner_spec
+from ctoprl.training.models import load_model
 
 TINY = dict(env="Hopper-v5", total_steps=500, random_steps=200, learning_starts=100,
             batch_size=32, actor_hidden="32,32", critic_hidden="32,32", compile=False,

@@ -21,11 +21,12 @@ import numpy as np
 import pytest
 import torch
 
-from ctoprl import checkpoint as ckpt
 from ctoprl.cli import main
 from ctoprl.config import IDENTITY_FIELDS, TrainConfig, differences
 from ctoprl.runner import load_run_config
+from ctoprl.storage import checkpoints as ckpt
 from ctoprl.trainer import GroupTrainer
+from ctoprl.training.models import load_model
 
 ROOT = Path(__file__).resolve().parent.parent
 # bandit_lr 0.2 with decay 0.8 = 1 - lr: what a run made before bandit_decay existed did
@@ -91,7 +92,7 @@ def test_files_of_a_real_run_load_weights_only(tiny_run):
                                        "step_30.pt", "step_60.pt"]
     for path in files:
         torch.load(path, map_location="cpu", weights_only=True)  # plain torch, no ctoprl
-    spec, data = ckpt.load_model(tiny_run / "final_model.pt")
+    spec, data = load_model(tiny_run / "final_model.pt")
     assert spec.actor_hidden == (8,) and spec.critic_hidden == (8,) and spec.n_quantiles == 3
     assert data["spec"]["actor_hidden"] == (8,)  # a tuple survives the weights-only load
     assert data["config"]["env"] == "Pendulum-v1" and data["config"]["bandit_decay"] == 0.8

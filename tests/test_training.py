@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import torch
 
-from ctoprl.checkpoint import load_model
 from ctoprl.config import TrainConfig
 from ctoprl.evaluation import evaluate_run
 from ctoprl.trainer import GroupTrainer, agent_seeds, train, train_group
+from ctoprl.training.models import load_model
 
 EPISODE_LEN = 5
 

@@ -1,0 +1,67 @@
+"""An agent's final model: its networks cut out of the stack, to a file and back."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+from ..algo.learner import AgentState, LearnerSpec, actor_params, critic_params
+from ..config import TrainConfig
+from ..storage.checkpoints import (
+    MODEL_FORMAT,
+    CheckpointError,
+    read_model_file,
+    reason,
+    write_model_file,
+)
+
+
+def _agent_slice(params: list[torch.Tensor], rows: list[int]) -> list[torch.Tensor]:
+    return [p[rows].detach().cpu().clone() for p in params]
+
+
+def save_model(path: Path, spec: LearnerSpec, state: AgentState, index: int,
+               config: TrainConfig) -> None:
+    """Save agent ``index`` of a stack as a stack of one (actor, both critics, targets),
+    each a list of per-layer tensors ``[W0, b0, W1, b1, ...]`` with W ``[rows, in, out]``.
+
+    The file holds only tensors and plain data, so :func:`load_model` reads it back with
+    ``weights_only=True`` (as does ``torch.load(path, weights_only=True)``)."""
+    critic_rows = [2 * index, 2 * index + 1]
+    data = {
+        "format": MODEL_FORMAT,
+        "spec": asdict(spec),
+        "config": config.to_dict(),
+        "actor": _agent_slice(actor_params(spec, state), [index]),
+        "critic": _agent_slice(critic_params(spec, state), critic_rows),
+        "actor_target": _agent_slice(actor_params(spec, state, "actor_target"), [index]),
+        "critic_target": _agent_slice(critic_params(spec, state, "critic_target"),
+                                      critic_rows),
+    }
+    write_model_file(path, data)
+
+
+def load_model(path: str | Path) -> tuple[LearnerSpec, dict]:
+    """The spec and data of a file written by :func:`save_model`, loaded weights-only (a
+    crafted pickle cannot run code); CheckpointError naming the file if it is refused,
+    damaged or no complete model."""
+    data = read_model_file(path)
+    where = f"model {str(path)!r}"
+    try:
+        spec_fields = dict(data["spec"])
+        for key in ("actor_hidden", "critic_hidden"):
+            spec_fields[key] = tuple(spec_fields[key])
+        spec = LearnerSpec(**spec_fields)
+        if not isinstance(data["config"]["env"], str):
+            raise TypeError("the env id is not a string")
+        for key in ("actor", "actor_target"):
+            spec.actor_layout.flatten(data[key])
+        for key in ("critic", "critic_target"):
+            spec.critic_layout.flatten(data[key])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise CheckpointError(f"{where} is no complete model ({reason(exc)})") from None
+    return spec, data
+
+

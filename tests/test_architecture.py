@@ -1,0 +1,182 @@
+"""The package's shape: imports run one way, and modules and functions stay small.
+
+Every import of a ctoprl module by another (at module level or inside a function) is an
+edge of the import graph; the graph must have no cycle. A function-level import is allowed
+only for a heavy optional dependency (listed in OPTIONAL_IMPORTS), and each such import
+carries a comment on its line or the line above that says why.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parent.parent / "ctoprl"
+# Heavy or optional packages that may be imported inside a function, so that importing
+# ctoprl (or a command that does not need them) does not pay for them.
+OPTIONAL_IMPORTS = {"ray", "matplotlib", "torch.utils.tensorboard", "tensorboard", "tqdm",
+                    "wandb", "optuna", "safetensors", "imageio", "ctypes", "fcntl"}
+MAX_MODULE_LINES = 500
+MAX_FUNCTION_LINES = 60
+# The compiled update is one function by design: torch.compile traces it whole.
+LONG_FUNCTIONS_ALLOWED = {"ctoprl.algo.learner.make_update_fn"}
+
+
+def modules() -> dict[str, Path]:
+    found = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        found[".".join(parts)] = path
+    return found
+
+
+def resolve(module: str, path: Path, node: ast.ImportFrom) -> str:
+    if node.level == 0:
+        return node.module or ""
+    package = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    base = package[:len(package) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def imports(module: str, path: Path, known: set[str]):
+    """(target module, line, inside a function) for each import in ``module``."""
+    tree = ast.parse(path.read_text())
+    inside: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            inside.update(id(n) for n in ast.walk(node) if n is not node)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            target = resolve(module, path, node)
+            # `from . import x` names a submodule x where one exists
+            names = [f"{target}.{a.name}" if f"{target}.{a.name}" in known else target
+                     for a in node.names]
+        else:
+            continue
+        for name in names:
+            yield name, node.lineno, id(node) in inside
+
+
+def type_checking_lines(path: Path) -> set[int]:
+    """Lines inside ``if TYPE_CHECKING:`` blocks (imports for annotations only)."""
+    lines: set[int] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            for n in node.body:
+                lines.update(range(n.lineno, (n.end_lineno or n.lineno) + 1))
+    return lines
+
+
+def graph() -> dict[str, set[str]]:
+    mods = modules()
+    edges: dict[str, set[str]] = {m: set() for m in mods}
+    for module, path in mods.items():
+        skip = type_checking_lines(path)
+        for target, line, _ in imports(module, path, set(mods)):
+            if line in skip:
+                continue
+            while target and target not in mods:  # ctoprl.a.b.name -> ctoprl.a.b
+                target = target.rpartition(".")[0]
+            if target and target != module and target.startswith("ctoprl"):
+                # importing ctoprl.a.b runs ctoprl.a's __init__ too, but that is the
+                # package's own business: an edge to the named module is what counts
+                edges[module].add(target)
+    return edges
+
+
+def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(edges.get(node, ())):
+            if state.get(nxt) == 1:
+                return stack[stack.index(nxt):] + [nxt]
+            if nxt not in state:
+                found = visit(nxt)
+                if found:
+                    return found
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(edges):
+        if node not in state:
+            found = visit(node)
+            if found:
+                return found
+    return None
+
+
+def test_find_cycle_sees_a_cycle() -> None:
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_import_graph_has_no_cycle() -> None:
+    edges = graph()
+    assert sum(len(v) for v in edges.values()) > 20  # the walk sees the package's imports
+    cycle = find_cycle(edges)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_function_level_imports_are_only_optional_heavy_packages() -> None:
+    mods = modules()
+    bad = []
+    for module, path in mods.items():
+        lines = path.read_text().splitlines()
+        for target, line, inside in imports(module, path, set(mods)):
+            if not inside:
+                continue
+            allowed = any(target == o or target.startswith(o + ".") for o in OPTIONAL_IMPORTS)
+            said = "#" in lines[line - 1] or lines[line - 2].strip().startswith("#")
+            if not allowed or not said:
+                bad.append(f"{module}:{line} imports {target} inside a function"
+                           + ("" if allowed else " (not an optional heavy package)")
+                           + ("" if said else " without a comment"))
+    assert not bad, "\n".join(bad)
+
+
+def test_modules_stay_under_the_size_limit() -> None:
+    long = {m: len(p.read_text().splitlines()) for m, p in modules().items()}
+    assert {m: n for m, n in long.items() if n > MAX_MODULE_LINES} == {}
+
+
+def test_functions_stay_short() -> None:
+    too_long = []
+    for module, path in modules().items():
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = (node.end_lineno or node.lineno) - node.lineno + 1
+                name = f"{module}.{node.name}"
+                if n > MAX_FUNCTION_LINES and name not in LONG_FUNCTIONS_ALLOWED:
+                    too_long.append(f"{name} ({n} lines)")
+    assert not too_long, ", ".join(too_long)
+
+
+@pytest.mark.parametrize("layer, forbidden", [
+    ("ctoprl.algo", ("ctoprl.config", "ctoprl.storage", "ctoprl.training", "ctoprl.runs",
+                     "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
+    ("ctoprl.storage", ("ctoprl.training", "ctoprl.runs", "ctoprl.sweep", "ctoprl.report",
+                        "ctoprl.cli")),
+    ("ctoprl.training", ("ctoprl.runs", "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
+    ("ctoprl.runs", ("ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
+    ("ctoprl.sweep", ("ctoprl.report", "ctoprl.cli")),
+    ("ctoprl.report", ("ctoprl.training", "ctoprl.runs", "ctoprl.sweep", "ctoprl.cli")),
+])
+def test_layers_import_downwards_only(layer: str, forbidden: tuple[str, ...]) -> None:
+    edges = graph()
+    members = [m for m in edges if m == layer or m.startswith(layer + ".")]
+    assert members, f"no package {layer}"
+    up = [f"{m} -> {t}" for m in members for t in edges[m]
+          if any(t == f or t.startswith(f + ".") for f in forbidden)]
+    assert not up, "\n".join(up)
