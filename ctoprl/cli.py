@@ -234,7 +234,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from .evaluation import evaluate_run
+    from .training.evaluation import evaluate_run
 
     AT_LEAST_ONE.check("--episodes", args.episodes)
     NON_NEGATIVE.check("--seed", args.seed)

@@ -30,7 +30,9 @@ from .storage.logs import RunLogger
 from .storage.runfolder import is_run_dir
 from .training.builder import learner_spec, make_controller
 from .training.envs import ActionScaler, env_dims, make_env
+from .training.evaluation import evaluate_policies
 from .training.replay import StackedReplay
+from .training.seeding import agent_seeds
 
 RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
              "final_model.pt", "learning_curve.png", "beta.png")
@@ -43,24 +45,6 @@ class RunFailure(RuntimeError):
 
 class OutputError(RuntimeError):
     """The run's files cannot be written (a full or read-only disk): the run stops, failed."""
-
-
-# ---------------------------------------------------------------------------
-# Seeds: every random stream of an agent derives from its seed alone.
-
-STREAMS = ("init", "update", "explore", "controller", "env")
-
-
-def agent_seeds(seed: int) -> dict[str, int]:
-    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
-    return {name: int(c.generate_state(1, dtype=np.uint64)[0] >> 1)
-            for name, c in zip(STREAMS, children)}
-
-
-def eval_seed(seed: int, eval_index: int, episode: int) -> int:
-    """The reset seed of one evaluation episode: a function of the run seed alone."""
-    return int(np.random.SeedSequence([seed, 0xE7A1, eval_index, episode])
-               .generate_state(1)[0])
 
 
 def group_key(config: TrainConfig) -> tuple:
@@ -524,30 +508,6 @@ class GroupTrainer:
         return [{"run_dir": str(a.run_dir), "algo": a.config.algo, "seed": a.config.seed,
                  "env": a.config.env, "final_eval": a.last_eval,
                  "state": "finished" if a.active else "failed"} for a in self.agents]
-
-
-def evaluate_policies(act_fn, actor, envs_per_agent: list[list], scalers: list[ActionScaler],
-                      seeds: list[int], eval_index: int,
-                      device: torch.device | str = "cpu") -> list[list[float]]:
-    """Deterministic-policy returns of every agent's eval episodes, all stepped together."""
-    n, k = len(envs_per_agent), len(envs_per_agent[0])
-    obs = np.stack([np.stack([np.asarray(env.reset(seed=eval_seed(seeds[i], eval_index, j))[0],
-                                         dtype=np.float32).reshape(-1)
-                              for j, env in enumerate(envs)])
-                    for i, envs in enumerate(envs_per_agent)])
-    returns = np.zeros((n, k))
-    done = np.zeros((n, k), dtype=bool)
-    while not done.all():
-        actions = act_fn(actor, torch.as_tensor(obs, device=device)).cpu().numpy()
-        for i in range(n):
-            for j in range(k):
-                if done[i, j]:
-                    continue
-                o2, r, term, trunc, _ = envs_per_agent[i][j].step(scalers[i].to_env(actions[i, j]))
-                returns[i, j] += float(r)
-                obs[i, j] = np.asarray(o2, dtype=np.float32).reshape(-1)
-                done[i, j] = term or trunc
-    return returns.tolist()
 
 
 # ---------------------------------------------------------------------------

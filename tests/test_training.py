@@ -13,9 +13,10 @@ import pytest
 import torch
 
 from ctoprl.config import TrainConfig
-from ctoprl.evaluation import evaluate_run
-from ctoprl.trainer import GroupTrainer, agent_seeds, train, train_group
+from ctoprl.trainer import GroupTrainer, train, train_group
+from ctoprl.training.evaluation import evaluate_run
 from ctoprl.training.models import load_model
+from ctoprl.training.seeding import agent_seeds
 
 EPISODE_LEN = 5
 
