@@ -31,6 +31,7 @@ from .storage.runfolder import is_run_dir
 from .training.builder import learner_spec, make_controller
 from .training.envs import ActionScaler, env_dims, make_env
 from .training.evaluation import evaluate_policies
+from .training.plots import plot_run
 from .training.replay import StackedReplay
 from .training.seeding import agent_seeds
 
@@ -479,8 +480,6 @@ class GroupTrainer:
                 if state == "finished":
                     self._save_model(i, agent)
                     if self.write_plots:
-                        from .plots import plot_run
-
                         plot_run(agent.run_dir)
                 try:
                     agent.logger.status(state, agent.env_step, agent.config.total_steps,

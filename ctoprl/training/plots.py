@@ -1,14 +1,15 @@
-"""Plots of one run folder: the learning curve and, for TOP learners, beta."""
+"""Plots of one run folder: the learning curve and, for TOP learners, beta.
+
+Drawn with matplotlib's object API on the Agg canvas (no global backend, no pyplot
+state), imported inside :func:`_figure` and :func:`_save` only: a run imports this module,
+but pays for matplotlib only when it writes its plots at the end.
+"""
 
 from __future__ import annotations
 
 import csv
 from pathlib import Path
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from typing import Any
 
 
 def read_csv(path: Path) -> dict[str, list[float]]:
@@ -25,14 +26,23 @@ def read_csv(path: Path) -> dict[str, list[float]]:
     return columns
 
 
+def _figure() -> tuple[Any, Any]:
+    from matplotlib.figure import Figure  # heavy: imported only when plotting
+
+    fig = Figure(figsize=(6, 4))
+    return fig, fig.add_subplot()
+
+
 def _save(fig, ax, ylabel: str, title: str, path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # as in _figure
+
     ax.set_xlabel("env steps")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend()
+    FigureCanvasAgg(fig)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
@@ -42,7 +52,7 @@ def plot_run(run_dir: Path) -> list[Path]:
     written = []
     evals = read_csv(run_dir / "evals.csv")
     if evals.get("env_step"):
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, ax = _figure()
         x, y = evals["env_step"], evals["return_mean"]
         std = evals.get("return_std", [0.0] * len(y))
         ax.plot(x, y, marker="o", ms=3, label="evaluation (mean)")
@@ -52,7 +62,7 @@ def plot_run(run_dir: Path) -> list[Path]:
                              run_dir / "learning_curve.png"))
     episodes = read_csv(run_dir / "episodes.csv")
     if episodes.get("beta"):
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, ax = _figure()
         ax.plot(episodes["env_step"], episodes["beta"], lw=0.8, alpha=0.6, label="beta played")
         if "beta_bar" in episodes:
             ax.plot(episodes["env_step"], episodes["beta_bar"], lw=1.6, label="beta_bar (centre)")
