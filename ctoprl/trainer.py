@@ -302,16 +302,20 @@ class GroupTrainer:
                 agent.logger.status("running", agent.env_step, agent.config.total_steps,
                                     last_eval=agent.last_eval, checkpoint_step=self.env_step)
 
+    def _progress_bar(self):
+        if not self.progress:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(total=self.c0.total_steps, initial=self.env_step, unit="step",
+                    dynamic_ncols=True,
+                    desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))} "
+                         f"{self.c0.env}")
+
     def _loop(self) -> None:
         c0 = self.c0
         total = c0.total_steps
-        bar = None
-        if self.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=total, initial=self.env_step, unit="step", dynamic_ncols=True,
-                       desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))} "
-                            f"{c0.env}")
+        bar = self._progress_bar()
         metric_sums = torch.zeros(3, self.n, dtype=torch.float64)
         counts = [0, 0]  # critic updates, actor updates in the current log interval
         if self.resume_info is not None:  # the log interval in progress at the checkpoint
@@ -322,28 +326,7 @@ class GroupTrainer:
         while self.env_step < total:
             t = self.env_step
             actions = self._actions(t)
-            next_obs = np.empty((self.n, self.obs_dim), dtype=np.float32)
-            rewards = np.zeros(self.n, dtype=np.float32)
-            terms = np.zeros(self.n, dtype=np.float32)
-            ended = []
-            for i, agent in enumerate(self.agents):
-                if not agent.active:
-                    next_obs[i] = agent.obs
-                    continue
-                env_action = agent.scaler.to_env(actions[i])
-                agent.env_actions.append(env_action)
-                o2, r, term, trunc, _ = agent.env.step(env_action)
-                o2 = np.asarray(o2, dtype=np.float32).reshape(-1)
-                if not np.all(np.isfinite(o2)) or not math.isfinite(float(r)):
-                    self._fail(agent, f"env returned a non-finite observation or reward "
-                                      f"at env step {t + 1}")
-                    next_obs[i] = agent.obs
-                    continue
-                next_obs[i], rewards[i], terms[i] = o2, r, float(term)
-                agent.episode_return += float(r)
-                agent.episode_length += 1
-                if term or trunc:
-                    ended.append(i)
+            next_obs, rewards, terms, ended = self._step_envs(t, actions)
             obs = np.stack([a.obs for a in self.agents])
             self.replay.add(obs, actions, rewards, next_obs, terms)
             self.env_step = t + 1
@@ -358,20 +341,7 @@ class GroupTrainer:
                 agent.env_actions = []
                 next_obs[i] = flat_obs(agent.env.reset()[0])
 
-            # One update per env step once enough is stored; beta is the running episode's.
-            self.next_action = None
-            if self.replay.size >= c0.learning_starts:
-                for i, agent in enumerate(self.agents):
-                    betas[i] = agent.beta
-                metrics = self._update(betas, next_obs)
-                metric_sums[0] += metrics["critic_loss"].double()
-                metric_sums[2] += metrics["q_mean"].double()
-                counts[0] += 1
-                if "actor_update" in metrics:
-                    metric_sums[1] += metrics["actor_loss"].double()
-                    counts[1] += 1
-                self.next_action = metrics["action"].numpy()
-
+            self._learn(betas, next_obs, metric_sums, counts)
             for i, agent in enumerate(self.agents):
                 if i in ended:
                     self._end_episode(agent)
@@ -395,6 +365,52 @@ class GroupTrainer:
                 break
         if bar is not None:
             bar.close()
+
+    def _learn(self, betas: torch.Tensor, next_obs: np.ndarray, metric_sums: torch.Tensor,
+               counts: list[int]) -> None:
+        """One update per env step once enough is stored (beta: the running episode's);
+        its metrics add to the log interval's sums and counts."""
+        self.next_action = None
+        if self.replay.size < self.c0.learning_starts:
+            return
+        for i, agent in enumerate(self.agents):
+            betas[i] = agent.beta
+        metrics = self._update(betas, next_obs)
+        metric_sums[0] += metrics["critic_loss"].double()
+        metric_sums[2] += metrics["q_mean"].double()
+        counts[0] += 1
+        if "actor_update" in metrics:
+            metric_sums[1] += metrics["actor_loss"].double()
+            counts[1] += 1
+        self.next_action = metrics["action"].numpy()
+
+    def _step_envs(self, t: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray, list[int]]:
+        """Step every active agent's env: next observations, rewards, terminations, and
+        the agents whose episode ended."""
+        next_obs = np.empty((self.n, self.obs_dim), dtype=np.float32)
+        rewards = np.zeros(self.n, dtype=np.float32)
+        terms = np.zeros(self.n, dtype=np.float32)
+        ended = []
+        for i, agent in enumerate(self.agents):
+            if not agent.active:
+                next_obs[i] = agent.obs
+                continue
+            env_action = agent.scaler.to_env(actions[i])
+            agent.env_actions.append(env_action)
+            o2, r, term, trunc, _ = agent.env.step(env_action)
+            o2 = np.asarray(o2, dtype=np.float32).reshape(-1)
+            if not np.all(np.isfinite(o2)) or not math.isfinite(float(r)):
+                self._fail(agent, f"env returned a non-finite observation or reward "
+                                  f"at env step {t + 1}")
+                next_obs[i] = agent.obs
+                continue
+            next_obs[i], rewards[i], terms[i] = o2, r, float(term)
+            agent.episode_return += float(r)
+            agent.episode_length += 1
+            if term or trunc:
+                ended.append(i)
+        return next_obs, rewards, terms, ended
 
     def _actions(self, t: int) -> np.ndarray:
         if t < self.c0.random_steps:
