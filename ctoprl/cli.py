@@ -143,7 +143,8 @@ def cmd_resume(args: argparse.Namespace) -> int:
     check_memory(jobs)
     if len(saved) > 1 or args.verbose:
         print(plan_text(jobs, processes), flush=True)
-    results = run_jobs(jobs, processes, progress=not args.no_progress, resume=True)
+    results = run_jobs(jobs, processes, progress=not args.no_progress, resume=True,
+                       resume_hint=f"resume with ctoprl train --resume {run}")
     return _print_results(results)
 
 
@@ -188,7 +189,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(plan_text(jobs, processes), flush=True)
     if not solo:  # what `train --resume` and `status` need to find the agents again
         write_manifest(out, jobs, processes)
-    results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=args.overwrite)
+    results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=args.overwrite,
+                       resume_hint=f"resume with ctoprl train --resume {out}")
     return _print_results(results)
 
 
@@ -276,8 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit codes: 0 done, 1 an agent failed, 2 bad input, 128 + N stopped by signal N
+    after a checkpoint (130 SIGINT, 138 SIGUSR1, 143 SIGTERM)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .stopping import Stopped
     from .trainer import OutputError
 
     try:
@@ -286,6 +291,9 @@ def main(argv: list[str] | None = None) -> int:
         return _error(str(exc))
     except OutputError as exc:
         return _error(str(exc), 1)
+    except Stopped as exc:
+        print(f"ctoprl: {exc}", file=sys.stderr)
+        return exc.exit_code
     except KeyboardInterrupt:
         print("ctoprl: interrupted", file=sys.stderr)
         return 130

@@ -4,6 +4,11 @@ Agents whose configs share :func:`ctoprl.trainer.group_key` (cTOP and TOP-TD3
 on one env do) form one group, trained as one stack. A group may be split over
 worker processes, each with its own share of the cores; groups then run one
 after another in each worker.
+
+A stop signal (SIGINT, SIGTERM, SIGUSR1) stops every stack after a checkpoint of its
+current env step, whether it reaches the main process only (Kubernetes signals PID 1),
+the workers too (SLURM, a terminal's Ctrl-C) or one worker; stacks not started yet are
+left for the resume; then :class:`ctoprl.stopping.Stopped` is raised.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
+from . import stopping
 from .config import ConfigError, TrainConfig
 from .envs import env_dims, make_env
 from .replay import StackedReplay
@@ -143,7 +150,11 @@ def check_memory(jobs: list[Job]) -> None:
                           "fewer agents at once")
 
 
-def _run_job(job: Job, progress: bool, overwrite: bool, resume: bool = False) -> list[dict]:
+def _run_job(job: Job, progress: bool, overwrite: bool, resume: bool = False,
+             hint: str | None = None) -> list[dict]:
+    signum = stopping.requested()
+    if signum is not None:  # stopped before this stack began: it is left as it is
+        raise _stopped(signum, hint)
     configs = [replace(c, threads=job.threads) for c in job.configs]
     if resume:
         action = resume_action(job)
@@ -154,7 +165,7 @@ def _run_job(job: Job, progress: bool, overwrite: bool, resume: bool = False) ->
                   "beginning", flush=True)
             resume, overwrite = False, True
     return train_group(configs, job.run_dirs, overwrite=overwrite, progress=progress,
-                       write_plots=True, resume=resume)
+                       write_plots=True, resume=resume, resume_hint=hint)
 
 
 def _finished_result(config: TrainConfig, run_dir: Path) -> dict:
@@ -179,21 +190,71 @@ def _die_with_parent() -> None:
         pass
 
 
+def _stopped(signum: int, hint: str | None) -> stopping.Stopped:
+    return stopping.Stopped(signum, f"stopped by {stopping.signal_name(signum)}"
+                                    + (f"; {hint}" if hint else ""))
+
+
+def _init_worker(shared) -> None:
+    _die_with_parent()
+    stopping.follow(shared)
+
+
+def _pool_job(job: Job, progress: bool, overwrite: bool, resume: bool,
+              hint: str | None) -> tuple[str, Any]:
+    """A stack in a pool worker: ("done", results) or ("stopped", signal number)."""
+    try:
+        return "done", _run_job(job, progress, overwrite, resume, hint)
+    except stopping.Stopped as exc:  # the pool passes on Exceptions only
+        return "stopped", exc.signum
+
+
 def run_jobs(jobs: list[Job], processes: int, progress: bool = True,
-             overwrite: bool = False, resume: bool = False) -> list[dict]:
+             overwrite: bool = False, resume: bool = False,
+             resume_hint: str | None = None) -> list[dict]:
     """Train every job: in this process when there is one worker, else in a pool.
 
-    ``resume``: every agent goes on from its checkpoints (see :class:`GroupTrainer`)."""
+    ``resume``: every agent goes on from its checkpoints (see :class:`GroupTrainer`).
+    ``resume_hint``: how to go on after a stop by a signal, for the status messages."""
     workers = min(processes, len(jobs))
-    if workers <= 1:
-        results = []
+    if workers > 1:
+        return _run_pool(jobs, workers, progress, overwrite, resume, resume_hint)
+    results = []
+    with stopping.stop_on_signals():  # also between stacks and while one is built
         for job in jobs:
-            results += _run_job(job, progress, overwrite, resume)
-        return results
+            results += _run_job(job, progress, overwrite, resume, resume_hint)
+    return results
+
+
+def _run_pool(jobs: list[Job], workers: int, progress: bool, overwrite: bool, resume: bool,
+              hint: str | None) -> list[dict]:
+    """The jobs in a pool of ``workers`` processes.
+
+    The parent records a stop signal and writes it to an integer that every worker polls
+    at each env step (a signal to the parent alone stops them all); a worker records its
+    own signals too (SLURM, a terminal signal the whole process group). Stopped workers
+    start no further stack. Then Stopped is raised with the parent's signal, else a
+    worker's."""
     ctx = mp.get_context("spawn")  # fresh interpreters: no forked torch thread pools
-    with ctx.Pool(workers, initializer=_die_with_parent) as pool:
-        parts = pool.starmap(_run_job, [(job, progress, overwrite, resume) for job in jobs])
-    return [r for part in parts for r in part]
+    shared = ctx.RawValue("i", 0)  # written from a signal handler: no lock
+    with stopping.stop_on_signals(share=shared):
+        pool = ctx.Pool(workers, initializer=_init_worker, initargs=(shared,))
+        try:
+            outcomes = pool.starmap_async(
+                _pool_job, [(job, progress, overwrite, resume, hint) for job in jobs]).get()
+        except BaseException:
+            # A job's error (the pool raises it once every job has ended), or the parent's
+            # own: the workers, which only record SIGTERM, are told to die on it.
+            shared.value = stopping.ABORT
+            pool.terminate()
+            raise
+        pool.close()
+        pool.join()
+        own = stopping.requested()
+    stops = [value for kind, value in outcomes if kind == "stopped"]
+    if stops:
+        raise _stopped(own or stops[0], hint)
+    return [r for kind, value in outcomes if kind == "done" for r in value]
 
 
 # ---------------------------------------------------------------------------

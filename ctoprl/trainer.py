@@ -29,6 +29,7 @@ from .envs import ActionScaler, env_dims, make_env
 from .learner import LearnerSpec, init_agent_state, make_act_fn, make_update_fn
 from .logs import RunLogger, is_run_dir
 from .replay import StackedReplay
+from .stopping import Stopped, requested, signal_name, stop_on_signals
 
 RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
              "final_model.pt", "learning_curve.png", "beta.png")
@@ -138,10 +139,14 @@ class GroupTrainer:
 
     def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
                  overwrite: bool = False, progress: bool = True,
-                 tensorboard: bool = True, write_plots: bool = False, resume: bool = False):
+                 tensorboard: bool = True, write_plots: bool = False, resume: bool = False,
+                 resume_hint: str | None = None):
         """``resume``: restore every agent from its checkpoint at the newest env step all
         of them hold (ConfigError if one has none, or if a config differs from its run's
-        in anything but a larger ``total_steps``) and go on from there."""
+        in anything but a larger ``total_steps``) and go on from there.
+
+        ``resume_hint``: how to go on after a stop by a signal, for the status message
+        (default: ``ctoprl train --resume`` of a solo run's folder)."""
         if not configs or len(configs) != len(run_dirs):
             raise ValueError("one run folder per config")
         if resume and overwrite:
@@ -157,6 +162,9 @@ class GroupTrainer:
             raise ConfigError("two agents of the group would write the same folder")
         self.progress, self.tensorboard, self.write_plots = progress, tensorboard, write_plots
         self.overwrite = overwrite
+        self.resume_hint = resume_hint or (
+            f"resume with ctoprl train --resume {self.run_dirs[0]}" if len(self.run_dirs) == 1
+            else "resume with train_group(..., resume=True)")
         self.c0 = self.configs[0]
         self.device = resolve_device(self.c0.device)
         self._build()
@@ -203,11 +211,13 @@ class GroupTrainer:
         self.next_action: np.ndarray | None = None
         self.env_step = 0
         self.eval_index = 0
+        self.checkpoint_step = -1  # the env step of the newest checkpoint written or restored
         if self.resume:
             from .checkpoint import group_checkpoints, restore_group
 
             step, payloads = group_checkpoints(self.run_dirs)
             restore_group(self, step, payloads)
+            self.checkpoint_step = step
             del payloads
 
     def _check_not_running(self) -> None:
@@ -233,6 +243,13 @@ class GroupTrainer:
 
     # -- the loop --
     def run(self) -> list[dict[str, Any]]:
+        """Train to ``total_steps``. Stopped by SIGINT, SIGTERM or SIGUSR1 (in the main
+        thread): the checkpoint of the current env step is written, every active agent is
+        marked interrupted, and :class:`ctoprl.stopping.Stopped` is raised."""
+        with stop_on_signals():
+            return self._run()
+
+    def _run(self) -> list[dict[str, Any]]:
         self._t0 = time.perf_counter()
         try:
             if self.resume_info is not None:
@@ -240,6 +257,9 @@ class GroupTrainer:
             else:
                 self._start()
             self._loop()
+        except Stopped as exc:
+            self._finish_all("interrupted", str(exc))
+            raise
         except KeyboardInterrupt:
             self._finish_all("interrupted", "stopped by the user")
             raise
@@ -296,6 +316,7 @@ class GroupTrainer:
         wall_s = time.perf_counter() - self._t0
         for i in range(self.n):
             write_agent_checkpoint(self, i, positions[i], metric_sums, counts, wall_s)
+        self.checkpoint_step = self.env_step
         for agent in self.agents:  # only once all members hold the new step
             prune_checkpoints(agent.run_dir, capacity=self.replay.capacity)
             if agent.active:
@@ -324,6 +345,12 @@ class GroupTrainer:
         interval_start, interval_steps = time.perf_counter(), 0
         betas = torch.zeros(self.n)
         while self.env_step < total:
+            # A stop signal is acted on here, between env steps, where everything the
+            # checkpoint holds is consistent (as for a periodic checkpoint).
+            if requested() is not None:
+                if bar is not None:
+                    bar.close()
+                self._stop(metric_sums, counts)
             t = self.env_step
             actions = self._actions(t)
             next_obs, rewards, terms, ended = self._step_envs(t, actions)
@@ -411,6 +438,14 @@ class GroupTrainer:
             if term or trunc:
                 ended.append(i)
         return next_obs, rewards, terms, ended
+
+    def _stop(self, metric_sums: torch.Tensor, counts: list[int]) -> None:
+        """Checkpoint the current env step (unless just done) and raise Stopped."""
+        signum = requested()
+        if self.env_step > 0 and self.checkpoint_step != self.env_step:
+            self._checkpoint(metric_sums, counts)  # at step 0 there is nothing to keep
+        raise Stopped(signum, f"stopped by {signal_name(signum)} at env step "
+                              f"{self.env_step}; {self.resume_hint}")
 
     def _actions(self, t: int) -> np.ndarray:
         if t < self.c0.random_steps:
@@ -584,15 +619,21 @@ def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
     """Train one agent into the folder ``out``; returns its result summary.
 
     ``resume``: go on from the run's newest valid checkpoint in ``out`` (the config must
-    be the run's, but ``total_steps`` may be raised to extend it)."""
+    be the run's, but ``total_steps`` may be raised to extend it).
+
+    Called in the main thread, SIGINT, SIGTERM and SIGUSR1 stop the run after a checkpoint
+    of the current env step and raise :class:`ctoprl.stopping.Stopped`; the previous
+    signal handlers are restored on return."""
     config = config.resolved()
     configure_torch(config)
-    trainer = GroupTrainer([config], [Path(out)], overwrite=overwrite, progress=progress,
-                           tensorboard=tensorboard, write_plots=write_plots, resume=resume)
-    return trainer.run()[0]
+    with stop_on_signals():  # from here: a stop signal while the envs are built counts too
+        trainer = GroupTrainer([config], [Path(out)], overwrite=overwrite, progress=progress,
+                               tensorboard=tensorboard, write_plots=write_plots, resume=resume)
+        return trainer.run()[0]
 
 
 def train_group(configs: list[TrainConfig], run_dirs: list[Path], **kwargs) -> list[dict]:
     """Train agents that share :func:`group_key` as one stack."""
     configure_torch(configs[0])
-    return GroupTrainer(configs, run_dirs, **kwargs).run()
+    with stop_on_signals():
+        return GroupTrainer(configs, run_dirs, **kwargs).run()

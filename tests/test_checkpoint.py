@@ -25,7 +25,8 @@ from ctoprl import checkpoint as ckpt
 from ctoprl.cli import main as cli_main
 from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.envs import make_env
-from ctoprl.logs import CsvLog, read_status
+from ctoprl.logs import CsvLog, pid_alive, read_status
+from ctoprl.stopping import Stopped
 from ctoprl.trainer import GroupTrainer, OutputError, train
 
 TOTAL = 600
@@ -55,10 +56,13 @@ def config(algo: str = "ctop", **changes) -> TrainConfig:
     return TrainConfig(algo=algo, **{**OPTIONS, **changes})
 
 
-def launch(out: Path, *extra: str, algo: str = "ctop") -> subprocess.Popen:
+def launch(out: Path, *extra: str, algo: str = "ctop",
+           new_session: bool = False) -> subprocess.Popen:
+    """``new_session``: the run leads its own process group (for ``os.killpg``)."""
     cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), "--algo", algo,
            *cli_args(), *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=new_session)
 
 
 def finish(proc: subprocess.Popen) -> None:
@@ -117,7 +121,8 @@ def quiet_train(cfg: TrainConfig, out: Path, **kwargs):
 # ---------------------------------------------------------------------------
 # Reference runs, made once: a solo cTOP run, and a multi-agent run (cTOP + TOP-TD3 as
 # one stack, then TD3, in one process), each started beside a twin SIGKILLed after a
-# checkpoint (the multi-agent twin dies in its first stack, before TD3 has started).
+# checkpoint (the multi-agent twin dies in its first stack, before TD3 has started);
+# and a solo TD3 run.
 
 MULTI = ("Hopper-v5/ctop/seed_3", "Hopper-v5/top-td3/seed_3", "Hopper-v5/td3/seed_3")
 ALGOS = "ctop,top-td3,td3"
@@ -127,7 +132,7 @@ ALGOS = "ctop,top-td3,td3"
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     ref, killed = root / "ref", root / "killed"
-    mref, mkilled = root / "mref", root / "mkilled"
+    mref, mkilled, tref = root / "mref", root / "mkilled", root / "tref"
     multi = ("--processes", "1", "--buffer-size", "250")  # a ring that wraps
     p_ref, p_kill = launch(ref), launch(killed)
     kill_after(p_kill, killed / "checkpoints" / f"step_{EVERY}.pt", killed / "evals.csv",
@@ -137,8 +142,11 @@ def runs(tmp_path_factory):
     p_mkill = launch(mkilled, *multi, algo=ALGOS)
     kill_after(p_mkill, mkilled / MULTI[1] / "checkpoints" / f"step_{EVERY}.pt",
                mkilled / MULTI[1] / "evals.csv", EVERY + EVAL)
+    p_tref = launch(tref, algo="td3")
     finish(p_mref)
-    return {"ref": ref, "killed": killed, "mref": mref, "mkilled": mkilled, "root": root}
+    finish(p_tref)
+    return {"ref": ref, "killed": killed, "mref": mref, "mkilled": mkilled, "root": root,
+            "tref": tref}
 
 
 def test_sigkilled_solo_run_resumes_identically(runs, capsys):
@@ -176,6 +184,145 @@ def test_sigkilled_multi_agent_run_resumes_identically(runs, capsys):
         assert_same_run(mref / agent, mkilled / agent)
     assert cli_main(["status", str(mkilled)]) == 0
     assert capsys.readouterr().out.count("finished") == 3
+
+
+# ---------------------------------------------------------------------------
+# Stop signals (issue 9): a checkpoint of the current env step, status interrupted,
+# exit code 128 + the signal's number, and a resume that repeats the uninterrupted run.
+
+
+def signal_after(proc: subprocess.Popen, waits: dict[Path, int], sig: int,
+                 group: bool = False) -> None:
+    """Send ``sig`` once every run folder ``d`` has logged an episode past ``waits[d]``;
+    ``group``: to the run's whole process group, else to its main process alone."""
+    deadline = time.monotonic() + 240
+    while not all(rows_after(d / "episodes.csv", step) for d, step in waits.items()):
+        assert proc.poll() is None, f"the run ended before the signal: {proc.communicate()}"
+        assert time.monotonic() < deadline, "the run did not get there"
+        time.sleep(0.02)
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        os.kill(proc.pid, sig)
+
+
+def assert_stopped_at_current_step(run_dir: Path, message_start: str, resume_dir: Path,
+                                   previous: int = EVERY, process_gone: bool = True) -> int:
+    """The run stopped past its checkpoint of step ``previous`` and off the checkpoint
+    cadence, with a checkpoint of the step it reached (and its logs no further), the
+    newest two kept; returns that step."""
+    status = read_status(run_dir)
+    step = status["env_step"]
+    assert status["state"] == "interrupted", status
+    assert status["message"] == (f"{message_start} at env step {step}; "
+                                 f"resume with ctoprl train --resume {resume_dir}")
+    assert previous < step < TOTAL and step % EVERY, step
+    kept = [s for s, _ in ckpt.list_checkpoints(run_dir)]
+    assert kept == [step, max(previous, step // EVERY * EVERY)]
+    assert int(ckpt.read_agent_checkpoint(run_dir, step)["env_step"]) == step
+    assert not rows_after(run_dir / "episodes.csv", step)
+    if process_gone:
+        assert not pid_alive(status["pid"], status["pid_start"])
+    return step
+
+
+def test_sigterm_checkpoints_current_step_and_resumes_identically(runs, tmp_path, capsys):
+    out = tmp_path / "run"
+    proc = launch(out)
+    signal_after(proc, {out: EVERY}, signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    step = assert_stopped_at_current_step(out, "stopped by SIGTERM", out)
+    assert err.strip().splitlines()[-1] == (f"ctoprl: stopped by SIGTERM at env step {step}; "
+                                            f"resume with ctoprl train --resume {out}")
+    assert "Traceback" not in err
+    assert cli_main(["status", str(out)]) == 0
+    line = capsys.readouterr().out.splitlines()[1]
+    assert line.split()[:3] == [".", "interrupted", f"{step}/{TOTAL}"]
+    assert line.endswith(f"step {step}         stopped by SIGTERM at env step {step}; "
+                         f"resume with ctoprl train --resume {out}")
+    assert cli_main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert_same_run(runs["ref"], out)
+    assert [s for s, _ in ckpt.list_checkpoints(out)] == [TOTAL, TOTAL - EVERY]
+
+
+TWO = ("Hopper-v5/ctop/seed_3", "Hopper-v5/td3/seed_3")
+
+
+def stop_workers(proc: subprocess.Popen, out: Path, previous: dict[Path, int], sig: int,
+                 group: bool) -> dict[Path, int]:
+    """Signal a run of two worker processes once both agents are some steps past their
+    checkpoint of step ``previous``; check the exit code, the message and each agent's
+    checkpoint; return the steps reached."""
+    signal_after(proc, {d: step + 20 for d, step in previous.items()}, sig, group=group)
+    _, err = proc.communicate(timeout=120)
+    name = signal.Signals(sig).name
+    assert proc.returncode == 128 + sig, err
+    assert err.strip().splitlines()[-1] == (f"ctoprl: stopped by {name}; "
+                                            f"resume with ctoprl train --resume {out}")
+    assert "Traceback" not in err
+    return {d: assert_stopped_at_current_step(d, f"stopped by {name}", out, previous=step)
+            for d, step in previous.items()}
+
+
+def test_signals_stop_every_worker_at_its_step_and_resume_identically(runs, tmp_path):
+    """Two stacks in two worker processes, stopped twice. SIGUSR1 to the parent alone
+    (Kubernetes signals PID 1) reaches both workers; resumed from those off-cadence
+    checkpoints, SIGINT to the whole process group (a terminal's Ctrl-C; SLURM signals
+    every process) reaches the parent and the workers, and each stops once, again with a
+    checkpoint of its step. A last resume repeats the uninterrupted runs."""
+    out = tmp_path / "m"
+    dirs = [out / a for a in TWO]
+    proc = launch(out, "--processes", "2", algo="ctop,td3", new_session=True)
+    steps = stop_workers(proc, out, {d: EVERY for d in dirs}, signal.SIGUSR1, group=False)
+    resume = [sys.executable, "-m", "ctoprl", "train", "--resume", str(out), "--no-progress"]
+    proc = subprocess.Popen(resume, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    stop_workers(proc, out, steps, signal.SIGINT, group=True)
+    assert cli_main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert_same_run(runs["ref"], dirs[0])
+    assert_same_run(runs["tref"], dirs[1])
+    for d in dirs:
+        assert [s for s, _ in ckpt.list_checkpoints(d)] == [TOTAL, TOTAL - EVERY]
+
+
+def test_stop_signal_in_the_api_checkpoints_and_restores_handlers(runs, tmp_path):
+    """train() in the main thread: a SIGTERM (here from a log write, as from a scheduler)
+    stops the run with a checkpoint of that step and raises Stopped; the caller's handler
+    is back afterwards."""
+    out = tmp_path / "api"
+    sent = []
+    real = CsvLog.write
+
+    def write(self, row):
+        real(self, row)
+        if not sent and self.path.name == "episodes.csv" and int(row["env_step"]) > EVERY:
+            sent.append(int(row["env_step"]))
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    caller = []
+
+    def handler(signum, frame):
+        caller.append(signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(CsvLog, "write", write)
+            with pytest.raises(Stopped) as info:
+                quiet_train(config(), out)
+        assert signal.getsignal(signal.SIGTERM) is handler and caller == []
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert info.value.signum == signal.SIGTERM and info.value.exit_code == 143
+    step = assert_stopped_at_current_step(out, "stopped by SIGTERM", out, process_gone=False)
+    assert step == sent[0]  # the episode ended at that step: the loop stops before the next
+    # in the middle of a train.csv interval: its partial sums are in the checkpoint
+    assert step % OPTIONS["log_every"]
+    assert ckpt.read_agent_checkpoint(out, step)["metrics"]["counts"][0] == step % 100
+    assert str(info.value) == read_status(out)["message"]
+    quiet_train(config(), out, resume=True)
+    assert_same_run(runs["ref"], out)
 
 
 def test_members_disagreeing_fall_back_to_newest_common_step(runs, tmp_path):
