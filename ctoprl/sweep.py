@@ -27,7 +27,8 @@ workers write the run folders themselves, so the output folder must be the same 
 every node (a shared filesystem); it is made absolute before it is sent. A worker holds an
 exclusive lock (``flock``) on ``<run>/.ctoprl.lock`` while it trains a run and the driver
 one on ``<out>/.ctoprl-sweep.lock``, so two sweeps never train one run at once. Local
-workers get SIGTERM (a clean "interrupted" status) when the sweep is stopped or killed.
+workers get SIGTERM when the sweep is stopped or killed, Ray tasks a cancel: each writes the
+checkpoint of the env step its stack has reached, its "interrupted" status, and exits.
 """
 
 from __future__ import annotations
@@ -64,6 +65,10 @@ STOP_WAIT_S = 60.0  # how long a stopped sweep waits for its workers to write th
 POLL_S = 2.0
 STARTUP_S = 5.0  # per stack: a fresh interpreter, imports, envs (measured: 3-6 s)
 CALIBRATION_S = 2.0  # timed updates per stack kind (after the compile)
+# What a scheduler stops a job with (SLURM: SIGUSR1 first when asked, then SIGTERM).
+SCHEDULER_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGUSR1")
+                          if hasattr(signal, name))
+RESUME_HINT = "run the same ctoprl sweep command again to resume"
 
 
 # ---------------------------------------------------------------------------
@@ -786,8 +791,9 @@ def run_stack(job, resume: bool, overwrite: bool) -> list[dict]:
                 raise ConfigError(f"run {str(d)!r} is being trained by another process")
             fds.append(fd)
         if resume:
-            return run_jobs([job], 1, progress=False, overwrite=False, resume=True)
-        return run_jobs([job], 1, progress=False, overwrite=overwrite)
+            return run_jobs([job], 1, progress=False, overwrite=False, resume=True,
+                            resume_hint=RESUME_HINT)
+        return run_jobs([job], 1, progress=False, overwrite=overwrite, resume_hint=RESUME_HINT)
     finally:
         for fd in fds:
             _release(fd)
@@ -796,14 +802,15 @@ def run_stack(job, resume: bool, overwrite: bool) -> list[dict]:
 def _stack_task(job, resume: bool, overwrite: bool) -> tuple[str, Any]:
     try:
         return "done", run_stack(job, resume, overwrite)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # ctoprl.stopping.Stopped too: checkpointed at a signal
         return "interrupted", None
     except Exception as exc:  # noqa: BLE001 - reported as the job's one-line error
         return "error", one_line(exc)
 
 
 def _interrupt(signum, frame) -> None:
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one clean stop; no second interrupt
+    for sig in SCHEDULER_SIGNALS:  # one clean stop; no second interrupt
+        signal.signal(sig, signal.SIG_IGN)
     raise KeyboardInterrupt
 
 
@@ -816,10 +823,12 @@ def _die_with_parent(sig: int) -> None:
 
 
 def _local_worker(conn, job, resume: bool, overwrite: bool, parent: int) -> None:
-    """A local worker: SIGTERM (also sent when the sweep dies) stops it cleanly; the
+    """A local worker: SIGTERM (also sent when the sweep dies) stops it cleanly, after a
+    checkpoint of its current env step while it trains (see :mod:`ctoprl.stopping`); the
     terminal's SIGINT is left to the sweep, which forwards it as one SIGTERM."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _interrupt)
+    for sig in SCHEDULER_SIGNALS:
+        signal.signal(sig, _interrupt)
     _die_with_parent(signal.SIGTERM)
     if os.getppid() != parent:  # the sweep died before we could ask to follow it
         return
@@ -998,6 +1007,8 @@ class RayBackend:
         except KeyboardInterrupt:
             events.say(f"sweep: stopping {len(refs)} running stack(s) (they write their "
                        "status and exit)")
+            # ray.cancel simulates a SIGINT in the task's main thread: a stack that trains
+            # records it and stops after a checkpoint of its env step (ctoprl.stopping).
             for ref in refs:
                 with contextlib.suppress(Exception):
                     ray.cancel(ref)
@@ -1224,11 +1235,12 @@ def _sweep(args: argparse.Namespace, grid: Grid, backend) -> int:
 
 def _execute(args: argparse.Namespace, plan: Plan, backend) -> int:
     progress = Progress(plan, bar=not args.no_progress)
-    old_int, old_term = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, *SCHEDULER_SIGNALS)}
     # Ctrl-C, ``kill -INT`` (even where a shell started us with SIGINT ignored) and a
-    # scheduler's SIGTERM all stop the sweep cleanly.
+    # scheduler's SIGTERM or SIGUSR1 all stop the sweep cleanly.
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _interrupt)
+    for sig in SCHEDULER_SIGNALS:
+        signal.signal(sig, _interrupt)
     interrupted = False
     try:
         if isinstance(backend, RayBackend):
@@ -1238,8 +1250,8 @@ def _execute(args: argparse.Namespace, plan: Plan, backend) -> int:
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        signal.signal(signal.SIGINT, old_int)
-        signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
         progress.close()
     results = progress.results
     agents = [r for kind, payload in results.values() if kind == "done" for r in payload]

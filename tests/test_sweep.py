@@ -24,6 +24,7 @@ from pathlib import Path
 
 import pytest
 
+from ctoprl import checkpoint as ckpt
 from ctoprl import sweep as sweep_mod
 from ctoprl.cli import main
 from ctoprl.config import TrainConfig
@@ -329,8 +330,11 @@ def test_failed_and_checkpointless_runs_are_redone(reference, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL],
+                         ids=["SIGINT", "SIGTERM", "SIGKILL"])
 def test_interrupted_sweep_resumes_to_the_same_results(reference, tmp_path, sig):
+    """Stopped (SIGINT, SIGTERM) or killed (SIGKILL), the sweep's workers get SIGTERM:
+    each checkpoints the env step its stack has reached, and a rerun resumes there."""
     ref, _ = reference
     out = tmp_path / "sweep"
     proc = subprocess.Popen(sweep_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -342,8 +346,8 @@ def test_interrupted_sweep_resumes_to_the_same_results(reference, tmp_path, sig)
         time.sleep(0.05)
     proc.send_signal(sig)
     log = proc.communicate(timeout=120)[0]
-    assert proc.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), log
-    if sig == signal.SIGINT:
+    assert proc.returncode == (-signal.SIGKILL if sig == signal.SIGKILL else 130), log
+    if sig != signal.SIGKILL:
         assert "interrupted after" in log and "Run the same command again" in log
     # The workers stop too (SIGTERM from the sweep, or on its death): none is left writing.
     pids = {s.get("pid") for s in statuses(out).values()}
@@ -354,9 +358,19 @@ def test_interrupted_sweep_resumes_to_the_same_results(reference, tmp_path, sig)
     left = statuses(out)
     assert any(s["state"] != "finished" for s in left.values()) or len(left) < len(RUNS)
     assert all(s["state"] in ("interrupted", "finished") for s in left.values()), left
+    stopped = {run: s["env_step"] for run, s in left.items() if s["state"] == "interrupted"}
+    assert stopped, left
+    for run, step in stopped.items():
+        assert left[run]["message"] == (f"stopped by SIGTERM at env step {step}; run the "
+                                        "same ctoprl sweep command again to resume")
+        found = ckpt.list_checkpoints(out / "Hopper-v5" / run)
+        assert (found[0][0] if found else 0) == step, (run, found)
+    assert any(step % 400 for step in stopped.values()), stopped  # not only periodic ones
 
     rerun = run_sweep(out)
-    assert "resume at step 400" in rerun.stdout, rerun.stdout
+    for run, step in stopped.items():
+        assert (f"resume at step {step}: Hopper-v5/{run} (interrupted)" if step else
+                f"redo: Hopper-v5/{run} (interrupted, no checkpoint)") in rerun.stdout
     assert_complete(out)
     assert_same_results(out, ref)
 
