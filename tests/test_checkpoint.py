@@ -278,12 +278,13 @@ def test_signals_stop_every_worker_at_its_step_and_resume_identically(runs, tmp_
     resume = [sys.executable, "-m", "ctoprl", "train", "--resume", str(out), "--no-progress"]
     proc = subprocess.Popen(resume, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
-    stop_workers(proc, out, steps, signal.SIGINT, group=True)
+    steps = stop_workers(proc, out, steps, signal.SIGINT, group=True)
     assert cli_main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert_same_run(runs["ref"], dirs[0])
     assert_same_run(runs["tref"], dirs[1])
-    for d in dirs:
-        assert [s for s, _ in ckpt.list_checkpoints(d)] == [TOTAL, TOTAL - EVERY]
+    for d in dirs:  # the newest two: the final one, and the stop's or the periodic one
+        kept = [s for s, _ in ckpt.list_checkpoints(d)]
+        assert kept == [TOTAL, max(steps[d], TOTAL - EVERY)]
 
 
 def test_stop_signal_in_the_api_checkpoints_and_restores_handlers(runs, tmp_path):
