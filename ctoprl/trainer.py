@@ -34,6 +34,7 @@ from .training.evaluation import evaluate_policies
 from .training.plots import plot_run
 from .training.replay import StackedReplay
 from .training.seeding import agent_seeds
+from .training.stopping import Stopped, requested, signal_name, stop_on_signals
 
 RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
              "final_model.pt", "learning_curve.png", "beta.png")
@@ -125,10 +126,14 @@ class GroupTrainer:
 
     def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
                  overwrite: bool = False, progress: bool = True,
-                 tensorboard: bool = True, write_plots: bool = False, resume: bool = False):
+                 tensorboard: bool = True, write_plots: bool = False, resume: bool = False,
+                 resume_hint: str | None = None):
         """``resume``: restore every agent from its checkpoint at the newest env step all
         of them hold (ConfigError if one has none, or if a config differs from its run's
-        in anything but a larger ``total_steps``) and go on from there."""
+        in anything but a larger ``total_steps``) and go on from there.
+
+        ``resume_hint``: how to go on after a stop by a signal, for the status message
+        (default: ``ctoprl train --resume`` of a solo run's folder)."""
         if not configs or len(configs) != len(run_dirs):
             raise ValueError("one run folder per config")
         if resume and overwrite:
@@ -144,6 +149,9 @@ class GroupTrainer:
             raise ConfigError("two agents of the group would write the same folder")
         self.progress, self.tensorboard, self.write_plots = progress, tensorboard, write_plots
         self.overwrite = overwrite
+        self.resume_hint = resume_hint or (
+            f"resume with ctoprl train --resume {self.run_dirs[0]}" if len(self.run_dirs) == 1
+            else "resume with train_group(..., resume=True)")
         self.c0 = self.configs[0]
         self.device = resolve_device(self.c0.device)
         self._build()
@@ -190,12 +198,14 @@ class GroupTrainer:
         self.next_action: np.ndarray | None = None
         self.env_step = 0
         self.eval_index = 0
+        self.checkpoint_step = -1  # the env step of the newest checkpoint written or restored
         if self.resume:
             from .storage.checkpoints import group_checkpoints
             from .training.snapshot import restore_group
 
             step, payloads = group_checkpoints(self.run_dirs)
             restore_group(self, step, payloads)
+            self.checkpoint_step = step
             del payloads
 
     def _check_not_running(self) -> None:
@@ -221,6 +231,13 @@ class GroupTrainer:
 
     # -- the loop --
     def run(self) -> list[dict[str, Any]]:
+        """Train to ``total_steps``. Stopped by SIGINT, SIGTERM or SIGUSR1 (in the main
+        thread): the checkpoint of the current env step is written, every active agent is
+        marked interrupted, and :class:`ctoprl.training.stopping.Stopped` is raised."""
+        with stop_on_signals():
+            return self._run()
+
+    def _run(self) -> list[dict[str, Any]]:
         self._t0 = time.perf_counter()
         try:
             if self.resume_info is not None:
@@ -228,6 +245,9 @@ class GroupTrainer:
             else:
                 self._start()
             self._loop()
+        except Stopped as exc:
+            self._finish_all("interrupted", str(exc))
+            raise
         except KeyboardInterrupt:
             self._finish_all("interrupted", "stopped by the user")
             raise
@@ -285,22 +305,27 @@ class GroupTrainer:
         wall_s = time.perf_counter() - self._t0
         for i in range(self.n):
             write_agent_checkpoint(self, i, positions[i], metric_sums, counts, wall_s)
+        self.checkpoint_step = self.env_step
         for agent in self.agents:  # only once all members hold the new step
             prune_checkpoints(agent.run_dir, capacity=self.replay.capacity)
             if agent.active:
                 agent.logger.status("running", agent.env_step, agent.config.total_steps,
                                     last_eval=agent.last_eval, checkpoint_step=self.env_step)
 
+    def _progress_bar(self):
+        if not self.progress:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(total=self.c0.total_steps, initial=self.env_step, unit="step",
+                    dynamic_ncols=True,
+                    desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))} "
+                         f"{self.c0.env}")
+
     def _loop(self) -> None:
         c0 = self.c0
         total = c0.total_steps
-        bar = None
-        if self.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=total, initial=self.env_step, unit="step", dynamic_ncols=True,
-                       desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))} "
-                            f"{c0.env}")
+        bar = self._progress_bar()
         metric_sums = torch.zeros(3, self.n, dtype=torch.float64)
         counts = [0, 0]  # critic updates, actor updates in the current log interval
         if self.resume_info is not None:  # the log interval in progress at the checkpoint
@@ -309,30 +334,15 @@ class GroupTrainer:
         interval_start, interval_steps = time.perf_counter(), 0
         betas = torch.zeros(self.n)
         while self.env_step < total:
+            # A stop signal is acted on here, between env steps, where everything the
+            # checkpoint holds is consistent (as for a periodic checkpoint).
+            if requested() is not None:
+                if bar is not None:
+                    bar.close()
+                self._stop(metric_sums, counts)
             t = self.env_step
             actions = self._actions(t)
-            next_obs = np.empty((self.n, self.obs_dim), dtype=np.float32)
-            rewards = np.zeros(self.n, dtype=np.float32)
-            terms = np.zeros(self.n, dtype=np.float32)
-            ended = []
-            for i, agent in enumerate(self.agents):
-                if not agent.active:
-                    next_obs[i] = agent.obs
-                    continue
-                env_action = agent.scaler.to_env(actions[i])
-                agent.env_actions.append(env_action)
-                o2, r, term, trunc, _ = agent.env.step(env_action)
-                o2 = np.asarray(o2, dtype=np.float32).reshape(-1)
-                if not np.all(np.isfinite(o2)) or not math.isfinite(float(r)):
-                    self._fail(agent, f"env returned a non-finite observation or reward "
-                                      f"at env step {t + 1}")
-                    next_obs[i] = agent.obs
-                    continue
-                next_obs[i], rewards[i], terms[i] = o2, r, float(term)
-                agent.episode_return += float(r)
-                agent.episode_length += 1
-                if term or trunc:
-                    ended.append(i)
+            next_obs, rewards, terms, ended = self._step_envs(t, actions)
             obs = np.stack([a.obs for a in self.agents])
             self.replay.add(obs, actions, rewards, next_obs, terms)
             self.env_step = t + 1
@@ -347,20 +357,7 @@ class GroupTrainer:
                 agent.env_actions = []
                 next_obs[i] = flat_obs(agent.env.reset()[0])
 
-            # One update per env step once enough is stored; beta is the running episode's.
-            self.next_action = None
-            if self.replay.size >= c0.learning_starts:
-                for i, agent in enumerate(self.agents):
-                    betas[i] = agent.beta
-                metrics = self._update(betas, next_obs)
-                metric_sums[0] += metrics["critic_loss"].double()
-                metric_sums[2] += metrics["q_mean"].double()
-                counts[0] += 1
-                if "actor_update" in metrics:
-                    metric_sums[1] += metrics["actor_loss"].double()
-                    counts[1] += 1
-                self.next_action = metrics["action"].numpy()
-
+            self._learn(betas, next_obs, metric_sums, counts)
             for i, agent in enumerate(self.agents):
                 if i in ended:
                     self._end_episode(agent)
@@ -384,6 +381,60 @@ class GroupTrainer:
                 break
         if bar is not None:
             bar.close()
+
+    def _learn(self, betas: torch.Tensor, next_obs: np.ndarray, metric_sums: torch.Tensor,
+               counts: list[int]) -> None:
+        """One update per env step once enough is stored (beta: the running episode's);
+        its metrics add to the log interval's sums and counts."""
+        self.next_action = None
+        if self.replay.size < self.c0.learning_starts:
+            return
+        for i, agent in enumerate(self.agents):
+            betas[i] = agent.beta
+        metrics = self._update(betas, next_obs)
+        metric_sums[0] += metrics["critic_loss"].double()
+        metric_sums[2] += metrics["q_mean"].double()
+        counts[0] += 1
+        if "actor_update" in metrics:
+            metric_sums[1] += metrics["actor_loss"].double()
+            counts[1] += 1
+        self.next_action = metrics["action"].numpy()
+
+    def _step_envs(self, t: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray, list[int]]:
+        """Step every active agent's env: next observations, rewards, terminations, and
+        the agents whose episode ended."""
+        next_obs = np.empty((self.n, self.obs_dim), dtype=np.float32)
+        rewards = np.zeros(self.n, dtype=np.float32)
+        terms = np.zeros(self.n, dtype=np.float32)
+        ended = []
+        for i, agent in enumerate(self.agents):
+            if not agent.active:
+                next_obs[i] = agent.obs
+                continue
+            env_action = agent.scaler.to_env(actions[i])
+            agent.env_actions.append(env_action)
+            o2, r, term, trunc, _ = agent.env.step(env_action)
+            o2 = np.asarray(o2, dtype=np.float32).reshape(-1)
+            if not np.all(np.isfinite(o2)) or not math.isfinite(float(r)):
+                self._fail(agent, f"env returned a non-finite observation or reward "
+                                  f"at env step {t + 1}")
+                next_obs[i] = agent.obs
+                continue
+            next_obs[i], rewards[i], terms[i] = o2, r, float(term)
+            agent.episode_return += float(r)
+            agent.episode_length += 1
+            if term or trunc:
+                ended.append(i)
+        return next_obs, rewards, terms, ended
+
+    def _stop(self, metric_sums: torch.Tensor, counts: list[int]) -> None:
+        """Checkpoint the current env step (unless just done) and raise Stopped."""
+        signum = requested()
+        if self.env_step > 0 and self.checkpoint_step != self.env_step:
+            self._checkpoint(metric_sums, counts)  # at step 0 there is nothing to keep
+        raise Stopped(signum, f"stopped by {signal_name(signum)} at env step "
+                              f"{self.env_step}; {self.resume_hint}")
 
     def _actions(self, t: int) -> np.ndarray:
         if t < self.c0.random_steps:
@@ -531,15 +582,21 @@ def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
     """Train one agent into the folder ``out``; returns its result summary.
 
     ``resume``: go on from the run's newest valid checkpoint in ``out`` (the config must
-    be the run's, but ``total_steps`` may be raised to extend it)."""
+    be the run's, but ``total_steps`` may be raised to extend it).
+
+    Called in the main thread, SIGINT, SIGTERM and SIGUSR1 stop the run after a checkpoint
+    of the current env step and raise :class:`ctoprl.training.stopping.Stopped`; the previous
+    signal handlers are restored on return."""
     config = config.resolved()
     configure_torch(config)
-    trainer = GroupTrainer([config], [Path(out)], overwrite=overwrite, progress=progress,
-                           tensorboard=tensorboard, write_plots=write_plots, resume=resume)
-    return trainer.run()[0]
+    with stop_on_signals():  # from here: a stop signal while the envs are built counts too
+        trainer = GroupTrainer([config], [Path(out)], overwrite=overwrite, progress=progress,
+                               tensorboard=tensorboard, write_plots=write_plots, resume=resume)
+        return trainer.run()[0]
 
 
 def train_group(configs: list[TrainConfig], run_dirs: list[Path], **kwargs) -> list[dict]:
     """Train agents that share :func:`group_key` as one stack."""
     configure_torch(configs[0])
-    return GroupTrainer(configs, run_dirs, **kwargs).run()
+    with stop_on_signals():
+        return GroupTrainer(configs, run_dirs, **kwargs).run()
