@@ -15,7 +15,7 @@ set against comes from a short real run of the same group (or ``--rate``, e.g. a
     python bench/checkpoint_cost.py --dir /scratch  # the disk the runs will write to
 
 Write times include building the payloads, torch.save, fsync and the renames; restore
-times are those of ``GroupTrainer(..., resume=True)`` beyond a fresh construction
+times are those of ``Trainer.resumed(...)`` beyond a fresh construction
 (finding and verifying the files, loading them, replaying the envs). The files were
 just written, so the restore reads them from the page cache: a cold read adds the
 disk's read time.
@@ -37,7 +37,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ctoprl.config import TrainConfig  # noqa: E402
-from ctoprl.trainer import GroupTrainer  # noqa: E402
+from ctoprl.training.trainer import Trainer  # noqa: E402
 
 
 def group(root: Path, name: str, agents: int, **options) -> tuple[list, list]:
@@ -51,24 +51,23 @@ def measure_checkpoint(root: Path, args) -> dict:
                 total_steps=args.capacity + (args.repeats + 1) * args.interval,
                 compile=False, checkpoint_every=args.interval, eval_episodes=1)
     configs, dirs = group(root, "full", args.agents, **opts)
-    trainer = GroupTrainer(configs, dirs, progress=False, tensorboard=False)
+    trainer = Trainer.fresh(configs, dirs, progress=False, tensorboard=False)
     trainer._t0 = time.perf_counter()
-    trainer._start()
+    trainer._start_fresh()
     gen = torch.Generator().manual_seed(0)
-    for key, value in trainer.replay.data.items():  # synthetic transitions, all slots
+    for key, value in trainer.stack.replay.data.items():  # synthetic transitions, all slots
         if key == "terminated":
             value.copy_((torch.rand(value.shape, generator=gen) < 1e-3).float())
         else:
             value.normal_(generator=gen)
-    cap = trainer.replay.capacity
-    sums, counts = torch.zeros(3, trainer.n, dtype=torch.float64), [0, 0]
+    cap = trainer.stack.replay.capacity
     writes = []
     for r in range(1 + args.repeats):  # r = 0: the whole buffer in one chunk
-        trainer.env_step = cap + r * args.interval
-        trainer.replay.ptr, trainer.replay.size = trainer.env_step % cap, cap
+        trainer.loop.env_step = cap + r * args.interval
+        trainer.stack.replay.ptr, trainer.stack.replay.size = trainer.env_step % cap, cap
         before = disk_bytes(dirs)
         t = time.perf_counter()
-        trainer._checkpoint(sums, counts)
+        trainer._checkpoint()
         writes.append((time.perf_counter() - t, disk_bytes(dirs, before)))
     size = disk_bytes(dirs)  # what the newest checkpoint needs (and the previous one)
     for agent in trainer.agents:
@@ -78,14 +77,14 @@ def measure_checkpoint(root: Path, args) -> dict:
     # restore: a resumed construction minus a fresh one
     fresh_dirs = [root / "fresh" / d.name for d in dirs]
     t = time.perf_counter()
-    GroupTrainer(configs, fresh_dirs, progress=False, tensorboard=False)
+    Trainer.fresh(configs, fresh_dirs, progress=False, tensorboard=False)
     fresh = time.perf_counter() - t
     restores = []
     for _ in range(max(1, args.repeats - 1)):
         t = time.perf_counter()
-        resumed = GroupTrainer(configs, dirs, progress=False, tensorboard=False, resume=True)
+        resumed = Trainer.resumed(configs, dirs, progress=False, tensorboard=False)
         restores.append(time.perf_counter() - t - fresh)
-        assert resumed.replay.size == args.capacity
+        assert resumed.stack.replay.size == args.capacity
         del resumed
     return {"size": size, "full": writes[0], "steady": writes[1:], "restores": restores,
             "fresh_build": fresh}
@@ -107,7 +106,7 @@ def measure_rate(root: Path, args) -> float:
                           total_steps=warm + args.rate_steps, random_steps=warm,
                           learning_starts=warm, compile=args.compile, log_every=100,
                           eval_every=10**9, eval_episodes=1, checkpoint_every=10**9)
-    GroupTrainer(configs, dirs, progress=False, tensorboard=False).run()
+    Trainer.fresh(configs, dirs, progress=False, tensorboard=False).run()
     with open(dirs[0] / "train.csv", newline="") as f:
         rates = [float(r["steps_per_s"]) for r in csv.DictReader(f)][1:]
     return statistics.median(rates)

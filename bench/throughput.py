@@ -29,7 +29,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ctoprl.config import TrainConfig, parse_sizes  # noqa: E402
-from ctoprl.runner import Job, run_jobs  # noqa: E402
+from ctoprl.runs.packing import StackJob  # noqa: E402
+from ctoprl.runs.workers import run_jobs  # noqa: E402
 from ctoprl.training.envs import env_dims, make_env  # noqa: E402
 
 WARMUP = 1000  # random steps == learning_starts: updates from step 1000 on
@@ -92,10 +93,10 @@ def run_case(name: str, configs: list[TrainConfig], processes: int, root: Path,
     """Train the agents for a short budget and read each agent's steady rate."""
     dirs = [root / name / f"{c.algo}_{c.seed}" for c in configs]
     if processes > 1:
-        jobs = [Job(configs[p::processes], dirs[p::processes], max(1, threads // processes))
+        jobs = [StackJob(configs[p::processes], dirs[p::processes], max(1, threads // processes))
                 for p in range(processes)]
     else:
-        jobs = [Job(configs, dirs, threads)]
+        jobs = [StackJob(configs, dirs, threads)]
     t = time.perf_counter()
     run_jobs(jobs, processes=processes, progress=False, overwrite=True)
     wall = time.perf_counter() - t

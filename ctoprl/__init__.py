@@ -10,13 +10,9 @@ _os.environ.setdefault(
                   "ctoprl", "inductor"))
 
 from .config import ConfigError, TrainConfig  # noqa: E402
+from .training.api import configure_torch, train, train_group  # noqa: E402
+from .training.trainer import Trainer  # noqa: E402
 from .version import __version__  # noqa: E402
 
-__all__ = ["ConfigError", "TrainConfig", "__version__", "train"]
-
-
-def train(config, out, **kwargs):
-    """Train one agent (see :func:`ctoprl.trainer.train`)."""
-    from .trainer import train as _train
-
-    return _train(config, out, **kwargs)
+__all__ = ["ConfigError", "TrainConfig", "Trainer", "__version__", "configure_torch", "train",
+           "train_group"]

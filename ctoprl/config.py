@@ -16,6 +16,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 ALGOS = ("td3", "top-td3", "ctop")
 
 
@@ -409,8 +411,6 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
         if path.suffix.lower() == ".json":
             data = json.loads(text)
         else:
-            import yaml
-
             data = yaml.safe_load(text)
     except Exception as exc:  # noqa: BLE001 - any parse error becomes one line
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

@@ -26,10 +26,11 @@ from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.logs import CsvLog
 from ctoprl.storage.runfolder import pid_alive, read_status
-from ctoprl.trainer import GroupTrainer, OutputError, train
+from ctoprl.training.api import train
 from ctoprl.training.envs import make_env
 from ctoprl.training.snapshot import restore_env
 from ctoprl.training.stopping import Stopped
+from ctoprl.training.trainer import OutputError, Trainer
 
 TOTAL = 600
 EVERY = 200
@@ -391,7 +392,7 @@ def faulty_dump(monkeypatch, on_call: int, error: BaseException):
 def test_kill_while_writing_leaves_previous_checkpoint(runs, tmp_path, monkeypatch):
     out = tmp_path / "run"
     faulty_dump(monkeypatch, 2, SimulatedKill())
-    trainer = GroupTrainer([config()], [out], progress=False, tensorboard=False)
+    trainer = Trainer.fresh([config()], [out], progress=False, tensorboard=False)
     with pytest.raises(SimulatedKill):
         trainer.run()
     for agent in trainer.agents:
@@ -449,7 +450,7 @@ def test_resume_refuses_another_config(runs, tmp_path, capsys):
         assert err.startswith("ctoprl: error: ") and err.count("\n") == 1, err
         assert word in err, err
     with pytest.raises(ConfigError, match="--gamma"):
-        GroupTrainer([config(gamma=0.9)], [run], resume=True)
+        Trainer.resumed([config(gamma=0.9)], [run])
     # options given again with the run's values are fine
     assert cli_main(["train", "--resume", str(run), "--batch-size", "32",
                      "--no-progress"]) == 0
@@ -460,7 +461,7 @@ def test_resume_without_checkpoint_is_refused(tmp_path):
     (tmp_path / "run" / "config.json").write_text(
         json.dumps({"config": config().resolved().to_dict()}))
     with pytest.raises(ConfigError, match="no checkpoint"):
-        GroupTrainer([config()], [tmp_path / "run"], resume=True)
+        Trainer.resumed([config()], [tmp_path / "run"])
     assert ckpt.latest_checkpoint(tmp_path / "run") is None
 
 

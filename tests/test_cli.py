@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 import torch
 
-from ctoprl.cli import build_parser, config_from_args, main
+from ctoprl.cli import build_parser, main
+from ctoprl.cli.options import config_from_args
 from ctoprl.config import TrainConfig
 from ctoprl.training.builder import make_controller
 

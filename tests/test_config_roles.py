@@ -9,7 +9,7 @@ import pytest
 
 from ctoprl import config as cfg
 from ctoprl.config import TrainConfig
-from ctoprl.runner import make_jobs
+from ctoprl.runs.packing import make_jobs
 
 BASE = TrainConfig(algo="ctop", env="Hopper-v5").resolved()
 

@@ -11,8 +11,10 @@ import torch
 
 from ctoprl import TrainConfig
 from ctoprl.algo.learner import init_agent_state, make_update_fn
-from ctoprl.runner import Job, make_jobs, parse_seeds
-from ctoprl.trainer import group_key, train, train_group
+from ctoprl.config import stack_key as group_key
+from ctoprl.runs.packing import StackJob as Job
+from ctoprl.runs.packing import make_jobs, parse_seeds
+from ctoprl.training.api import train, train_group
 from ctoprl.training.builder import learner_spec
 from ctoprl.training.models import load_model
 
@@ -107,9 +109,10 @@ def test_bf16_updates_stay_close_to_f32(algo):
 
 
 def test_plan_refuses_replay_larger_than_free_memory(tmp_path, monkeypatch, capsys):
-    from ctoprl import cli, runner
+    from ctoprl import cli
+    from ctoprl.runs import packing
 
-    monkeypatch.setattr(runner, "available_memory", lambda: 2**20)  # 1 MiB free
+    monkeypatch.setattr(packing, "available_memory", lambda: 2**20)  # 1 MiB free
     out = tmp_path / "run"
     code = cli.main(["train", "--algo", "ctop,top-td3", "--seeds", "0-2", "--env", "Hopper-v5",
                      "--buffer-size", "1000000", "--out", str(out)])

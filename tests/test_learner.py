@@ -273,18 +273,18 @@ def test_eager_update_matches_reference(kind: str, beta: float):
 
 # --------------------------------------------------------------------------- (c) policy delay
 def test_policy_delay_through_trainer(tmp_path):
-    from ctoprl.trainer import GroupTrainer
+    from ctoprl.training.trainer import Trainer
 
     config = TrainConfig(algo="td3", env="Pendulum-v1", total_steps=60, random_steps=20,
                          learning_starts=25, batch_size=8, actor_hidden="8",
                          critic_hidden="8", eval_every=1000, eval_episodes=1, compile=False,
                          threads=1)
-    trainer = GroupTrainer([config], [tmp_path / "run"], progress=False, tensorboard=False)
+    trainer = Trainer.fresh([config], [tmp_path / "run"], progress=False, tensorboard=False)
     trainer.run()
     k = 60 - 25 + 1  # first update once 25 transitions are stored, then one per step
-    assert trainer.n_updates == k
-    assert int(trainer.state["critic_t"].item()) == k
-    assert int(trainer.state["actor_t"].item()) == k // 2
+    assert trainer.stack.n_updates == k
+    assert int(trainer.stack.state["critic_t"].item()) == k
+    assert int(trainer.stack.state["actor_t"].item()) == k // 2
 
 
 # --------------------------------------------------------------------------- (d) compile

@@ -23,10 +23,10 @@ import torch
 
 from ctoprl.cli import main
 from ctoprl.config import IDENTITY_FIELDS, TrainConfig, differences
-from ctoprl.runner import load_run_config
+from ctoprl.runs.manifest import load_run_config
 from ctoprl.storage import checkpoints as ckpt
-from ctoprl.trainer import GroupTrainer
 from ctoprl.training.models import load_model
+from ctoprl.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parent.parent
 # bandit_lr 0.2 with decay 0.8 = 1 - lr: what a run made before bandit_decay existed did
@@ -192,7 +192,7 @@ def test_run_without_bandit_decay_resumes_with_the_decay_it_used(run, capsys):
     _strip_bandit_decay(run)
     config = load_run_config(run)
     assert (config.bandit_lr, config.bandit_decay) == (0.2, 0.8)  # 1 - lr, as it ran
-    trainer = GroupTrainer([config], [run], resume=True, progress=False, tensorboard=False)
+    trainer = Trainer.resumed([config], [run], progress=False, tensorboard=False)
     assert trainer.env_step == 60 and trainer.agents[0].controller.decay == 0.8
     del trainer
     # another decay is refused as any other change; the same one, or none, resumes

@@ -25,10 +25,12 @@ from pathlib import Path
 
 import pytest
 
-from ctoprl import checkpoint as ckpt
 from ctoprl import sweep as sweep_mod
 from ctoprl.cli import main
-from ctoprl.config import TrainConfig
+from ctoprl.cli.sweep import add_sweep_parser, grid_spec
+from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.runs import locks, resume
+from ctoprl.storage import checkpoints as ckpt
 
 PY = sys.executable
 ROOT = Path(__file__).resolve().parent.parent
@@ -89,7 +91,7 @@ def assert_complete(root: Path) -> None:
 
 def parse(argv: list[str]) -> argparse.Namespace:
     """The sweep's options, parsed as the command line does."""
-    return sweep_mod.add_sweep_parser(argparse.ArgumentParser().add_subparsers()).parse_args(argv)
+    return add_sweep_parser(argparse.ArgumentParser().add_subparsers()).parse_args(argv)
 
 
 def statuses(root: Path) -> dict[str, dict]:
@@ -184,8 +186,8 @@ def test_table1_preset_is_the_paper_grid(tmp_path, capsys):
     # Each env's TD3 group (5 seeds) and TOP group (10 agents) split over 2 workers.
     assert "stacks: 12 to run" in text
     assert not out.exists()
-    grid = sweep_mod.build_grid(parse(["--preset", "table1", "--algos", "ctop",
-                                       "--total-steps", "5000"]))
+    grid = sweep_mod.build_grid(grid_spec(parse(["--preset", "table1", "--algos", "ctop",
+                                       "--total-steps", "5000"])))
     assert grid.algos == ["ctop"] and grid.seeds == [0, 1, 2, 3, 4]
     assert {c.total_steps for c in grid.configs} == {5000}
     assert grid.out == (Path.cwd() / "results" / "table1").resolve()
@@ -229,23 +231,23 @@ def test_plan_groups_resumes_by_checkpoint_step(tmp_path, monkeypatch):
     """One stack of 4 ctop agents: two killed after checkpoint 200, one interrupted after
     checkpoint 400, one finished: the first two resume together, the third alone, the
     fourth is skipped."""
-    grid = sweep_mod.build_grid(parse([*TINY, "--algos", "ctop", "--seeds", "0-3",
-                                       "--processes", "1", "--out", str(tmp_path)]))
+    grid = sweep_mod.build_grid(grid_spec(parse([*TINY, "--algos", "ctop", "--seeds", "0-3",
+                                       "--processes", "1", "--out", str(tmp_path)])))
     steps = {0: 200, 1: 200, 2: 400}
     for c, d in zip(grid.configs, grid.run_dirs):
         state = {0: "running", 1: "interrupted", 2: "interrupted", 3: "finished"}[c.seed]
         _fake_run(d, c, state, TOTAL if c.seed == 3 else steps[c.seed] + 7)
-    monkeypatch.setattr(sweep_mod, "_latest_checkpoint",
+    monkeypatch.setattr(resume, "latest_checkpoint",
                         lambda d: (steps[int(d.name[5:])], d) if int(d.name[5:]) in steps
                         else None)
     plan = sweep_mod.make_plan(grid, sweep_mod.Resources("local", 2), processes=1)
     assert [r.action for r in plan.runs] == ["resume", "resume", "resume", "skip"]
-    jobs = sorted(([c.seed for c in j.job.configs], j.action, j.step) for j in plan.jobs)
+    jobs = sorted(([c.seed for c in j.configs], j.action, j.step) for j in plan.jobs)
     assert jobs == [([0, 1], "resume", 200), ([2], "resume", 400)]
     # A run with other hyperparameters is refused, naming the option.
-    other = sweep_mod.build_grid(parse([*TINY, "--algos", "ctop", "--seeds", "0-3",
-                                        "--batch-size", "64", "--out", str(tmp_path)]))
-    with pytest.raises(sweep_mod.ConfigError, match="--batch-size \\(32 in the run, 64 now\\)"):
+    other = sweep_mod.build_grid(grid_spec(parse([*TINY, "--algos", "ctop", "--seeds", "0-3",
+                                        "--batch-size", "64", "--out", str(tmp_path)])))
+    with pytest.raises(ConfigError, match="--batch-size \\(32 in the run, 64 now\\)"):
         sweep_mod.make_plan(other, sweep_mod.Resources("local", 2))
 
 
@@ -254,8 +256,8 @@ def test_config_file_options_and_their_precedence(tmp_path, capsys):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text("total_steps: 900\nbatch_size: 16\nactor_hidden: 32,32\n"
                    "critic_hidden: 32,32\nlearning_starts: 100\n")
-    grid = sweep_mod.build_grid(parse(["--preset", "table1", "--config", str(cfg),
-                                       "--batch-size", "8", "--out", str(tmp_path / "o")]))
+    grid = sweep_mod.build_grid(grid_spec(parse(["--preset", "table1", "--config", str(cfg),
+                                       "--batch-size", "8", "--out", str(tmp_path / "o")])))
     assert len(grid.configs) == 45
     assert {(c.total_steps, c.batch_size, c.actor_hidden) for c in grid.configs} == {
         (900, 8, "32,32")}
@@ -267,23 +269,23 @@ def test_config_file_options_and_their_precedence(tmp_path, capsys):
 def test_locks_keep_two_sweeps_off_one_folder(tmp_path, capsys):
     run = tmp_path / "run"
     run.mkdir()
-    fd = sweep_mod._try_lock(run / sweep_mod.RUN_LOCK)  # as a worker training the run
+    fd = locks.try_lock(run / locks.RUN_LOCK)  # as a worker training the run
     try:
-        assert sweep_mod.locked(run / sweep_mod.RUN_LOCK)
-        with pytest.raises(sweep_mod.ConfigError, match="being trained by another process"):
-            sweep_mod.wait_for_run_locks([run], timeout=0.3, say=lambda text: None)
+        assert locks.locked(run / locks.RUN_LOCK)
+        with pytest.raises(ConfigError, match="being trained by another process"):
+            locks.wait_for_run_locks([run], timeout=0.3, say=lambda text: None)
     finally:
-        sweep_mod._release(fd)
-    assert not sweep_mod.locked(run / sweep_mod.RUN_LOCK)
-    sweep_mod.wait_for_run_locks([run, tmp_path / "not-there"], timeout=0.3)
+        locks.release(fd)
+    assert not locks.locked(run / locks.RUN_LOCK)
+    locks.wait_for_run_locks([run, tmp_path / "not-there"], timeout=0.3)
     out = tmp_path / "out"
     out.mkdir()
-    fd = sweep_mod._try_lock(out / sweep_mod.SWEEP_LOCK)  # as another sweep's driver
+    fd = locks.try_lock(out / locks.SWEEP_LOCK)  # as another sweep's driver
     try:
         assert main(["sweep", *TINY, "--out", str(out), "--no-calibrate"]) == 2
         assert f"another sweep is running into '{out}'" in capsys.readouterr().err
     finally:
-        sweep_mod._release(fd)
+        locks.release(fd)
 
 
 # ---------------------------------------------------------------------------

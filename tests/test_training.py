@@ -13,10 +13,11 @@ import pytest
 import torch
 
 from ctoprl.config import TrainConfig
-from ctoprl.trainer import GroupTrainer, train, train_group
+from ctoprl.training.api import train, train_group
 from ctoprl.training.evaluation import evaluate_run
 from ctoprl.training.models import load_model
 from ctoprl.training.seeding import agent_seeds
+from ctoprl.training.trainer import Trainer
 
 EPISODE_LEN = 5
 
@@ -70,7 +71,7 @@ TINY = dict(actor_hidden="16,16", critic_hidden="16,16", batch_size=8, eval_epis
 
 @pytest.fixture(autouse=True)
 def one_thread():
-    """GroupTrainer used directly does not set the thread count; train() sets it from the
+    """A Trainer used directly does not set the thread count; train() sets it from the
     config. Restore the process's count afterwards."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -85,8 +86,8 @@ def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
         return list(reader.fieldnames or []), rows
 
 
-def run_trainer(config: TrainConfig, run_dir: Path) -> GroupTrainer:
-    trainer = GroupTrainer([config], [run_dir], progress=False, tensorboard=False)
+def run_trainer(config: TrainConfig, run_dir: Path) -> Trainer:
+    trainer = Trainer.fresh([config], [run_dir], progress=False, tensorboard=False)
     trainer.run()
     return trainer
 
@@ -98,7 +99,7 @@ def test_terminated_vs_truncated_in_replay(tmp_path, env_id, terminates):
     config = TrainConfig(algo="td3", env=env_id, total_steps=total, random_steps=total,
                          learning_starts=10, eval_every=1000, **TINY)
     trainer = run_trainer(config, tmp_path / "run")
-    r = trainer.replay
+    r = trainer.stack.replay
     assert r.size == total
     obs = r.data["obs"][0, :total].numpy()
     next_obs = r.data["next_obs"][0, :total].numpy()
@@ -146,16 +147,17 @@ def test_random_steps_and_learning_starts(tmp_path, random_steps, learning_start
     config = TrainConfig(algo="ctop", env=TERM_ID, total_steps=total, seed=seed,
                          random_steps=random_steps, learning_starts=learning_starts,
                          eval_every=1000, **TINY)
-    trainer = GroupTrainer([config], [tmp_path / "run"], progress=False, tensorboard=False)
+    trainer = Trainer.fresh([config], [tmp_path / "run"], progress=False, tensorboard=False)
     act_calls, update_sizes, from_update = [], [], []
-    act_fn, update_fn, actions = trainer.act_fn, trainer.update_fn, trainer._actions
+    stack = trainer.stack
+    act_fn, update_fn, actions = stack.act_fn, stack.update_fn, trainer._actions
 
     def spy_act(actor, obs):
         act_calls.append((trainer.env_step, obs.dim()))
         return act_fn(actor, obs)
 
     def spy_update(*args):
-        update_sizes.append(trainer.replay.size)
+        update_sizes.append(trainer.stack.replay.size)
         return update_fn(*args)
 
     def spy_actions(t):
@@ -163,12 +165,12 @@ def test_random_steps_and_learning_starts(tmp_path, random_steps, learning_start
             from_update.append(t)  # the last update computed this step's action
         return actions(t)
 
-    trainer.act_fn, trainer.update_fn, trainer._actions = spy_act, spy_update, spy_actions
+    stack.act_fn, stack.update_fn, trainer._actions = spy_act, spy_update, spy_actions
     trainer.run()
     # first update once learning_starts transitions are stored, then one per env step
     assert update_sizes[0] == learning_starts
     assert update_sizes == list(range(learning_starts, total + 1))
-    assert trainer.n_updates == total - learning_starts + 1
+    assert trainer.stack.n_updates == total - learning_starts + 1
     # the actor acts (obs [n, obs_dim]) from env step random_steps on, never before;
     # evaluation calls (obs [n, episodes, obs_dim]) are the only others
     # ... from act_fn where the previous step had no update, else from that update
@@ -179,7 +181,7 @@ def test_random_steps_and_learning_starts(tmp_path, random_steps, learning_start
     # warm-up actions are the uniform draws of the agent's exploration stream
     rng = np.random.default_rng(agent_seeds(seed)["explore"])
     expected = np.stack([rng.uniform(-1.0, 1.0, 1) for _ in range(random_steps)])
-    stored = trainer.replay.data["action"][0, :random_steps].numpy()
+    stored = trainer.stack.replay.data["action"][0, :random_steps].numpy()
     np.testing.assert_allclose(stored, expected.astype(np.float32), rtol=0, atol=0)
 
 
@@ -361,7 +363,7 @@ def test_bf16_learns_like_f32(tmp_path):
 def test_configure_torch_sets_flush_to_zero():
     """flush_denormal flushes subnormal floats to zero (here on this thread; worker threads
     copy the mode when torch starts them) and --no-flush-denormal keeps IEEE subnormals."""
-    from ctoprl.trainer import configure_torch
+    from ctoprl.training.api import configure_torch
 
     # A subnormal float32 (about 1e-39) built from its bits, and results read as bits, so
     # that no float conversion along the way is itself subject to the mode under test.

@@ -107,6 +107,7 @@ class RunLogger:
         self.train = CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS, pos.get("train"))
         self.tb = None
         if tensorboard:
+            # heavy (it imports tensorboard): only for runs that write its events
             from torch.utils.tensorboard import SummaryWriter
 
             self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=purge_step)

@@ -8,6 +8,7 @@ import socket
 from pathlib import Path
 from typing import Any
 
+from ..config import ConfigError
 from .files import read_json
 
 RUN_MARKERS = ("config.json", "status.json")
@@ -18,6 +19,17 @@ RUN_FOLDERS = ("tb", "checkpoints")
 
 def is_run_dir(path: Path) -> bool:
     return any((Path(path) / m).exists() for m in RUN_MARKERS)
+
+
+def check_new_run_dir(run_dir: Path, overwrite: bool = False) -> None:
+    """ConfigError unless a new run may be written to ``run_dir``: not a file, and not
+    holding a run already unless ``overwrite``."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"output path {str(run_dir)!r} exists and is not a folder")
+    if run_dir.is_dir() and is_run_dir(run_dir) and not overwrite:
+        raise ConfigError(f"output folder {str(run_dir)!r} already holds a run; "
+                          "pass --overwrite to replace it (or --resume it)")
 
 
 def clear_run_dir(run_dir: Path) -> None:

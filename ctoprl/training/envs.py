@@ -7,6 +7,7 @@ import importlib
 import warnings
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from ..config import ConfigError
@@ -16,10 +17,6 @@ def _quiet_mujoco_deprecations() -> None:
     """MuJoCo 4 warns on stderr (and into MUJOCO_LOG.TXT) about a deprecated attribute in
     Gymnasium's own model files each time Walker2d/HalfCheetah are built: 110 lines for a
     10-agent run. Pass such deprecations on once as a Python warning; forward the rest."""
-    try:
-        import mujoco
-    except ImportError:
-        return
     previous = mujoco.get_mju_user_warning()
     seen: set[str] = set()
 

@@ -10,14 +10,15 @@ byte offsets of its CSV logs and the list of replay chunks that make up its buff
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
-from ..config import check_resume_config
+from ..algo.learner import AgentState, LearnerSpec
+from ..config import TrainConfig, check_resume_config
 from ..storage.checkpoints import (
     CHECKPOINT_FORMAT,
     REPLAY_FORMAT,
@@ -29,13 +30,12 @@ from ..storage.checkpoints import (
     reason,
     write_checkpoint,
 )
-
-if TYPE_CHECKING:
-    from ..trainer import AgentRun, GroupTrainer
-
+from .agent import Agent
+from .replay import StackedReplay
+from .stack import Stack
 
 # ---------------------------------------------------------------------------
-# One agent's checkpoint, taken from / restored into a GroupTrainer
+# One agent's slice of the stack's state
 #
 # Every non-scalar tensor of the stack's AgentState has a leading agent axis with the
 # same number k of rows per agent (k = 1 for the actor, 2 for the critics: both critics
@@ -85,18 +85,25 @@ def _join_state(parts: list[Any], like: Any, where: str) -> Any:
     raise CheckpointError(f"{where}: unexpected state entry {type(like).__name__}")
 
 
-def write_agent_checkpoint(trainer: GroupTrainer, i: int, positions: dict[str, int],
-                           metric_sums: torch.Tensor, counts: list[int],
-                           wall_s: float) -> Path:
-    """Write agent ``i``'s checkpoint of ``trainer.env_step``: first the replay chunk of
-    the transitions added since its last checkpoint, then the step file."""
-    agent, replay, t = trainer.agents[i], trainer.replay, trainer.env_step
+@dataclass
+class LoopCounters:
+    """The trainer's counters that a snapshot carries (the same for every agent)."""
+
+    env_step: int = 0
+    n_updates: int = 0
+    eval_index: int = 0
+    wall_s: float = 0.0
+
+
+def write_replay_chunk(agent: Agent, replay: StackedReplay, i: int, t: int) -> None:
+    """Write agent ``i``'s transitions added since its last checkpoint (up to env step
+    ``t``) as one replay chunk, and list it in ``agent.replay_chunks``."""
     cap = replay.capacity
     if replay.size != min(t, cap) or replay.ptr != t % cap:
         raise RuntimeError(f"replay pointer {replay.ptr}/{replay.size} does not follow env "
                            f"step {t}: transition g must live in slot g % capacity")
     lo = t - replay.size
-    chunks = [c for c in agent.extra.get("replay_chunks", []) if c[1] > lo]
+    chunks = [c for c in agent.replay_chunks if c[1] > lo]
     start = max(chunks[-1][1] if chunks else lo, lo)
     if start < t:
         slots = torch.arange(start, t) % cap
@@ -105,45 +112,44 @@ def write_agent_checkpoint(trainer: GroupTrainer, i: int, positions: dict[str, i
         write_checkpoint(chunk_path(agent.run_dir, start, t),
                          {"format": REPLAY_FORMAT, "start": start, "end": t, "data": data})
         chunks.append((start, t))
-    agent.extra["replay_chunks"] = chunks
-    path = checkpoint_path(agent.run_dir, t)
-    write_checkpoint(path, agent_payload(trainer, i, positions, metric_sums, counts, wall_s))
-    return path
+    agent.replay_chunks = chunks
 
 
-def agent_payload(trainer: GroupTrainer, i: int, positions: dict[str, int],
-                  metric_sums: torch.Tensor, counts: list[int], wall_s: float) -> dict:
-    """Everything agent ``i`` of the group needs to go on from ``trainer.env_step`` (the
-    replay by reference: the chunks listed in ``agent.extra["replay_chunks"]``)."""
-    agent = trainer.agents[i]
-    replay = trainer.replay
+def agent_snapshot(agent: Agent, i: int, stack: Stack, loop: LoopCounters,
+                   metrics: tuple[torch.Tensor, list[int]], positions: dict[str, int],
+                   next_action: np.ndarray | None) -> dict[str, Any]:
+    """Everything agent ``i`` of ``stack`` needs to go on from ``loop.env_step`` (the
+    replay by reference: the chunks in ``agent.replay_chunks``). ``metrics``: the log
+    interval's sums and counts so far."""
+    replay, n = stack.replay, stack.n
+    sums, counts = metrics
     actions = (np.stack(agent.env_actions) if agent.env_actions
-               else np.zeros((0, trainer.act_dim), dtype=np.float32))
+               else np.zeros((0, stack.spec.act_dim), dtype=np.float32))
     return {
         "format": CHECKPOINT_FORMAT,
-        "env_step": trainer.env_step,
+        "env_step": loop.env_step,
         "config": agent.config.to_dict(),
-        "spec": asdict(trainer.spec),
-        "loop": {"env_step": trainer.env_step, "n_updates": trainer.n_updates,
-                 "eval_index": trainer.eval_index, "wall_s": float(wall_s),
-                 "group_size": trainer.n, "index": i},
-        "state": {k: _slice_state(v, i, trainer.n) for k, v in trainer.state.items()},
+        "spec": asdict(stack.spec),
+        "loop": {"env_step": loop.env_step, "n_updates": stack.n_updates,
+                 "eval_index": loop.eval_index, "wall_s": float(loop.wall_s),
+                 "group_size": n, "index": i},
+        "state": {k: _slice_state(v, i, n) for k, v in stack.state.items()},
         "replay": {"ptr": replay.ptr, "size": replay.size, "capacity": replay.capacity,
                    "fields": sorted(replay.data),
-                   "chunks": [[a, b] for a, b in agent.extra.get("replay_chunks", [])]},
+                   "chunks": [[a, b] for a, b in agent.replay_chunks]},
         "rng": {"update": agent.update_gen.get_state(),
                 "explore": agent.explore_rng.bit_generator.state},
         "controller": agent.controller.state_dict(),
         "env": {"reset": dict(agent.env_reset), "actions": torch.from_numpy(actions),
                 "obs": torch.from_numpy(np.asarray(agent.obs, dtype=np.float32).copy()),
                 # the next deterministic action as the last update computed it (or None)
-                "next_action": (None if trainer.next_action is None else
-                                torch.from_numpy(trainer.next_action[i].copy()))},
+                "next_action": (None if next_action is None else
+                                torch.from_numpy(next_action[i].copy()))},
         "agent": {"beta": agent.beta, "episode": agent.episode,
                   "episode_return": agent.episode_return,
                   "episode_length": agent.episode_length, "last_eval": agent.last_eval,
                   "active": agent.active, "env_step": agent.env_step},
-        "metrics": {"sums": metric_sums[:, i].clone(), "counts": [int(c) for c in counts]},
+        "metrics": {"sums": sums[:, i].clone(), "counts": [int(c) for c in counts]},
         "logs": dict(positions),
     }
 
@@ -169,7 +175,8 @@ def restore_env(env, reset: dict[str, Any], actions: np.ndarray, expected_obs: n
                               "deterministic?)")
 
 
-def _restore_agent(agent: AgentRun, p: dict[str, Any], where: str) -> None:
+def restore_agent(agent: Agent, p: dict[str, Any], where: str) -> None:
+    """Load one agent's random streams, controller, counters and env from its snapshot."""
     agent.update_gen.set_state(p["rng"]["update"])
     agent.explore_rng.bit_generator.state = p["rng"]["explore"]
     try:
@@ -186,70 +193,83 @@ def _restore_agent(agent: AgentRun, p: dict[str, Any], where: str) -> None:
     agent.env_reset = dict(p["env"]["reset"])
     agent.env_actions = [row.copy() for row in actions]
     agent.obs = p["env"]["obs"].numpy().copy()
+    agent.replay_chunks = needed_chunks(p)
     if agent.active:  # a failed agent's env is never stepped again
         restore_env(agent.env, agent.env_reset, actions, agent.obs, where)
 
 
-def restore_group(trainer: GroupTrainer, step: int, payloads: list[dict[str, Any]]) -> None:
-    """Load the members' checkpoints of ``step`` into a freshly built group trainer."""
-    paths = [str(checkpoint_path(d, step)) for d in trainer.run_dirs]
-    for config, p, path in zip(trainer.configs, payloads, paths):
+def check_snapshots(configs: list[TrainConfig], spec: LearnerSpec, run_dirs: list[Path],
+                    step: int, snapshots: list[dict[str, Any]]) -> None:
+    """CheckpointError (or ConfigError) unless the members' snapshots of ``step`` belong to
+    these configs and networks, agree with each other and match their logs on disk."""
+    paths = [str(checkpoint_path(d, step)) for d in run_dirs]
+    for config, p, path in zip(configs, snapshots, paths):
         check_resume_config(p["config"], config, path, int(p["env_step"]))
-    spec = asdict(trainer.spec)
-    for p, path in zip(payloads, paths):
-        saved = {k: tuple(v) if isinstance(v, list) else v for k, v in p["spec"].items()}
-        if saved != {k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}:
+    want = _plain_spec(asdict(spec))
+    for p, path in zip(snapshots, paths):
+        if _plain_spec(p["spec"]) != want:
             raise CheckpointError(f"checkpoint {path!r} holds other networks than this group's")
-    loops = [p["loop"] for p in payloads]
     for key in ("env_step", "n_updates", "eval_index"):
-        if len({int(lp[key]) for lp in loops}) != 1:
+        if len({int(p["loop"][key]) for p in snapshots}) != 1:
             raise CheckpointError(f"the checkpoints {', '.join(paths)} disagree on {key}")
-    reps = [p["replay"] for p in payloads]
     for key in ("ptr", "size", "capacity"):
-        if len({int(r[key]) for r in reps}) != 1:
+        if len({int(p["replay"][key]) for p in snapshots}) != 1:
             raise CheckpointError(f"the checkpoints {', '.join(paths)} disagree on the replay")
-    for d, p, path in zip(trainer.run_dirs, payloads, paths):
-        for name, offset in p["logs"].items():
-            log = Path(d) / f"{name}.csv"
-            size = log.stat().st_size if log.is_file() else -1
-            if size < int(offset):
-                raise CheckpointError(f"cannot resume from {path!r}: {str(log)!r} is shorter "
-                                      f"({max(size, 0)} bytes) than the checkpoint records "
-                                      f"({offset} bytes)")
-    where = f"checkpoints {', '.join(repr(p) for p in paths)}"
-    trainer.state = {k: _join_state([p["state"][k] for p in payloads], like, where)
-                     for k, like in trainer.state.items()}
-    replay = trainer.replay
-    t = int(loops[0]["env_step"])
-    size, capacity = int(reps[0]["size"]), int(reps[0]["capacity"])
+    for d, p, path in zip(run_dirs, snapshots, paths):
+        _check_logs(Path(d), p["logs"], path)
+
+
+def _plain_spec(spec: dict[str, Any]) -> dict[str, Any]:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}
+
+
+def _check_logs(run_dir: Path, positions: dict[str, int], path: str) -> None:
+    for name, offset in positions.items():
+        log = run_dir / f"{name}.csv"
+        size = log.stat().st_size if log.is_file() else -1
+        if size < int(offset):
+            raise CheckpointError(f"cannot resume from {path!r}: {str(log)!r} is shorter "
+                                  f"({max(size, 0)} bytes) than the checkpoint records "
+                                  f"({offset} bytes)")
+
+
+def restore_state(state: AgentState, snapshots: list[dict[str, Any]],
+                  where: str) -> AgentState:
+    """The stack's state rebuilt from its members' slices, shaped as ``state``."""
+    return {k: _join_state([p["state"][k] for p in snapshots], like, where)
+            for k, like in state.items()}
+
+
+def restore_replay(replay: StackedReplay, run_dirs: list[Path],
+                   snapshots: list[dict[str, Any]], where: str) -> None:
+    """Fill the stacked replay from every member's replay chunks on disk."""
+    rep = snapshots[0]["replay"]
+    t, size, capacity = int(snapshots[0]["env_step"]), int(rep["size"]), int(rep["capacity"])
     if capacity != replay.capacity:  # a longer run: only an unwrapped buffer can grow
         if size != t or size > replay.capacity:
             raise CheckpointError(f"{where}: the replay capacity changed from {capacity} to "
                                   f"{replay.capacity} after the buffer wrapped")
     lo = t - size
-    for j, (d, r) in enumerate(zip(trainer.run_dirs, reps)):
-        if set(r["fields"]) != set(replay.data):
-            raise CheckpointError(f"{paths[j]!r}: the replay fields differ")
-        for a, b in needed_chunks(payloads[j]):
+    for j, (d, p) in enumerate(zip(run_dirs, snapshots)):
+        if set(p["replay"]["fields"]) != set(replay.data):
+            raise CheckpointError(f"{str(checkpoint_path(d, t))!r}: the replay fields differ")
+        for a, b in needed_chunks(p):
             chunk = read_checkpoint(chunk_path(d, a, b), fmt=REPLAY_FORMAT)
             first = max(a, lo)
             slots = torch.arange(first, b) % replay.capacity
             for k, v in replay.data.items():
                 v[j].index_copy_(0, slots.to(v.device), chunk["data"][k][first - a:].to(v.device))
             del chunk
-        trainer.agents[j].extra["replay_chunks"] = needed_chunks(payloads[j])
     replay.ptr, replay.size = t % replay.capacity, size
-    for agent, p, path in zip(trainer.agents, payloads, paths):
-        _restore_agent(agent, p, f"checkpoint {path!r}")
-    trainer.env_step = int(loops[0]["env_step"])
-    trainer.n_updates = int(loops[0]["n_updates"])
-    trainer.eval_index = int(loops[0]["eval_index"])
-    next_actions = [p["env"].get("next_action") for p in payloads]
-    trainer.next_action = (None if any(a is None for a in next_actions)
-                           else torch.stack(next_actions).numpy())
-    trainer.resume_info = {
-        "step": step, "wall_s": float(loops[0]["wall_s"]),
-        "positions": [dict(p["logs"]) for p in payloads],
-        "metric_sums": torch.stack([p["metrics"]["sums"] for p in payloads], dim=1),
-        "counts": list(payloads[0]["metrics"]["counts"]),
-    }
+
+
+def saved_next_action(snapshots: list[dict[str, Any]]) -> np.ndarray | None:
+    """The next deterministic actions the last update computed, when every member has one."""
+    actions = [p["env"].get("next_action") for p in snapshots]
+    return None if any(a is None for a in actions) else torch.stack(actions).numpy()
+
+
+def saved_metrics(snapshots: list[dict[str, Any]]) -> tuple[torch.Tensor, list[int]]:
+    """The log interval in progress at the snapshot: its sums [3, n] and counts."""
+    return (torch.stack([p["metrics"]["sums"] for p in snapshots], dim=1),
+            list(snapshots[0]["metrics"]["counts"]))

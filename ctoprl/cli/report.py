@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 
-from .config import AT_LEAST_ONE, NON_NEGATIVE, ConfigError, Range
+from ..config import AT_LEAST_ONE, NON_NEGATIVE, ConfigError, Range
+from ..report import ReportError, write_report
+from .options import error
 
 
 def _reference(text: str) -> tuple[str, float]:
@@ -54,11 +55,6 @@ def add_report_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def _error(message: str) -> int:
-    print(f"ctoprl: error: {message}", file=sys.stderr)
-    return 2
-
-
 def check_options(args: argparse.Namespace) -> None:
     """ConfigError (one line, exit 2) for a numeric option out of its range."""
     AT_LEAST_ONE.check("--last-k", args.last_k)
@@ -72,19 +68,17 @@ def check_options(args: argparse.Namespace) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from .report import ReportError, write_report
-
     try:
         check_options(args)
     except ConfigError as exc:
-        return _error(str(exc))
+        return error(str(exc))
     try:
         result = write_report(args.roots, out=args.out, last_k=args.last_k,
                               references=dict(args.reference) if args.reference else None,
                               bootstrap_reps=args.bootstrap_reps, confidence=args.confidence,
                               seed=args.seed, plots=not args.no_plots)
     except ReportError as exc:
-        return _error(str(exc))
+        return error(str(exc))
     print(result.text)
     names = ", ".join(p.name for p in result.paths)
     print(f"report: wrote {len(result.paths)} file(s) to {result.out}: {names}")

@@ -1,0 +1,116 @@
+"""``ctoprl train``: one agent, or several (algorithms x seeds) packed into stacks; and
+``ctoprl train --resume RUN_DIR``."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from ..config import AT_LEAST_ONE, ConfigError, TrainConfig
+from ..runs.manifest import run_configs, write_manifest
+from ..runs.packing import agent_dir, check_jobs_memory, make_jobs, parse_seeds, plan_text
+from ..runs.resume import resume_jobs
+from ..runs.workers import run_jobs
+from ..storage.runfolder import check_new_run_dir
+from ..training.envs import make_env
+from .options import add_config_options, config_from_args, explicit_options
+
+
+def add_train_parser(sub) -> argparse.ArgumentParser:
+    train = sub.add_parser("train", help="train one or several agents",
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    train.add_argument("--out", default=None, help="run folder (several agents: "
+                       "<out>/<env>/<algo>/seed_<n>/)")
+    train.add_argument("--resume", default=None, metavar="RUN_DIR",
+                       help="go on from the checkpoints of the run in RUN_DIR (a solo or a "
+                            "multi-agent --out folder); options may only raise --total-steps")
+    train.add_argument("--seeds", default=None, help="several seeds in one process, e.g. 0-4")
+    train.add_argument("--overwrite", action="store_true",
+                       help="replace a run already in the output folder")
+    train.add_argument("--processes", type=int, default=None,
+                       help="worker processes (default: one per stack, at most one per core)")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--verbose", action="store_true", help="print the plan for one agent too")
+    add_config_options(train)
+    train.set_defaults(func=cmd_train)
+    return train
+
+
+def print_results(results: list[dict]) -> int:
+    for r in results:
+        print(f"{r['state']}: {r['algo']} seed {r['seed']} on {r['env']}: "
+              f"final evaluation {r['final_eval']:.1f}  ->  {r['run_dir']}")
+    return 0 if all(r["state"] == "finished" for r in results) else 1
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    AT_LEAST_ONE.check("--processes", args.processes)
+    if args.resume is not None:
+        return cmd_resume(args)
+    if args.out is None:
+        raise ConfigError("the following arguments are required: --out (or --resume RUN_DIR)")
+    base = config_from_args(args)
+    algos = [a.strip() for a in str(base.algo).split(",") if a.strip()]
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
+    configs = [replace(base, algo=a, seed=s).resolved() for a in algos for s in seeds]
+    make_env(base.env).close()  # an unknown id or an unfit env: one line, before any work
+    out = Path(args.out)
+    solo = len(configs) == 1
+    run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]
+    jobs = make_jobs(configs, run_dirs, args.processes)
+    processes = args.processes or len(jobs)
+    for d in run_dirs:
+        check_new_run_dir(d, args.overwrite)
+    check_jobs_memory(jobs)
+    if not solo or args.verbose:
+        print(plan_text(jobs, processes), flush=True)
+    if not solo:  # what `train --resume` and `status` need to find the agents again
+        write_manifest(out, jobs, processes)
+    results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=args.overwrite,
+                       resume_hint=f"resume with ctoprl train --resume {out}")
+    return print_results(results)
+
+
+def cmd_resume(args: argparse.Namespace) -> int:
+    """``train --resume RUN_DIR``: go on from the checkpoints of a solo or multi-agent run."""
+    run = Path(args.resume)
+    if args.overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other")
+    if args.out is not None and Path(args.out).resolve() != run.resolve():
+        raise ConfigError("--out names another folder than --resume; leave --out out")
+    if not run.is_dir():
+        raise ConfigError(f"run folder {str(run)!r} does not exist")
+    changes = explicit_options(args)
+    saved = run_configs(run)[1]
+    _check_same_agents(run, saved, changes, args.seeds)
+    jobs, processes = resume_jobs(run, changes, args.processes)
+    check_jobs_memory(jobs)
+    if len(saved) > 1 or args.verbose:
+        print(plan_text(jobs, processes), flush=True)
+    for job in jobs:
+        if job.action == "new":
+            print(f"ctoprl: no checkpoint yet for {job.label}: starting it from the "
+                  "beginning", flush=True)
+    results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=True,
+                       resume_hint=f"resume with ctoprl train --resume {run}")
+    return print_results(results)
+
+
+def _check_same_agents(run: Path, saved: list[TrainConfig], changes: dict,
+                       seeds_text: str | None) -> None:
+    """--algo and --seed/--seeds given again must name the run's own agents (they are
+    taken out of ``changes``)."""
+    algos = changes.pop("algo", None)
+    if algos is not None:
+        want = sorted({a.strip() for a in str(algos).split(",") if a.strip()})
+        have = sorted({c.algo for c in saved})
+        if want != have:
+            raise ConfigError(f"cannot resume {str(run)!r}: --algo {','.join(want)} is not "
+                              f"the run's ({','.join(have)})")
+    seed = changes.pop("seed", None)
+    seeds = parse_seeds(seeds_text) if seeds_text is not None else (
+        [seed] if seed is not None else None)
+    if seeds is not None and sorted(set(seeds)) != sorted({c.seed for c in saved}):
+        raise ConfigError(f"cannot resume {str(run)!r}: the seeds {sorted(set(seeds))} are "
+                          f"not the run's ({sorted({c.seed for c in saved})})")

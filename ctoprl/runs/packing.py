@@ -1,0 +1,153 @@
+"""Packing agents into stacks: which agents train together, in which worker, how many
+threads; the plan text and the replay memory it needs.
+
+Agents whose configs share :func:`ctoprl.config.stack_key` (cTOP and TOP-TD3 on one env
+do) form one group, trained as one stack. A group may be split over worker processes, each
+with its own share of the cores; stacks then run one after another in each worker.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..config import ConfigError, TrainConfig, stack_key
+from ..training.envs import env_dims, make_env
+from ..training.replay import StackedReplay
+
+ACTIONS = ("new", "redo", "resume", "skip")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``0-4`` -> [0,1,2,3,4]; ``0,3,7`` -> [0,3,7]; ``0-2,9`` mixes both."""
+    seeds: list[int] = []
+    try:
+        for part in str(text).split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if "-" in part:
+                lo, hi = part.split("-", 1)
+                lo_i, hi_i = int(lo), int(hi)
+                if hi_i < lo_i:
+                    raise ValueError
+                seeds.extend(range(lo_i, hi_i + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise ConfigError(f"--seeds must look like 0-4 or 0,1,2, got {text!r}") from None
+    if not seeds:
+        raise ConfigError("--seeds names no seed")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"--seeds repeats a seed: {text!r}")
+    return seeds
+
+
+def agent_dir(out: Path, config: TrainConfig) -> Path:
+    """The SPEC's layout of a multi-agent run: ``<out>/<env>/<algo>/seed_<n>/``."""
+    return Path(out) / config.env / config.algo / f"seed_{config.seed}"
+
+
+@dataclass
+class StackJob:
+    """Agents that one worker process trains as one stack, and what to do with them:
+    ``action`` "new" or "redo" (from scratch), "resume" (from the checkpoint of ``step``)
+    or "skip" (finished); decided when the job is planned (:mod:`ctoprl.runs.resume`)."""
+
+    configs: list[TrainConfig]
+    run_dirs: list[Path]
+    threads: int
+    action: str = "new"
+    step: int = 0
+    estimate_s: float | None = None
+
+    @property
+    def label(self) -> str:
+        """``Hopper-v5 [ctop 0,2 | top-td3 1]``: the env and each algorithm's seeds."""
+        by_algo: dict[str, list[str]] = {}
+        for c in self.configs:
+            by_algo.setdefault(c.algo, []).append(str(c.seed))
+        parts = " | ".join(f"{a} {','.join(s)}" for a, s in sorted(by_algo.items()))
+        return f"{self.configs[0].env} [{parts}]"
+
+
+def default_processes(n_agents: int, cores: int) -> int:
+    """Two single-threaded processes beat one two-threaded one here (measured on 2 cores)."""
+    return max(1, min(n_agents, cores))
+
+
+def make_jobs(configs: list[TrainConfig], run_dirs: list[Path],
+              processes: int | None = None) -> list[StackJob]:
+    """Group agents into stacks, then split them over at most ``processes`` workers."""
+    cores = os.cpu_count() or 1
+    groups: dict[tuple, list[int]] = {}
+    for i, c in enumerate(configs):
+        groups.setdefault(stack_key(c), []).append(i)
+    procs = processes or default_processes(len(configs), cores)
+    if procs < 1:
+        raise ConfigError("--processes must be at least 1")
+    jobs: list[StackJob] = []
+    # Split each group into at most `procs` near-equal stacks.
+    for members in groups.values():
+        parts = min(procs, len(members))
+        for p in range(parts):
+            share = members[p::parts]
+            jobs.append(StackJob([configs[i] for i in share], [run_dirs[i] for i in share], 1))
+    threads = max(1, cores // min(procs, len(jobs)))
+    for job in jobs:
+        job.threads = configs[0].threads or threads
+    return jobs
+
+
+# ---------------------------------------------------------------------------
+# Memory and the plan
+
+
+def available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def replay_bytes(jobs: list[StackJob]) -> int:
+    total = 0
+    for job in jobs:
+        c = job.configs[0]
+        env = make_env(c.env)
+        obs_dim, act_dim = env_dims(env)
+        env.close()
+        total += StackedReplay.bytes_needed(len(job.configs), min(c.buffer_size, c.total_steps),
+                                            obs_dim, act_dim)
+    return total
+
+
+def check_memory(need: int, what: str, advice: str) -> None:
+    """ConfigError when ``need`` bytes of replay exceed 90% of the free memory."""
+    free = available_memory()
+    if free is not None and need > 0.9 * free:
+        raise ConfigError(f"{what} need {need / 2**30:.1f} GiB but only {free / 2**30:.1f} "
+                          f"GiB is free; {advice}")
+
+
+def check_jobs_memory(jobs: list[StackJob]) -> None:
+    check_memory(replay_bytes(jobs), "the replay buffers",
+                 "lower --buffer-size or train fewer agents at once")
+
+
+def plan_text(jobs: list[StackJob], processes: int) -> str:
+    lines = [f"plan: {sum(len(j.configs) for j in jobs)} agent(s) in {len(jobs)} stack(s), "
+             f"{min(processes, len(jobs))} worker process(es)"]
+    for job in jobs:
+        lines.append(f"  stack {job.label}: {len(job.configs)} agent(s), "
+                     f"{job.threads} thread(s)")
+    need = replay_bytes(jobs)
+    free = available_memory()
+    lines.append(f"  replay memory: {need / 2**30:.2f} GiB"
+                 + (f" (available: {free / 2**30:.1f} GiB)" if free else ""))
+    return "\n".join(lines)

@@ -1,0 +1,138 @@
+"""The one resume policy: what to do with a run folder, and with a stack of them.
+
+Used by ``ctoprl train --resume`` and by ``ctoprl sweep``, both of which decide when they
+plan, so that a worker only carries the decision out.
+
+Per run folder (:func:`classify_run`): *skip* (finished, ``env_step >= total_steps``),
+*resume* (interrupted, killed while running, or finished and extended, with a valid
+checkpoint; it keeps the execution options its checkpoints were written with), *redo*
+(failed, or no checkpoint: from scratch) or *new* (no run there). A folder holding a run
+with other options (the config's identity fields) is refused, as is one still trained by a
+live process. Per stack of ``train --resume`` (:func:`stack_action`): the stack as it was
+laid out resumes from the newest checkpoint all its members hold (a failed member comes
+back failed), unless every member is finished ("skip") or none got past its first
+checkpoint ("new": killed before or while writing it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from ..config import (
+    EXECUTION,
+    IDENTITY_FIELDS,
+    ConfigError,
+    TrainConfig,
+    check_resume_config,
+    differences,
+    field_names,
+)
+from ..storage.checkpoints import latest_checkpoint, list_checkpoints
+from ..storage.files import read_json
+from ..storage.runfolder import is_run_dir, read_status, running_elsewhere
+from .manifest import run_configs, write_manifest
+from .packing import StackJob, make_jobs
+
+
+@dataclass
+class RunDecision:
+    """What is done with one run folder."""
+
+    config: TrainConfig  # what the run will be trained with
+    run_dir: Path
+    action: str  # "new", "skip", "resume", "redo"
+    reason: str = ""
+    step: int = 0  # env steps already done: total (skip) or the checkpoint's step (resume)
+
+
+def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) -> RunDecision:
+    """What to do with one run folder to train ``config`` there (see the module docstring)."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"output path {str(run_dir)!r} exists and is not a folder")
+    if not run_dir.is_dir() or not is_run_dir(run_dir):
+        return RunDecision(config, run_dir, "new")
+    if overwrite:
+        return RunDecision(config, run_dir, "redo", "--overwrite")
+    saved = (read_json(run_dir / "config.json") or {}).get("config")
+    if not isinstance(saved, dict):
+        return RunDecision(config, run_dir, "redo", "no readable config.json")
+    _check_same_run(saved, config, run_dir)
+    status = read_status(run_dir) or {}
+    state = str(status.get("state", "unknown"))
+    if finished(status, config):
+        return RunDecision(config, run_dir, "skip", "finished", config.total_steps)
+    if state == "failed":
+        return RunDecision(config, run_dir, "redo", f"failed: {status.get('message') or '?'}")
+    if running_elsewhere(status):
+        raise ConfigError(f"run {str(run_dir)!r} is being trained by process "
+                          f"{status.get('pid')}; stop it before sweeping into {run_dir.parent}")
+    found = latest_checkpoint(run_dir)
+    if found is None:
+        why = "finished" if state == "finished" else "running" if state == "running" else state
+        return RunDecision(config, run_dir, "redo", f"{why}, no checkpoint")
+    # A resumed run keeps the execution options its checkpoints were written with.
+    kept = {k: saved[k] for k in field_names(EXECUTION) if k in saved}
+    why = "extend" if state == "finished" else "killed" if state == "running" else state
+    return RunDecision(replace(config, **kept).resolved(), run_dir, "resume", why, found[0])
+
+
+def finished(status: dict | None, config: TrainConfig) -> bool:
+    """A run whose status says it finished ``config``'s total_steps."""
+    status = status or {}
+    return (status.get("state") == "finished"
+            and int(status.get("env_step", 0) or 0) >= config.total_steps)
+
+
+def _check_same_run(saved: dict, config: TrainConfig, run_dir: Path) -> None:
+    diffs = differences(saved, config, IDENTITY_FIELDS)
+    if diffs:
+        raise ConfigError(f"{str(run_dir)!r} holds a run with other options: "
+                          f"{'; '.join(diffs[:3])}; use another --out, or --overwrite to "
+                          "train it again")
+    saved_total = int(saved.get("total_steps", config.total_steps))
+    if saved_total > config.total_steps:
+        raise ConfigError(f"{str(run_dir)!r} holds a longer run (--total-steps "
+                          f"{saved_total}); use another --out, or --overwrite")
+
+
+def stack_action(job: StackJob) -> str:
+    """How ``train --resume`` goes on with a stack: "resume" from its checkpoints, "skip"
+    (every agent finished at its total_steps), or "new" (no checkpoint written yet: a
+    stack not started, or killed before or during its first checkpoint)."""
+    found = [list_checkpoints(d) for d in job.run_dirs]  # listed, not read: a resume reads them
+    if all(finished(read_status(d), c) and f and f[0][0] == c.total_steps
+           for c, d, f in zip(job.configs, job.run_dirs, found)):
+        return "skip"
+    if any(not f for f in found) and all(len(f) <= 1 for f in found):
+        return "new"
+    return "resume"
+
+
+def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
+                ) -> tuple[list[StackJob], int]:
+    """The stacks of a run folder to resume, with ``changes`` (options given again)
+    applied, each with its action (:func:`stack_action`).
+
+    The agents keep their stacks and threads (from run.json); ``changes`` may only raise
+    ``total_steps`` (or set ``threads``); anything else that differs is a ConfigError."""
+    run_dir = Path(run_dir)
+    dirs, saved, manifest = run_configs(run_dir)
+    configs = []
+    for d, old in zip(dirs, saved):
+        new = replace(old, **changes).resolved() if changes else old
+        check_resume_config(old.to_dict(), new, d)
+        configs.append(new)
+    if manifest is not None:
+        jobs = [StackJob([configs[i] for i in j["agents"]], [dirs[i] for i in j["agents"]],
+                         int(changes.get("threads") or j.get("threads") or 1))
+                for j in manifest["jobs"]]
+        procs = processes or int(manifest.get("processes") or len(jobs))
+        if configs != saved:  # a longer run: the manifest follows
+            write_manifest(run_dir, jobs, procs)
+    else:
+        jobs = make_jobs(configs, dirs, processes)
+        procs = processes or len(jobs)
+    for job in jobs:
+        job.action = stack_action(job)
+    return jobs, procs

@@ -1,0 +1,100 @@
+"""The grid of a sweep: what is asked for (:class:`GridSpec`) and every run it holds
+(:class:`Grid`), checked before anything is written or started."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from ..config import ALGOS, NON_NEGATIVE, ConfigError, TrainConfig
+from ..runs.packing import agent_dir, parse_seeds
+from ..training.envs import make_env
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's Table 1: 3 algorithms x 3 tasks x 5 seeds, 1M env steps each.
+    "table1": {"algos": "td3,top-td3,ctop", "envs": "Hopper-v5,Walker2d-v5,HalfCheetah-v5",
+               "seeds": "0-4", "total_steps": 1_000_000, "out": "results/table1"},
+}
+
+
+@dataclass
+class GridSpec:
+    """A sweep as asked for: every run's options (``base``), the config fields given
+    explicitly (``given``: they win over a preset's), and the grid's axes as text
+    (``None``: the base config's value, or the preset's)."""
+
+    base: TrainConfig
+    given: frozenset[str] = field(default_factory=frozenset)
+    algos: str | None = None
+    envs: str | None = None
+    seeds: str | None = None
+    preset: str | None = None
+    out: str | None = None
+
+
+@dataclass
+class Grid:
+    algos: list[str]
+    envs: list[str]
+    seeds: list[int]
+    base: TrainConfig
+    out: Path
+    configs: list[TrainConfig]  # resolved, one per (env, algo, seed)
+    run_dirs: list[Path]
+
+
+def _split(text: str, option: str) -> list[str]:
+    items = [s.strip() for s in str(text).split(",") if s.strip()]
+    if not items:
+        raise ConfigError(f"{option} names nothing")
+    dup = sorted({s for s in items if items.count(s) > 1})
+    if dup:
+        raise ConfigError(f"{option} repeats {', '.join(dup)}")
+    return items
+
+
+def _preset(name: str | None) -> dict[str, Any]:
+    if name is None:
+        return {}
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def _axis(spec: GridSpec, base: TrainConfig, preset: dict, option: str, name: str) -> str:
+    """--algos/--envs/--seeds, else --algo/--env/--seed given, else the preset's."""
+    if getattr(spec, option):
+        return getattr(spec, option)
+    if name in spec.given or option not in preset:
+        return str(getattr(base, name))
+    return preset[option]
+
+
+def build_grid(spec: GridSpec) -> Grid:
+    """Every input check of a sweep's grid; nothing is written or started."""
+    preset = _preset(spec.preset)
+    base = spec.base
+    NON_NEGATIVE.check("--seed", base.seed)  # before --seeds' parser reads it as text
+    if "total_steps" in preset and "total_steps" not in spec.given:
+        base = replace(base, total_steps=preset["total_steps"])
+    algos = _split(_axis(spec, base, preset, "algos", "algo"), "--algos")
+    for a in algos:
+        if a not in ALGOS:
+            raise ConfigError(f"unknown algorithm {a!r} in --algos; choose from "
+                              f"{', '.join(ALGOS)}")
+    envs = _split(_axis(spec, base, preset, "envs", "env"), "--envs")
+    seeds = parse_seeds(_axis(spec, base, preset, "seeds", "seed"))
+    if any(s < 0 for s in seeds):
+        raise ConfigError("--seeds must be non-negative")
+    configs = [replace(base, algo=a, env=e, seed=s).resolved()
+               for e in envs for a in algos for s in seeds]
+    for e in envs:
+        make_env(e).close()  # unknown ids, non-Box or unbounded action spaces
+    out_text = spec.out or preset.get("out")
+    if not out_text:
+        raise ConfigError("--out is required (or --preset NAME)")
+    out = Path(out_text).expanduser().resolve()  # Ray workers get this very path
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"output path {str(out)!r} exists and is not a folder")
+    return Grid(algos, envs, seeds, base, out, configs, [agent_dir(out, c) for c in configs])

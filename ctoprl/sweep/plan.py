@@ -1,0 +1,117 @@
+"""The plan of a sweep: the whole grid packed into stacks, threads fixed, every run
+classified, and the stacks left to run in the order they start."""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from ..config import ConfigError, TrainConfig, stack_key
+from ..runs.packing import StackJob, available_memory, make_jobs, replay_bytes
+from ..runs.resume import RunDecision, classify_run
+from .grid import Grid
+
+
+@dataclass
+class Resources:
+    backend: str
+    slots: int  # cores (local) or cluster CPUs (Ray)
+    gpus: float = 0.0
+    node_cpus: int = 0  # the largest node's CPUs (Ray): a stack cannot span nodes
+    note: str = ""
+
+
+@dataclass
+class Plan:
+    grid: Grid
+    resources: Resources
+    runs: list[RunDecision]
+    jobs: list[StackJob]
+    workers: int  # stacks running at once
+    threads: int
+    processes: int
+    gpus_per_job: float = 0.0
+    calibration: dict | None = None
+    estimate_s: float | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for r in self.runs:
+            out[r.action] = out.get(r.action, 0) + 1
+        return out
+
+
+def _cuda(config: TrainConfig) -> bool:
+    if config.device == "cuda":
+        return True
+    if config.device == "auto":
+        with contextlib.suppress(Exception):
+            return bool(torch.cuda.is_available())
+    return False
+
+
+def make_plan(grid: Grid, resources: Resources, processes: int | None = None,
+              gpus_per_job: float | None = None, overwrite: bool = False) -> Plan:
+    """Pack the whole grid, fix threads, classify every run and keep what is left to do."""
+    base = grid.configs[0]
+    cuda = _cuda(base)
+    n = len(grid.configs)
+    if cuda:  # every group one stack; ``processes`` stacks share the GPU(s)
+        canonical = make_jobs(grid.configs, grid.run_dirs, processes=processes or 1)
+        workers = processes or max(1, min(len(canonical), resources.slots))
+        if resources.backend == "ray":
+            per = gpus_per_job or 1.0
+            workers = max(1, int(resources.gpus // per)) if resources.gpus else 1
+    else:
+        procs = processes or max(1, min(n, resources.slots))
+        canonical = make_jobs(grid.configs, grid.run_dirs, processes=procs)
+        workers = min(procs, len(canonical))
+    if resources.node_cpus and base.threads and base.threads > resources.node_cpus:
+        raise ConfigError(f"--threads {base.threads} is more than the largest Ray node has "
+                          f"({resources.node_cpus} CPUs): no node could run a stack")
+    threads = base.threads or max(1, resources.slots // max(1, min(workers, len(canonical))))
+    if resources.node_cpus:
+        threads = min(threads, resources.node_cpus)
+    if resources.backend == "ray" and not cuda:
+        workers = max(1, resources.slots // threads)
+
+    runs: dict[Path, RunDecision] = {}
+    for c, d in zip(grid.configs, grid.run_dirs):
+        runs[d] = classify_run(c, d, overwrite)
+    jobs: list[StackJob] = []
+    for cj in canonical:
+        parts: dict[tuple, list[RunDecision]] = {}
+        for d in cj.run_dirs:
+            r = runs[d]
+            if r.action == "skip":
+                continue
+            key = ("resume", r.step) if r.action == "resume" else ("fresh", 0)
+            parts.setdefault(key + (stack_key(r.config),), []).append(r)
+        for (kind, step, _), members in parts.items():
+            action = "resume" if kind == "resume" else (
+                "redo" if any(r.action == "redo" for r in members) else "new")
+            jobs.append(StackJob([r.config for r in members], [r.run_dir for r in members],
+                                 threads, action, step))
+    workers = max(1, min(workers, len(jobs))) if jobs else max(1, workers)
+    return Plan(grid, resources, [runs[d] for d in grid.run_dirs], jobs, workers, threads,
+                processes or len(canonical), gpus_per_job or (1.0 if cuda else 0.0))
+
+
+def order_jobs(jobs: list[StackJob]) -> list[StackJob]:
+    """Longest first (by estimate, else by agent-steps left), ties in grid order."""
+    def size(j: StackJob) -> float:
+        if j.estimate_s is not None:
+            return j.estimate_s
+        c = j.configs[0]
+        return len(j.configs) * (c.total_steps - j.step)
+
+    return [j for _, j in sorted(enumerate(jobs), key=lambda ij: (-size(ij[1]), ij[0]))]
+
+
+def peak_memory(plan: Plan) -> tuple[int, int | None]:
+    sizes = sorted((replay_bytes([sj]) for sj in plan.jobs), reverse=True)
+    return sum(sizes[:plan.workers]), available_memory()

@@ -1,0 +1,72 @@
+"""The sweep's words: durations and the plan as printed before it runs."""
+
+from __future__ import annotations
+
+import math
+
+from .plan import Plan
+
+
+def fmt_duration(seconds: float | None) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "?"
+    s = int(round(seconds))
+    d, s = divmod(s, 86400)
+    h, s = divmod(s, 3600)
+    m, s = divmod(s, 60)
+    if d:
+        return f"{d}d{h:02d}h"
+    if h:
+        return f"{h}h{m:02d}m"
+    if m:
+        return f"{m}m{s:02d}s"
+    return f"{s}s"
+
+
+def plan_text(plan: Plan, memory: tuple[int, int | None] | None = None) -> str:
+    g, res = plan.grid, plan.resources
+    counts = plan.counts()
+    steps = sorted({c.total_steps for c in g.configs})
+    lines = [f"sweep: {len(g.algos)} algorithm(s) x {len(g.envs)} env(s) x {len(g.seeds)} "
+             f"seed(s) = {len(g.configs)} run(s), {'/'.join(map(str, steps))} env steps each "
+             f"-> {g.out}"]
+    words = {"skip": "finished (skipped)", "resume": "to resume", "redo": "to redo",
+             "new": "new"}
+    lines.append("  runs: " + ", ".join(f"{counts[k]} {words[k]}" for k in words if k in counts))
+    for r in plan.runs:
+        if r.action in ("resume", "redo"):
+            at = f" at step {r.step}" if r.action == "resume" else ""
+            lines.append(f"    {r.action}{at}: {r.run_dir.relative_to(g.out)} ({r.reason})")
+    where = (f"{res.slots} core(s)" if res.backend == "local"
+             else f"Ray cluster, {res.slots} CPU(s), {res.gpus:g} GPU(s)")
+    gpu = f", {plan.gpus_per_job:g} GPU(s) per stack" if plan.gpus_per_job else ""
+    lines.append(f"  backend: {res.backend} ({where}{res.note}): {plan.workers} stack(s) at "
+                 f"once, {plan.threads} thread(s) each{gpu}")
+    lines.append(f"  stacks: {len(plan.jobs)} to run")
+    for i, sj in enumerate(plan.jobs, 1):
+        what = f"resume at {sj.step}" if sj.action == "resume" else sj.action
+        est = f"  ~{fmt_duration(sj.estimate_s)}" if sj.estimate_s is not None else ""
+        lines.append(f"    [{i:>2}] {sj.label}: {len(sj.configs)} agent(s), {what}{est}")
+    if memory is not None:
+        need, free = memory
+        lines.append(f"  replay memory: up to {need / 2**30:.2f} GiB at once"
+                     + (f" (available: {free / 2**30:.1f} GiB)" if free else ""))
+    if plan.calibration:
+        parts = []
+        for rates in plan.calibration.values():
+            how = "compiled" if rates["compile"] else "eager"
+            warm = f", compile {rates['warm_s']:.0f} s" if rates["compile"] else ""
+            parts.append(f"{rates['kind']} stack of {rates['n']}: {rates['update_s'] * 1e3:.1f} "
+                         f"ms/update ({how}, {rates['threads']} thread(s){warm})")
+        envs: dict[str, float] = {}
+        for rates in plan.calibration.values():
+            envs.update({e: v[0] for e, v in rates["env"].items()})
+        parts.append("env step " + ", ".join(f"{e} {s * 1e6:.0f} us" for e, s in envs.items()))
+        where = "this machine" if res.backend == "local" else "the driver's machine"
+        lines.append(f"  calibration ({where}): " + "; ".join(parts))
+        total = sum(j.estimate_s or 0.0 for j in plan.jobs)
+        lines.append(f"  estimate: {fmt_duration(plan.estimate_s)} wall time "
+                     f"({total / 3600:.1f} stack-hours over {plan.workers} worker(s); "
+                     "evaluations counted at full episode length)")
+    lines += [f"  note: {n}" for n in plan.notes]
+    return "\n".join(lines)

@@ -1,0 +1,434 @@
+"""The training loop: one loop for one agent or a stack of agents, any algorithm.
+
+Per env step, for every agent of the stack: pick an action (uniform during warm-up, else
+the actor plus Gaussian noise), step its env, store the transition, make one update once
+``learning_starts`` transitions are stored (all agents at once, one compiled call of the
+:class:`~ctoprl.training.stack.Stack`), and at an episode's end ask its optimism
+controller for the next episode's beta. Evaluations run on separate env instances.
+Everything host-side (envs, controllers, counters, logs) lives in the agents
+(:mod:`ctoprl.training.agent`); the math lives in :mod:`ctoprl.algo`.
+
+A :class:`Trainer` is built fresh (:meth:`Trainer.fresh`) or from the checkpoints of its
+run folders (:meth:`Trainer.resumed`); :meth:`Trainer.save` returns every agent's
+snapshot and :meth:`Trainer.restore` takes them back.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..config import ConfigError, TrainConfig, stack_key
+from ..storage.checkpoints import (
+    checkpoint_path,
+    group_checkpoints,
+    prune_checkpoints,
+    write_checkpoint,
+)
+from ..storage.logs import LogPositionError, RunLogger
+from ..storage.runfolder import (
+    check_new_run_dir,
+    clear_run_dir,
+    effective_state,
+    is_run_dir,
+    read_status,
+)
+from .agent import Agent, build_agent
+from .builder import learner_spec
+from .envs import env_dims, make_env
+from .evaluation import evaluate_policies
+from .metrics import TrainMetrics
+from .models import save_model
+from .plots import plot_run
+from .snapshot import (
+    LoopCounters,
+    agent_snapshot,
+    check_snapshots,
+    restore_agent,
+    restore_replay,
+    restore_state,
+    saved_metrics,
+    saved_next_action,
+    write_replay_chunk,
+)
+from .stack import Stack
+from .stopping import Stopped, requested, signal_name, stop_on_signals
+
+DIVERGED_LOSS = 1e12
+
+
+class OutputError(RuntimeError):
+    """The run's files cannot be written (a full or read-only disk): the run stops, failed."""
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+class Trainer:
+    """Trains a stack of agents whose configs share :func:`ctoprl.config.stack_key`.
+
+    Build one with :meth:`fresh` or :meth:`resumed`; every check runs before anything is
+    written. ``progress``: a progress bar; ``write_plots``: the run's plots at the end;
+    ``resume_hint``: how to go on after a stop by a signal, for the status message."""
+
+    def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
+                 progress: bool = True, tensorboard: bool = True, write_plots: bool = False,
+                 resume_hint: str | None = None):
+        self.configs, self.run_dirs = _checked_stack(configs, run_dirs)
+        self.progress, self.tensorboard, self.write_plots = progress, tensorboard, write_plots
+        self.resume_hint = resume_hint or (
+            f"resume with ctoprl train --resume {self.run_dirs[0]}" if len(self.run_dirs) == 1
+            else "resume with train_group(..., resume=True)")
+        self.c0 = self.configs[0]
+        self.device = resolve_device(self.c0.device)
+        probe = make_env(self.c0.env)  # checks the env id and its spaces
+        self.obs_dim, self.act_dim = env_dims(probe)
+        probe.close()
+        for d in self.run_dirs:
+            if d.exists() and not d.is_dir():
+                raise ConfigError(f"output path {str(d)!r} exists and is not a folder")
+        self.agents: list[Agent] = []
+        init_gens = []
+        for config, run_dir in zip(self.configs, self.run_dirs):
+            agent, init_gen = build_agent(config, run_dir)
+            self.agents.append(agent)
+            init_gens.append(init_gen)
+        self.spec = learner_spec(self.c0, self.obs_dim, self.act_dim)
+        self.stack = Stack(self.spec, init_gens, [a.update_gen for a in self.agents],
+                           min(self.c0.buffer_size, self.c0.total_steps), self.device,
+                           compile=self.c0.compile)
+        self.loop = LoopCounters()
+        self.metrics = TrainMetrics(self.n)
+        # The deterministic actions for the agents' current observations, when the last
+        # update computed them (see make_update_fn's act_obs); None: the actor is called.
+        self.next_action: np.ndarray | None = None
+        self.checkpoint_step = -1  # the env step of the newest checkpoint written or restored
+        self._open_logs: Callable[[], None] = self._start_fresh
+
+    # -- the two ways to begin --
+    @classmethod
+    def fresh(cls, configs: list[TrainConfig], run_dirs: list[Path], overwrite: bool = False,
+              **options: Any) -> Trainer:
+        """A new run in each folder; ConfigError for a folder holding a run, unless
+        ``overwrite`` (its run's files are removed when training starts)."""
+        for d in run_dirs:
+            check_new_run_dir(d, overwrite)
+        return cls(configs, run_dirs, **options)
+
+    @classmethod
+    def resumed(cls, configs: list[TrainConfig], run_dirs: list[Path],
+                **options: Any) -> Trainer:
+        """Every agent restored from its checkpoint at the newest env step all of them
+        hold (ConfigError if one has none, or if a config differs from its run's in
+        anything but a larger ``total_steps``), to go on from there."""
+        for d in map(Path, run_dirs):
+            _check_not_running(d)
+        trainer = cls(configs, run_dirs, **options)
+        step, snapshots = group_checkpoints(trainer.run_dirs)
+        trainer.restore(step, snapshots)
+        return trainer
+
+    @property
+    def n(self) -> int:
+        return len(self.agents)
+
+    @property
+    def env_step(self) -> int:
+        return self.loop.env_step
+
+    # -- snapshots --
+    def save(self) -> list[dict[str, Any]]:
+        """Every agent's snapshot of the current env step (its logs flushed first)."""
+        positions = [a.logger.positions() for a in self.agents]
+        self.loop.wall_s = time.perf_counter() - self._t0
+        metrics = (self.metrics.sums, self.metrics.counts)
+        return [agent_snapshot(a, i, self.stack, self.loop, metrics, positions[i],
+                               self.next_action) for i, a in enumerate(self.agents)]
+
+    def restore(self, step: int, snapshots: list[dict[str, Any]]) -> None:
+        """Load the members' snapshots of ``step`` into this freshly built trainer."""
+        check_snapshots(self.configs, self.spec, self.run_dirs, step, snapshots)
+        paths = [str(checkpoint_path(d, step)) for d in self.run_dirs]
+        where = f"checkpoints {', '.join(repr(p) for p in paths)}"
+        self.stack.state = restore_state(self.stack.state, snapshots, where)
+        restore_replay(self.stack.replay, self.run_dirs, snapshots, where)
+        for agent, p, path in zip(self.agents, snapshots, paths):
+            restore_agent(agent, p, f"checkpoint {path!r}")
+        loop = snapshots[0]["loop"]
+        self.loop = LoopCounters(int(loop["env_step"]), int(loop["n_updates"]),
+                                 int(loop["eval_index"]), float(loop["wall_s"]))
+        self.stack.n_updates = self.loop.n_updates
+        self.next_action = saved_next_action(snapshots)
+        self.metrics.restore(*saved_metrics(snapshots))
+        self.checkpoint_step = step
+        positions = [dict(p["logs"]) for p in snapshots]
+        self._open_logs = lambda: self._reopen(step, positions)
+
+    # -- the run --
+    def run(self) -> list[dict[str, Any]]:
+        """Train to ``total_steps``. Stopped by SIGINT, SIGTERM or SIGUSR1 (in the main
+        thread): the checkpoint of the current env step is written, every active agent is
+        marked interrupted, and :class:`ctoprl.training.stopping.Stopped` is raised."""
+        with stop_on_signals():
+            return self._run()
+
+    def _run(self) -> list[dict[str, Any]]:
+        self._t0 = time.perf_counter() - self.loop.wall_s
+        try:
+            self._open_logs()
+            self._loop()
+        except Stopped as exc:
+            self._finish_all("interrupted", str(exc))
+            raise
+        except KeyboardInterrupt:
+            self._finish_all("interrupted", "stopped by the user")
+            raise
+        except OSError as exc:  # a full or unwritable output disk
+            self._finish_all("failed", f"cannot write the run's files: {exc}")
+            raise OutputError(f"cannot write the run's files: {exc}") from exc
+        except Exception as exc:
+            self._finish_all("failed", f"{type(exc).__name__}: {exc}")
+            raise
+        try:
+            self._finish_all("finished", "")
+        except OSError as exc:  # the final checkpoint is written: a resume finishes it
+            raise OutputError(f"cannot write the run's final files: {exc}") from exc
+        return [a.result() for a in self.agents]
+
+    def _start_fresh(self) -> None:
+        for d in self.run_dirs:
+            if d.is_dir() and is_run_dir(d):
+                clear_run_dir(d)
+        for agent in self.agents:
+            agent.logger = RunLogger(agent.run_dir, agent.controller.columns, self.tensorboard)
+            agent.logger.write_config(agent.config.to_dict(),
+                                      {"obs_dim": self.obs_dim, "act_dim": self.act_dim})
+            agent.logger.status("running", 0, agent.config.total_steps)
+            agent.begin()
+
+    def _reopen(self, step: int, positions: list[dict[str, int]]) -> None:
+        """A resume: cut the logs back to the checkpoint and go on writing them."""
+        for agent, at in zip(self.agents, positions):
+            prune_checkpoints(agent.run_dir, newer_than=step,
+                              capacity=self.stack.replay.capacity)
+            try:
+                agent.logger = RunLogger(agent.run_dir, agent.controller.columns,
+                                         self.tensorboard, positions=at, purge_step=step + 1)
+            except LogPositionError as exc:
+                raise ConfigError(f"cannot resume {str(agent.run_dir)!r}: {exc}") from None
+            agent.logger.note_resume(agent.config.to_dict(), step)
+            agent.report_running(agent.env_step, checkpoint_step=step)
+
+    def _loop(self) -> None:
+        total = self.c0.total_steps
+        bar = self._progress_bar()
+        self.metrics.start_timing()
+        try:
+            while self.env_step < total:
+                # A stop signal is acted on here, between env steps, where everything the
+                # checkpoint holds is consistent (as for a periodic checkpoint).
+                if requested() is not None:
+                    self._stop()
+                ended, next_obs = self._collect()
+                self._learn(next_obs)
+                for i, agent in enumerate(self.agents):
+                    if i in ended:
+                        agent.end_episode(self.env_step)
+                    agent.obs = next_obs[i]
+                self._periodic(bar)
+                if not any(a.active for a in self.agents):
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+
+    # -- one env step: collect, learn, periodic work --
+    def _collect(self) -> tuple[list[int], np.ndarray]:
+        """Act and step every active env, store the transitions, restart ended episodes:
+        the agents whose episode ended and every agent's next observation."""
+        t = self.env_step
+        actions = self._actions(t)
+        next_obs, rewards, terms, ended = self._step_envs(t, actions)
+        obs = np.stack([a.obs for a in self.agents])
+        self.stack.replay.add(obs, actions, rewards, next_obs, terms)
+        self.loop.env_step = t + 1
+        for agent in self.agents:
+            if agent.active:
+                agent.env_step = self.env_step
+        # Ended episodes restart before the update, so that the update can also compute
+        # the next action, on every agent's next observation.
+        for i in ended:
+            next_obs[i] = self.agents[i].reset_env()
+        return ended, next_obs
+
+    def _actions(self, t: int) -> np.ndarray:
+        if t < self.c0.random_steps:
+            return np.stack([a.explore_rng.uniform(-1.0, 1.0, self.act_dim)
+                             for a in self.agents]).astype(np.float32)
+        if self.next_action is not None:  # computed by the last update, for these obs
+            mean = self.next_action
+        else:
+            mean = self.stack.act(np.stack([a.obs for a in self.agents]))
+        noise = np.stack([a.explore_rng.normal(0.0, self.c0.exploration_noise, self.act_dim)
+                          for a in self.agents])
+        return np.clip(mean + noise, -1.0, 1.0).astype(np.float32)
+
+    def _step_envs(self, t: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray, list[int]]:
+        """Step every active agent's env: next observations, rewards, terminations, and
+        the agents whose episode ended."""
+        next_obs = np.empty((self.n, self.obs_dim), dtype=np.float32)
+        rewards = np.zeros(self.n, dtype=np.float32)
+        terms = np.zeros(self.n, dtype=np.float32)
+        ended = []
+        for i, agent in enumerate(self.agents):
+            step = agent.step_env(actions[i]) if agent.active else None
+            if step is None:
+                if agent.active:
+                    agent.fail("env returned a non-finite observation or reward at env step "
+                               f"{t + 1}", self.env_step)
+                next_obs[i] = agent.obs
+                continue
+            next_obs[i], rewards[i], terms[i] = step[0], step[1], float(step[2])
+            if step[3]:
+                ended.append(i)
+        return next_obs, rewards, terms, ended
+
+    def _learn(self, next_obs: np.ndarray) -> None:
+        """One update per env step once enough is stored (beta: the running episode's)."""
+        self.next_action = None
+        if self.stack.replay.size < self.c0.learning_starts:
+            return
+        betas = torch.tensor([a.beta for a in self.agents], dtype=torch.float32)
+        metrics = self.stack.update(self.c0.batch_size, self.c0.policy_delay, betas, next_obs)
+        self.metrics.add(metrics)
+        self.next_action = metrics["action"].numpy()
+
+    def _periodic(self, bar) -> None:
+        """The work due at this env step: train.csv, evaluation, checkpoint, progress."""
+        c0, step, total = self.c0, self.env_step, self.c0.total_steps
+        self.metrics.steps += 1
+        if step % c0.log_every == 0 and self.metrics.counts[0] > 0:
+            self._log_train()
+        if step % c0.eval_every == 0 or step == total:
+            self._evaluate()
+        if step % c0.checkpoint_every == 0 or step == total:
+            self._checkpoint()
+        if bar is not None and (step % 100 == 0 or step == total):
+            bar.update(step - bar.n)
+            bar.set_postfix(self._postfix(), refresh=False)
+
+    def _log_train(self) -> None:
+        rows = self.metrics.rows(self.env_step)
+        for agent, row in zip(self.agents, rows):
+            if not agent.active:
+                continue
+            agent.logger.log_train(row)
+            critic = row["critic_loss"]
+            if not math.isfinite(critic) or abs(critic) > DIVERGED_LOSS:
+                agent.fail(f"critic loss diverged ({critic:.3g}) at env step {self.env_step}",
+                           self.env_step)
+        self.metrics.reset()
+
+    def _evaluate(self) -> None:
+        """Every agent's evaluation episodes side by side, one actor call per step."""
+        self.loop.eval_index += 1
+        scores = evaluate_policies(self.stack.act_fn, self.stack.state["actor"],
+                                   [a.eval_envs for a in self.agents],
+                                   [a.scaler for a in self.agents],
+                                   [a.config.seed for a in self.agents],
+                                   self.loop.eval_index, self.device)
+        for agent, returns in zip(self.agents, scores):
+            if not agent.active:
+                continue
+            agent.last_eval = float(np.mean(returns))
+            agent.logger.log_eval({"env_step": self.env_step, "return_mean": agent.last_eval,
+                                   "return_std": float(np.std(returns)),
+                                   "episodes": len(returns),
+                                   "wall_s": time.perf_counter() - self._t0})
+            agent.report_running(self.env_step)
+
+    def _checkpoint(self) -> None:
+        """Write every agent's checkpoint of this env step, then drop the old ones."""
+        t = self.env_step
+        for i, agent in enumerate(self.agents):
+            write_replay_chunk(agent, self.stack.replay, i, t)
+        for agent, snapshot in zip(self.agents, self.save()):
+            write_checkpoint(checkpoint_path(agent.run_dir, t), snapshot)
+        self.checkpoint_step = t
+        for agent in self.agents:  # only once all members hold the new step
+            prune_checkpoints(agent.run_dir, capacity=self.stack.replay.capacity)
+            agent.report_running(t, checkpoint_step=t)
+
+    def _stop(self) -> None:
+        """Checkpoint the current env step (unless just done) and raise Stopped."""
+        signum = requested()
+        if self.env_step > 0 and self.checkpoint_step != self.env_step:
+            self._checkpoint()  # at step 0 there is nothing to keep
+        raise Stopped(signum, f"stopped by {signal_name(signum)} at env step "
+                              f"{self.env_step}; {self.resume_hint}")
+
+    # -- progress and the end --
+    def _progress_bar(self):
+        if not self.progress:
+            return None
+        from tqdm.auto import tqdm  # optional display: imported only with a bar
+
+        return tqdm(total=self.c0.total_steps, initial=self.env_step, unit="step",
+                    dynamic_ncols=True,
+                    desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))} "
+                         f"{self.c0.env}")
+
+    def _postfix(self) -> dict[str, str]:
+        scores = [a.last_eval for a in self.agents if math.isfinite(a.last_eval)]
+        post = {"eval": f"{np.mean(scores):.1f}" if scores else "-"}
+        if self.spec.kind == "top":
+            post["beta"] = f"{np.mean([a.beta for a in self.agents]):+.3f}"
+        if self.n > 1:
+            post["agents"] = str(sum(a.active for a in self.agents))
+        return post
+
+    def _finish_all(self, state: str, message: str) -> None:
+        for i, agent in enumerate(self.agents):
+            if agent.logger is None:
+                continue
+            if agent.active and state == "finished":
+                save_model(agent.run_dir / "final_model.pt", self.spec, self.stack.state, i,
+                           agent.config)
+                if self.write_plots:
+                    plot_run(agent.run_dir)
+            agent.finish(state, message)
+
+
+def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
+                   ) -> tuple[list[TrainConfig], list[Path]]:
+    """Resolved configs that can share a stack, and one distinct folder for each."""
+    if not configs or len(configs) != len(run_dirs):
+        raise ValueError("one run folder per config")
+    configs = [c.resolved() for c in configs]
+    if len({stack_key(c) for c in configs}) != 1:
+        raise ConfigError("agents of one group must share env, shapes and schedule")
+    run_dirs = [Path(d) for d in run_dirs]
+    if len(set(run_dirs)) != len(run_dirs):
+        raise ConfigError("two agents of the group would write the same folder")
+    return configs, run_dirs
+
+
+def _check_not_running(run_dir: Path) -> None:
+    status = read_status(run_dir)
+    if (effective_state(status) == "running" and status
+            and int(status.get("pid", 0)) != os.getpid()):
+        raise ConfigError(f"run {str(run_dir)!r} is still running (pid {status['pid']}); "
+                          "stop it before resuming")
