@@ -52,10 +52,6 @@ class MLPLayout:
             out += [(fan_in, fan_out), (fan_out,)]
         return out
 
-    @property
-    def n_params(self) -> int:
-        return sum(math.prod(s) for s in self.shapes)
-
     def unflatten(self, flat: torch.Tensor) -> Params:
         """``flat`` ``[n, P]`` -> views ``[n, in, out]``, ``[n, out]`` (no copies)."""
         rows = flat.shape[0]

@@ -7,8 +7,6 @@ them is kept, so that no seed counts twice.
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import re
 from collections.abc import Mapping
@@ -17,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ..storage.files import read_csv_columns, read_json
 
 
 @dataclass
@@ -56,38 +56,6 @@ class RunRecord:
 # ----------------------------------------------------------------------------- files
 
 
-def read_csv_columns(path: Path) -> dict[str, np.ndarray]:
-    """A numeric CSV as {column: float array}; blanks and non-numbers become NaN.
-
-    Rows with the wrong number of fields (a line being written by a live run) are skipped.
-    """
-    if not path.is_file():
-        return {}
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        return {}
-    header = [h.strip() for h in rows[0]]
-    body = [r for r in rows[1:] if len(r) == len(header)]
-    return {name: np.array([_to_float(r[i]) for r in body]) for i, name in enumerate(header)}
-
-
-def _to_float(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        return math.nan
-
-
-def _read_json(path: Path) -> dict[str, Any] | None:
-    """A JSON object, or None for a missing, unreadable or non-object file."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
-
-
 def _load_evals(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Evaluation steps and returns, sorted by step; a repeated step keeps its last row."""
     cols = read_csv_columns(path)
@@ -110,13 +78,13 @@ def _seed_from(cfg: Mapping[str, Any], folder: Path) -> int:
 
 def load_run(folder: Path) -> RunRecord | None:
     """The run in ``folder``, or None when its config.json is not a run config."""
-    data = _read_json(folder / "config.json")
+    data = read_json(folder / "config.json")
     if data is None:
         return None
     cfg = data.get("config", data)
     if not isinstance(cfg, dict) or not cfg.get("algo") or not cfg.get("env"):
         return None
-    status = _read_json(folder / "status.json") or {}
+    status = read_json(folder / "status.json") or {}
     steps, returns = _load_evals(folder / "evals.csv")
     total = cfg.get("total_steps", status.get("total_steps"))
     progress = status.get("env_step")

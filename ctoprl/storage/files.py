@@ -1,12 +1,17 @@
-"""Small file helpers shared by every writer: atomic JSON, tolerant JSON reads, fsync."""
+"""Small file helpers shared by every layer: atomic JSON, tolerant JSON and CSV reads,
+fsync."""
 
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -36,3 +41,26 @@ def fsync_dir(folder: Path) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+def read_csv_columns(path: Path) -> dict[str, np.ndarray]:
+    """A numeric CSV as {column: float array}; blanks and non-numbers become NaN.
+
+    Rows with the wrong number of fields (a line being written by a live run) are skipped.
+    """
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    header = [h.strip() for h in rows[0]]
+    body = [r for r in rows[1:] if len(r) == len(header)]
+    return {name: np.array([_to_float(r[i]) for r in body]) for i, name in enumerate(header)}
+
+
+def _to_float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan

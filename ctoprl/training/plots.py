@@ -7,23 +7,10 @@ but pays for matplotlib only when it writes its plots at the end.
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 from typing import Any
 
-
-def read_csv(path: Path) -> dict[str, list[float]]:
-    columns: dict[str, list[float]] = {}
-    if not path.exists():
-        return columns
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            for key, value in row.items():
-                try:
-                    columns.setdefault(key, []).append(float(value))
-                except (TypeError, ValueError):
-                    columns.setdefault(key, []).append(float("nan"))
-    return columns
+from ..storage.files import read_csv_columns
 
 
 def _figure() -> tuple[Any, Any]:
@@ -50,18 +37,18 @@ def plot_run(run_dir: Path) -> list[Path]:
     """Write ``learning_curve.png`` and (TOP learners) ``beta.png``; return their paths."""
     run_dir = Path(run_dir)
     written = []
-    evals = read_csv(run_dir / "evals.csv")
-    if evals.get("env_step"):
+    evals = read_csv_columns(run_dir / "evals.csv")
+    if len(evals.get("env_step", ())):
         fig, ax = _figure()
         x, y = evals["env_step"], evals["return_mean"]
-        std = evals.get("return_std", [0.0] * len(y))
+        std = evals.get("return_std", 0.0 * y)
         ax.plot(x, y, marker="o", ms=3, label="evaluation (mean)")
-        ax.fill_between(x, [a - b for a, b in zip(y, std)], [a + b for a, b in zip(y, std)],
+        ax.fill_between(x, y - std, y + std,
                         alpha=0.25, label="± std over episodes")
         written.append(_save(fig, ax, "return", f"learning curve: {run_dir.name}",
                              run_dir / "learning_curve.png"))
-    episodes = read_csv(run_dir / "episodes.csv")
-    if episodes.get("beta"):
+    episodes = read_csv_columns(run_dir / "episodes.csv")
+    if len(episodes.get("beta", ())):
         fig, ax = _figure()
         ax.plot(episodes["env_step"], episodes["beta"], lw=0.8, alpha=0.6, label="beta played")
         if "beta_bar" in episodes:
