@@ -289,7 +289,7 @@ def group_checkpoints(run_dirs: list[Path], warn=_warn) -> tuple[int, list[dict[
     common = sorted(set.intersection(*(set(f) for f in per_dir)), reverse=True)
     if not common:
         raise CheckpointError(f"the checkpoints of {', '.join(map(str, run_dirs))} share no "
-                              "env step: they cannot be resumed as one group")
+                              "env step: they cannot be resumed as one stack")
     first_error: CheckpointError | None = None
     for step in common:
         try:

@@ -208,7 +208,7 @@ def check_snapshots(configs: list[TrainConfig], spec: LearnerSpec, run_dirs: lis
     want = _plain_spec(asdict(spec))
     for p, path in zip(snapshots, paths):
         if _plain_spec(p["spec"]) != want:
-            raise CheckpointError(f"checkpoint {path!r} holds other networks than this group's")
+            raise CheckpointError(f"checkpoint {path!r} holds other networks than this stack's")
     for key in ("env_step", "n_updates", "eval_index"):
         if len({int(p["loop"][key]) for p in snapshots}) != 1:
             raise CheckpointError(f"the checkpoints {', '.join(paths)} disagree on {key}")

@@ -419,10 +419,10 @@ def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
         raise ValueError("one run folder per config")
     configs = [c.resolved() for c in configs]
     if len({stack_key(c) for c in configs}) != 1:
-        raise ConfigError("agents of one group must share env, shapes and schedule")
+        raise ConfigError("agents of one stack must share env, shapes and schedule")
     run_dirs = [Path(d) for d in run_dirs]
     if len(set(run_dirs)) != len(run_dirs):
-        raise ConfigError("two agents of the group would write the same folder")
+        raise ConfigError("two agents of the stack would write the same folder")
     return configs, run_dirs
 
 
