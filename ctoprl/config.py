@@ -110,6 +110,9 @@ class TrainConfig:
     # --- run ---
     algo: str = _text("ctop", "learner: td3, top-td3 or ctop", AGENT)
     env: str = _text("Hopper-v5", "Gymnasium env id (Box actions)", ENV)
+    env_kwargs: str = _text(
+        "{}", 'keyword arguments of gymnasium.make as JSON, e.g. \'{"ctrl_cost_weight": 0.05}\' '
+              "(a mapping in a config file); for training and evaluation", ENV)
     seed: int = _opt(0, "seed of the run (networks, envs, noise)", NON_NEGATIVE, AGENT)
     total_steps: int = _opt(1_000_000, "env steps to train for", COUNT, LENGTH)
 
@@ -206,6 +209,7 @@ class TrainConfig:
                 raise ConfigError(f"--spsa-lr {out.spsa_lr} above 1 needs --spsa-decay: its "
                                   "default 1 - spsa_lr would be negative")
             out.spsa_decay = 1.0 - out.spsa_lr
+        out.env_kwargs = json.dumps(parse_env_kwargs(out.env_kwargs), sort_keys=True)
         out.validate()
         return out
 
@@ -254,6 +258,8 @@ def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
     """A config-file value converted to its field's type, or a one-line ConfigError."""
     if value is None and "None" in annotation:
         return None
+    if name == "env_kwargs" and isinstance(value, dict):  # a mapping in a config file
+        return json.dumps(value, sort_keys=True)
     kind = annotation.split("|")[0].strip()
     bad = ConfigError(f"option {name!r} in {source} must be {kind}, got {value!r}")
     if kind == "bool":
@@ -365,6 +371,19 @@ def parse_sizes(text: str | None, option: str = "hidden") -> tuple[int, ...]:
     if not sizes or any(s <= 0 for s in sizes):
         raise ConfigError(f"--{option} must be positive integers, got {text!r}")
     return sizes
+
+
+def parse_env_kwargs(text: str | dict) -> dict[str, Any]:
+    """``--env-kwargs``: a JSON object (or a mapping from a config file) as a dict."""
+    if isinstance(text, dict):
+        return dict(text)
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"--env-kwargs must be a JSON object, got {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"--env-kwargs must be a JSON object, got {text!r}")
+    return value
 
 
 def parse_arms(text: str) -> tuple[float, ...]:

@@ -458,3 +458,56 @@ def test_nan_observation_fails_the_run_and_keeps_its_logs(tmp_path, capsys):
     assert [r[1] for r in episodes[1:]] == ["10", "20", "30", "40", "50", "60"]
     assert all(r[2] == "10.0" for r in episodes[1:])
     assert not (out / "final_model.pt").exists()
+
+
+# ---------------------------------------------------------------------------
+# --env-kwargs: keyword arguments of gymnasium.make, for training and evaluation
+
+
+def test_env_kwargs_reach_training_and_evaluation_envs(tmp_path, capsys):
+    from ctoprl.algo.learner import make_act_fn
+    from ctoprl.training.envs import ActionScaler, make_env
+    from ctoprl.training.evaluation import evaluate_policies, evaluate_run
+    from ctoprl.training.models import load_model
+    from ctoprl.training.trainer import Trainer
+
+    out = tmp_path / "run"
+    assert main(["train", "--out", str(out), *TINY, "--env-kwargs", '{"g": 2.0}']) == 0
+    saved = json.loads((out / "config.json").read_text())["config"]
+    assert saved["env_kwargs"] == '{"g": 2.0}'
+    # the envs a run trains and evaluates on are built with them
+    cfg = TrainConfig.from_dict(saved).resolved()
+    trainer = Trainer.fresh([cfg], [tmp_path / "other"], progress=False, tensorboard=False)
+    agent = trainer.agents[0]
+    assert agent.env.unwrapped.g == 2.0 and [e.unwrapped.g for e in agent.eval_envs] == [2.0]
+    # `ctoprl evaluate` plays the saved policy on envs with the run's kwargs
+    mean, _, returns = evaluate_run(out, episodes=2, seed=5)
+    spec, data = load_model(out / "final_model.pt")
+    actor = spec.actor_layout.flatten(data["actor"])
+
+    def play(kwargs):
+        envs = [make_env("Pendulum-v1", kwargs) for _ in range(2)]
+        return evaluate_policies(make_act_fn(spec), actor, [envs],
+                                 [ActionScaler(envs[0].action_space)], [5], 0)[0]
+
+    assert returns == play({"g": 2.0})
+    assert returns != play(None)
+
+
+def test_env_kwargs_from_a_config_file_mapping(tmp_path):
+    path = tmp_path / "opts.yaml"
+    path.write_text("env: Pendulum-v1\nenv_kwargs:\n  g: 3.5\n")
+    parser = build_parser()
+    args = parser.parse_args(["train", "--out", str(tmp_path / "o"), "--config", str(path)])
+    assert config_from_args(args).resolved().env_kwargs == '{"g": 3.5}'
+
+
+@pytest.mark.parametrize("text, message", [
+    ('{"bogus": 1}', "cannot create env 'Pendulum-v1' with --env-kwargs {\"bogus\": 1}: "),
+    ("[1, 2]", "--env-kwargs must be a JSON object, got '[1, 2]'"),
+    ("{g: 2}", "--env-kwargs must be a JSON object, got '{g: 2}'"),
+])
+def test_bad_env_kwargs_are_one_line_exit_2_and_write_nothing(tmp_path, capsys, text, message):
+    out = tmp_path / "run"
+    expect_user_error(capsys, ["train", "--out", str(out), *TINY, "--env-kwargs", text], message)
+    assert not out.exists()

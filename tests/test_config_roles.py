@@ -17,7 +17,8 @@ BASE = TrainConfig(algo="ctop", env="Hopper-v5").resolved()
 def other_value(name: str):
     """A valid value of field ``name`` other than BASE's."""
     value = getattr(BASE, name)
-    special = {"env": "Walker2d-v5", "actor_hidden": "64,64", "critic_hidden": "64,64",
+    special = {"env": "Walker2d-v5", "env_kwargs": '{"ctrl_cost_weight": 0.05}',
+               "actor_hidden": "64,64", "critic_hidden": "64,64",
                "precision": "bf16", "device": "auto", "beta_init": "0.5",
                "bandit_arms": "-1,0,0.5", "algo": "top-td3"}
     if name in special:

@@ -13,7 +13,7 @@ from ..runs.packing import agent_dir, check_jobs_memory, make_jobs, parse_seeds,
 from ..runs.resume import resume_jobs
 from ..runs.workers import run_jobs
 from ..storage.runfolder import check_new_run_dir
-from ..training.envs import make_env
+from ..training.envs import config_env
 from .options import add_config_options, config_from_args, explicit_options
 
 
@@ -54,7 +54,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     algos = [a.strip() for a in str(base.algo).split(",") if a.strip()]
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
     configs = [replace(base, algo=a, seed=s).resolved() for a in algos for s in seeds]
-    make_env(base.env).close()  # an unknown id or an unfit env: one line, before any work
+    config_env(configs[0]).close()  # an unknown id, bad kwargs or an unfit env: one line
     out = Path(args.out)
     solo = len(configs) == 1
     run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import ConfigError, TrainConfig, stack_key
-from ..training.envs import env_dims, make_env
+from ..training.envs import config_env, env_dims
 from ..training.replay import StackedReplay
 
 ACTIONS = ("new", "redo", "resume", "skip")
@@ -119,7 +119,7 @@ def replay_bytes(jobs: list[StackJob]) -> int:
     total = 0
     for job in jobs:
         c = job.configs[0]
-        env = make_env(c.env)
+        env = config_env(c)
         obs_dim, act_dim = env_dims(env)
         env.close()
         total += StackedReplay.bytes_needed(len(job.configs), min(c.buffer_size, c.total_steps),

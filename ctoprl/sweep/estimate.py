@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..config import TrainConfig, cost_key
+from ..config import TrainConfig, cost_key, parse_env_kwargs
 from ..runs.packing import StackJob
 from ..runs.workers import one_line
 from ..training.builder import learner_spec
@@ -43,8 +43,9 @@ def _median_seconds(step: Callable[[], None], budget_s: float, least: int = 10,
     return chunks[len(chunks) // 2]
 
 
-def _env_seconds(env_id: str, budget_s: float = 0.3) -> tuple[float, int, tuple[int, int]]:
-    env = make_env(env_id)
+def _env_seconds(env_id: str, kwargs: dict | None = None,
+                 budget_s: float = 0.3) -> tuple[float, int, tuple[int, int]]:
+    env = make_env(env_id, kwargs)
     dims = env_dims(env)
     env.reset(seed=0)
     env.action_space.seed(0)
@@ -74,7 +75,8 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
     """
     torch.set_num_threads(threads)
     device = resolve_device(config.device)
-    obs_dim, act_dim = max((_env_dims(e) for e in envs), key=sum)
+    kwargs = parse_env_kwargs(config.env_kwargs)
+    obs_dim, act_dim = max((_env_dims(e, kwargs) for e in envs), key=sum)
     gens = [torch.Generator().manual_seed(i) for i in range(n)]
     stack = Stack(learner_spec(config, obs_dim, act_dim), gens, gens,
                   max(4 * config.batch_size, 2048), device, compile=config.compile)
@@ -91,7 +93,7 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
     warm_s = time.perf_counter() - t0
     if ready is not None:
         ready()
-    env_cost = {e: _env_seconds(e)[:2] for e in envs}
+    env_cost = {e: _env_seconds(e, kwargs)[:2] for e in envs}
     update_s = _median_seconds(one, budget_s)
     return {"n": n, "threads": threads, "compile": bool(config.compile),
             "device": str(device), "update_s": update_s, "warm_s": warm_s, "add_s": add_s,
@@ -100,8 +102,8 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
             "env": env_cost, "kind": "top" if config.is_top else "td3"}
 
 
-def _env_dims(env_id: str) -> tuple[int, int]:
-    env = make_env(env_id)
+def _env_dims(env_id: str, kwargs: dict) -> tuple[int, int]:
+    env = make_env(env_id, kwargs)
     dims = env_dims(env)
     env.close()
     return dims

@@ -9,7 +9,7 @@ from typing import Any
 
 from ..config import ALGOS, NON_NEGATIVE, ConfigError, TrainConfig
 from ..runs.packing import agent_dir, parse_seeds
-from ..training.envs import make_env
+from ..training.envs import config_env
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's Table 1: 3 algorithms x 3 tasks x 5 seeds, 1M env steps each.
@@ -89,8 +89,8 @@ def build_grid(spec: GridSpec) -> Grid:
         raise ConfigError("--seeds must be non-negative")
     configs = [replace(base, algo=a, env=e, seed=s).resolved()
                for e in envs for a in algos for s in seeds]
-    for e in envs:
-        make_env(e).close()  # unknown ids, non-Box or unbounded action spaces
+    for c in {c.env: c for c in configs}.values():
+        config_env(c).close()  # unknown ids, bad kwargs, non-Box or unbounded actions
     out_text = spec.out or preset.get("out")
     if not out_text:
         raise ConfigError("--out is required (or --preset NAME)")

@@ -19,7 +19,7 @@ from ..algo.controllers import OptimismController
 from ..config import TrainConfig
 from ..storage.logs import RunLogger
 from .builder import make_controller
-from .envs import ActionScaler, make_env
+from .envs import ActionScaler, config_env
 from .seeding import agent_seeds
 
 
@@ -140,8 +140,8 @@ def build_agent(config: TrainConfig, run_dir: Path) -> tuple[Agent, torch.Genera
     initialises its networks (every stream derives from its seed alone)."""
     seeds = agent_seeds(config.seed)
     init_gen = torch.Generator().manual_seed(seeds["init"])
-    env = make_env(config.env)
-    eval_envs = [make_env(config.env) for _ in range(config.eval_episodes)]
+    env = config_env(config)
+    eval_envs = [config_env(config) for _ in range(config.eval_episodes)]
     agent = Agent(config=config, run_dir=Path(run_dir), env=env, eval_envs=eval_envs,
                   scaler=ActionScaler(env.action_space),
                   controller=make_controller(config, np.random.default_rng(seeds["controller"])),

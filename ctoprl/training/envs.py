@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import json
 import warnings
+from typing import Any
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, TrainConfig, parse_env_kwargs
 
 
 def _quiet_mujoco_deprecations() -> None:
@@ -68,14 +70,16 @@ class ActionScaler:
         return (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(self.dtype)
 
 
-def make_env(env_id: str) -> gym.Env:
-    """Build one env and check it suits a TD3-family learner."""
+def make_env(env_id: str, kwargs: dict[str, Any] | None = None) -> gym.Env:
+    """Build one env (``kwargs``: those of ``gymnasium.make``) and check it suits a
+    TD3-family learner."""
     check_env_id(env_id)
     try:
-        env = gym.make(env_id)
+        env = gym.make(env_id, **(kwargs or {}))
     except Exception as exc:  # noqa: BLE001 - e.g. a missing optional dependency
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f"cannot create env {env_id!r}: {first}") from None
+        given = f" with --env-kwargs {json.dumps(kwargs)}" if kwargs else ""
+        raise ConfigError(f"cannot create env {env_id!r}{given}: {first}") from None
     space = env.action_space
     if not isinstance(space, gym.spaces.Box):
         env.close()
@@ -88,6 +92,11 @@ def make_env(env_id: str) -> gym.Env:
     if not isinstance(env.observation_space, gym.spaces.Box):
         env = gym.wrappers.FlattenObservation(env)
     return env
+
+
+def config_env(config: TrainConfig) -> gym.Env:
+    """The env of a config: its id with its ``env_kwargs``."""
+    return make_env(config.env, parse_env_kwargs(config.env_kwargs))
 
 
 def env_dims(env: gym.Env) -> tuple[int, int]:

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from ..algo.learner import make_act_fn
-from ..config import ConfigError
+from ..config import ConfigError, parse_env_kwargs
 from .envs import ActionScaler, make_env
 from .models import load_model
 from .seeding import eval_seed
@@ -24,7 +24,8 @@ def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0,
         raise ConfigError(f"--episodes must be positive, got {episodes}")
     spec, data = load_model(path)  # weights-only; a refused or damaged file: ConfigError
     env_id = data["config"]["env"]
-    envs = [make_env(env_id) for _ in range(episodes)]
+    kwargs = parse_env_kwargs(data["config"].get("env_kwargs", "{}"))
+    envs = [make_env(env_id, kwargs) for _ in range(episodes)]
     actor = spec.actor_layout.flatten(data["actor"]).to(device)
     returns = evaluate_policies(make_act_fn(spec), actor, [envs],
                                 [ActionScaler(envs[0].action_space)], [seed], 0,

@@ -42,7 +42,7 @@ from ..storage.runfolder import (
 )
 from .agent import Agent, build_agent
 from .builder import learner_spec
-from .envs import env_dims, make_env
+from .envs import config_env, env_dims
 from .evaluation import evaluate_policies
 from .metrics import TrainMetrics
 from .models import save_model
@@ -93,7 +93,7 @@ class Trainer:
             else "resume with train_group(..., resume=True)")
         self.c0 = self.configs[0]
         self.device = resolve_device(self.c0.device)
-        probe = make_env(self.c0.env)  # checks the env id and its spaces
+        probe = config_env(self.c0)  # checks the env id, its kwargs and its spaces
         self.obs_dim, self.act_dim = env_dims(probe)
         probe.close()
         for d in self.run_dirs:
