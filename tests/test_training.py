@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -250,6 +251,7 @@ def test_run_folder_contents(tmp_path, algo):
     assert meta["versions"]["torch"] == torch.__version__
     assert meta["versions"]["gymnasium"] == gym.__version__
     assert "git_revision" in meta
+    assert meta["command"] == sys.argv  # the command line of the process that trained it
 
     cols, evals = read_csv(out / "evals.csv")
     assert cols == ["env_step", "return_mean", "return_std", "episodes", "wall_s"]

@@ -9,6 +9,7 @@ import os
 import platform
 import socket
 import subprocess
+import sys
 import time
 from importlib import metadata
 from pathlib import Path
@@ -119,8 +120,10 @@ class RunLogger:
                 "train": self.train.sync()}
 
     def write_config(self, config: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
+        """config.json: the resolved config, the versions, the git revision, the time and
+        ``command``, the command line of the process that trains the run (``sys.argv``)."""
         data = {"config": config, "versions": versions(), "git_revision": git_revision(),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": list(sys.argv)}
         data.update(extra or {})
         write_json_atomic(self.run_dir / "config.json", data)
 
@@ -134,7 +137,7 @@ class RunLogger:
         data["config"] = config
         data.setdefault("resumed", []).append(
             {"env_step": env_step, "at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-             "versions": versions(), "git_revision": git_revision()})
+             "versions": versions(), "git_revision": git_revision(), "command": list(sys.argv)})
         write_json_atomic(path, data)
 
     def status(self, state: str, env_step: int, total_steps: int, message: str = "",
