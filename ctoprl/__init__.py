@@ -10,9 +10,10 @@ _os.environ.setdefault(
                   "ctoprl", "inductor"))
 
 from .config import ConfigError, TrainConfig  # noqa: E402
+from .training.policy import Policy, load_policy  # noqa: E402
 from .version import __version__  # noqa: E402
 
-__all__ = ["ConfigError", "TrainConfig", "__version__", "train"]
+__all__ = ["ConfigError", "Policy", "TrainConfig", "__version__", "load_policy", "train"]
 
 
 def train(config, out, **kwargs):
@@ -20,3 +21,4 @@ def train(config, out, **kwargs):
     from .trainer import train as _train
 
     return _train(config, out, **kwargs)
+

@@ -13,11 +13,11 @@ from dataclasses import MISSING, fields, replace
 from pathlib import Path
 from typing import Any
 
+from .cli_policy import add_policy_parsers
 from .config import (
     ALGO_DEFAULTS,
     ALGOS,
     AT_LEAST_ONE,
-    NON_NEGATIVE,
     ConfigError,
     TrainConfig,
     kebab,
@@ -233,17 +233,6 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_evaluate(args: argparse.Namespace) -> int:
-    from .training.evaluation import evaluate_run
-
-    AT_LEAST_ONE.check("--episodes", args.episodes)
-    NON_NEGATIVE.check("--seed", args.seed)
-    mean, std, returns = evaluate_run(Path(args.run_dir), episodes=args.episodes,
-                                      seed=args.seed, device=args.device)
-    print(f"{args.run_dir}: return {mean:.2f} ± {std:.2f} over {len(returns)} episode(s)")
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ctoprl", description="cTOP, TOP-TD3 and TD3 for continuous control.")
@@ -267,12 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_options(train)
     train.set_defaults(func=cmd_train)
 
-    ev = sub.add_parser("evaluate", help="evaluate a run's final parameters")
-    ev.add_argument("run_dir", help="a run folder holding final_model.pt")
-    ev.add_argument("--episodes", type=int, default=10, help="episodes to run")
-    ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
-    ev.add_argument("--device", default="cpu", help="cpu or cuda")
-    ev.set_defaults(func=cmd_evaluate)
+    add_policy_parsers(sub)  # evaluate (ctoprl.cli_policy)
 
     st = sub.add_parser("status", help="state, steps, score and checkpoint of a run's agents")
     st.add_argument("run_dir", help="a run folder (solo, or the --out of a multi-agent run)")

@@ -1,7 +1,8 @@
-"""Evaluation: every agent's deterministic episodes side by side, and of saved models."""
+"""Evaluation: every agent's deterministic episodes side by side, and of saved policies."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -9,28 +10,52 @@ import torch
 
 from ..algo.learner import make_act_fn
 from ..config import ConfigError
-from .envs import ActionScaler, make_env
-from .models import load_model
+from .envs import ActionScaler, env_dims, make_env
+from .policy import Policy, load_policy, note
 from .seeding import eval_seed
 
 
-def evaluate_run(run_dir: Path, episodes: int = 10, seed: int = 0,
-                 device: str = "cpu") -> tuple[float, float, list[float]]:
-    """Mean and std of the deterministic policy's return over ``episodes`` episodes."""
-    path = Path(run_dir) / "final_model.pt"
-    if not path.is_file():
-        raise ConfigError(f"{str(run_dir)!r} holds no final_model.pt (is the run finished?)")
+def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = 0,
+                 device: str = "cpu", step: int | None = None,
+                 warn: Callable[[str], None] = note) -> tuple[float, float, list[float]]:
+    """Mean and std of the deterministic policy's return over ``episodes`` episodes, of
+    whatever :func:`ctoprl.training.policy.load_policy` takes: a run folder (its final
+    model, the checkpoint of ``step``, else its newest checkpoint), a checkpoint file or an
+    exported folder."""
     if episodes <= 0:
         raise ConfigError(f"--episodes must be positive, got {episodes}")
-    spec, data = load_model(path)  # weights-only; a refused or damaged file: ConfigError
-    env_id = data["config"]["env"]
-    envs = [make_env(env_id) for _ in range(episodes)]
-    actor = spec.actor_layout.flatten(data["actor"]).to(device)
-    returns = evaluate_policies(make_act_fn(spec), actor, [envs],
-                                [ActionScaler(envs[0].action_space)], [seed], 0,
-                                torch.device(device))[0]
-    for env in envs:
-        env.close()
+    policy = load_policy(run_dir, step=step, device=device, warn=warn)
+    return evaluate_policy(policy, episodes, seed)
+
+
+def check_env_fits(policy: Policy, env) -> None:
+    """ConfigError unless ``env`` has the observation size and action bounds the policy
+    was trained on (an export names its env; another version of it may differ)."""
+    obs_dim, act_dim = env_dims(env)
+    space = env.action_space
+    if (obs_dim, act_dim) != (policy.spec.obs_dim, policy.spec.act_dim) or not (
+            np.array_equal(space.low, policy.action_space.low)
+            and np.array_equal(space.high, policy.action_space.high)):
+        raise ConfigError(f"env {policy.env_id!r} here has {obs_dim} observations and "
+                          f"{act_dim} actions in [{space.low.min():g}, {space.high.max():g}]; "
+                          f"the policy was trained on {policy.spec.obs_dim} and "
+                          f"{policy.spec.act_dim} in [{policy.action_space.low.min():g}, "
+                          f"{policy.action_space.high.max():g}] (another version of the env?)")
+
+
+def evaluate_policy(policy: Policy, episodes: int = 10,
+                    seed: int = 0) -> tuple[float, float, list[float]]:
+    """The policy's deterministic episodes, stepped side by side as the training's
+    evaluations are (:func:`evaluate_policies`, evaluation index 0, reset seeds from
+    ``seed``)."""
+    envs = [make_env(policy.env_id) for _ in range(episodes)]
+    try:
+        check_env_fits(policy, envs[0])
+        returns = evaluate_policies(make_act_fn(policy.spec), policy.actor, [envs],
+                                    [policy.scaler], [seed], 0, policy.device)[0]
+    finally:
+        for env in envs:
+            env.close()
     return float(np.mean(returns)), float(np.std(returns)), returns
 
 

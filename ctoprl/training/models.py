@@ -43,6 +43,15 @@ def save_model(path: Path, spec: LearnerSpec, state: AgentState, index: int,
     write_model_file(path, data)
 
 
+def spec_from_dict(fields: dict) -> LearnerSpec:
+    """The LearnerSpec of a saved ``asdict(spec)`` (its hidden sizes as tuples again);
+    KeyError/TypeError/ValueError if it is none."""
+    spec_fields = dict(fields)
+    for key in ("actor_hidden", "critic_hidden"):
+        spec_fields[key] = tuple(int(n) for n in spec_fields[key])
+    return LearnerSpec(**spec_fields)
+
+
 def load_model(path: str | Path) -> tuple[LearnerSpec, dict]:
     """The spec and data of a file written by :func:`save_model`, loaded weights-only (a
     crafted pickle cannot run code); CheckpointError naming the file if it is refused,
@@ -50,10 +59,7 @@ def load_model(path: str | Path) -> tuple[LearnerSpec, dict]:
     data = read_model_file(path)
     where = f"model {str(path)!r}"
     try:
-        spec_fields = dict(data["spec"])
-        for key in ("actor_hidden", "critic_hidden"):
-            spec_fields[key] = tuple(spec_fields[key])
-        spec = LearnerSpec(**spec_fields)
+        spec = spec_from_dict(data["spec"])
         if not isinstance(data["config"]["env"], str):
             raise TypeError("the env id is not a string")
         for key in ("actor", "actor_target"):

@@ -1,0 +1,41 @@
+"""``ctoprl evaluate``: trained policies from any saved step.
+
+It takes a run folder (its final model, ``--step N`` for one of its checkpoints, else
+its newest checkpoint), a checkpoint file, or an exported folder. Bad input
+stops with one line and exit code 2 before any work (:func:`ctoprl.cli.main` reports
+every ConfigError so).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from .config import AT_LEAST_ONE, NON_NEGATIVE
+from .training.evaluation import evaluate_policy
+from .training.policy import load_policy
+
+SOURCE_HELP = ("a run folder (its final_model.pt; without one, its newest checkpoint), a "
+               "checkpoint file (<run>/checkpoints/step_<n>.pt)")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    AT_LEAST_ONE.check("--episodes", args.episodes)
+    NON_NEGATIVE.check("--seed", args.seed)
+    NON_NEGATIVE.check("--step", args.step)
+    policy = load_policy(args.run_dir, step=args.step, device=args.device)
+    mean, std, returns = evaluate_policy(policy, episodes=args.episodes, seed=args.seed)
+    print(f"{args.run_dir}: return {mean:.2f} ± {std:.2f} over {len(returns)} episode(s)")
+    return 0
+
+
+def add_policy_parsers(sub) -> None:
+    """The ``evaluate`` subcommand (hooked into :func:`ctoprl.cli.build_parser`)."""
+    ev = sub.add_parser("evaluate", help="evaluate a run's final model, any checkpoint or an "
+                                         "exported model")
+    ev.add_argument("run_dir", help=f"{SOURCE_HELP} or an exported folder")
+    ev.add_argument("--step", type=int, default=None, metavar="N",
+                    help="the run's checkpoint of env step N (default: the final model)")
+    ev.add_argument("--episodes", type=int, default=10, help="episodes to run")
+    ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
+    ev.add_argument("--device", default="cpu", help="cpu or cuda")
+    ev.set_defaults(func=cmd_evaluate)

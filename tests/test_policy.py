@@ -1,0 +1,298 @@
+"""Trained policies (issue 11): ``ctoprl.load_policy`` of a final model and a checkpoint
+plays what ``ctoprl evaluate`` plays; ``evaluate`` takes any checkpointed step and a
+killed run.
+
+Everything starts from one tiny real cTOP run on Hopper-v5 (300 env steps, a checkpoint
+and an evaluation every 150), trained through the command line in a subprocess.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import ctoprl
+from ctoprl.algo.learner import make_act_fn
+from ctoprl.cli import main
+from ctoprl.storage import checkpoints as ckpt
+from ctoprl.training import evaluation
+from ctoprl.training.envs import make_env
+from ctoprl.training.evaluation import evaluate_policies, evaluate_run
+from ctoprl.training.models import load_model
+from ctoprl.training.seeding import eval_seed
+
+ROOT = Path(__file__).resolve().parent.parent
+TRAIN = ["train", "--env", "Hopper-v5", "--algo", "ctop", "--seed", "3", "--total-steps",
+         "300", "--random-steps", "150", "--learning-starts", "150", "--batch-size", "8",
+         "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
+         "--eval-every", "150", "--eval-episodes", "2", "--checkpoint-every", "150",
+         "--no-compile", "--threads", "1", "--no-progress"]
+
+
+def ctoprl_cli(*args: str, env: dict | None = None, timeout: float = 300,
+               cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    """``python -m ctoprl ARGS`` in a fresh process (this checkout's package)."""
+    full = dict(os.environ if env is None else env)
+    full["PYTHONPATH"] = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    return subprocess.run([sys.executable, "-m", "ctoprl", *args], capture_output=True,
+                          text=True, env=full, timeout=timeout, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def hopper_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("hopper") / "run"
+    proc = ctoprl_cli(*TRAIN, "--out", str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out
+
+
+@pytest.fixture
+def run(hopper_run, tmp_path) -> Path:
+    return Path(shutil.copytree(hopper_run, tmp_path / "run"))
+
+
+def evals_rows(run_dir: Path) -> list[dict[str, str]]:
+    import csv
+
+    with open(run_dir / "evals.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def one_error_line(err: str, *fragments: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("ctoprl: error: "), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+class Recorder:
+    """An env wrapper's log: every observation an env returned and every action it got."""
+
+    def __init__(self, monkeypatch):
+        self.envs: list = []
+        made = evaluation.make_env
+
+        def make(env_id, **kwargs):
+            env = made(env_id, **kwargs)
+            env.obs_log, env.action_log = [], []
+            reset, step = env.reset, env.step
+
+            def logged_reset(**kw):
+                out = reset(**kw)
+                env.obs_log.append(np.asarray(out[0], dtype=np.float32))
+                return out
+
+            def logged_step(action):
+                env.action_log.append(np.array(action))
+                out = step(action)
+                env.obs_log.append(np.asarray(out[0], dtype=np.float32))
+                return out
+
+            env.reset, env.step = logged_reset, logged_step
+            self.envs.append(env)
+            return env
+
+        monkeypatch.setattr(evaluation, "make_env", make)
+
+
+def play_side_by_side(policy, episodes: int, seed: int, eval_index: int = 0):
+    """The policy's own episodes, a plain Gymnasium loop calling ``policy(obs_batch)``:
+    (returns, lengths). A finished episode's last observation stays in the batch."""
+    envs = [make_env(policy.env_id) for _ in range(episodes)]
+    obs = np.stack([env.reset(seed=eval_seed(seed, eval_index, j))[0]
+                    for j, env in enumerate(envs)]).astype(np.float32)
+    returns, lengths, done = [0.0] * episodes, [0] * episodes, [False] * episodes
+    while not all(done):
+        actions = policy(obs if episodes > 1 else obs[0])
+        actions = actions if episodes > 1 else actions[None]
+        for j, env in enumerate(envs):
+            if done[j]:
+                continue
+            o, r, term, trunc, _ = env.step(actions[j])
+            returns[j] += float(r)
+            lengths[j] += 1
+            obs[j] = o
+            done[j] = term or trunc
+    return returns, lengths
+
+
+# --------------------------------------------------------------------------- load_policy
+def test_policy_of_a_final_model_acts_as_evaluate_does(hopper_run, monkeypatch, capsys):
+    policy = ctoprl.load_policy(hopper_run)
+    assert (policy.env_id, policy.algo, policy.seed, policy.env_step) == (
+        "Hopper-v5", "ctop", 3, 300)
+    assert (policy.spec.obs_dim, policy.spec.act_dim, policy.spec.actor_hidden) == (11, 3, (8,))
+    assert policy.kind == "final model" and policy.source == hopper_run / "final_model.pt"
+    spec, data = load_model(hopper_run / "final_model.pt")
+    assert torch.equal(policy.actor, spec.actor_layout.flatten(data["actor"]))
+
+    recorder = Recorder(monkeypatch)
+    capsys.readouterr()
+    assert main(["evaluate", str(hopper_run), "--episodes", "3", "--seed", "5"]) == 0
+    line = capsys.readouterr().out.strip()
+    envs = recorder.envs
+    assert len(envs) == 3
+    # every step of `ctoprl evaluate`: the batch of the three observations (a finished
+    # episode's last one stays in it) -> exactly the actions each env was given
+    steps = max(len(env.action_log) for env in envs)
+    for t in range(steps):
+        batch = np.stack([env.obs_log[min(t, len(env.obs_log) - 1)] for env in envs])
+        actions = policy(batch)
+        assert actions.shape == (3, 3) and actions.dtype == np.float32
+        for j, env in enumerate(envs):
+            if t < len(env.action_log):
+                np.testing.assert_array_equal(actions[j], env.action_log[t])
+    low, high = policy.action_space.low, policy.action_space.high
+    assert np.all(actions >= low) and np.all(actions <= high)
+    # and evaluating with the policy itself gives evaluate's returns, bit for bit
+    returns, lengths = play_side_by_side(policy, 3, seed=5)
+    mean, std, expected = evaluate_run(hopper_run, episodes=3, seed=5)
+    assert returns == expected and all(n > 1 for n in lengths)
+    assert line == f"{hopper_run}: return {mean:.2f} ± {std:.2f} over 3 episode(s)"
+
+
+def test_one_observation_is_one_episode_of_evaluate(hopper_run):
+    policy = ctoprl.load_policy(hopper_run)
+    obs = make_env("Hopper-v5").reset(seed=0)[0]
+    single = policy(obs)
+    assert single.shape == (3,)
+    assert np.array_equal(single, policy(obs.astype(np.float64).tolist()))  # any float input
+    returns, _ = play_side_by_side(policy, 1, seed=2)
+    assert returns == evaluate_run(hopper_run, episodes=1, seed=2)[2]
+    with pytest.raises(ValueError, match=r"expected an observation \[11\]"):
+        policy(np.zeros(5))
+
+
+def test_policy_of_a_checkpoint_scores_what_the_training_logged(hopper_run, capsys):
+    """The checkpoint of step 150 is the actor that training evaluated at step 150: its
+    evaluation with the training's seeds (evaluation index 1) reproduces evals.csv."""
+    logged = {int(r["env_step"]): r for r in evals_rows(hopper_run)}
+    for source, step, index in ((hopper_run, 150, 1), (hopper_run / "checkpoints" /
+                                                       "step_150.pt", None, 1),
+                                (hopper_run, 300, 2), (hopper_run, None, 2)):
+        policy = ctoprl.load_policy(source, step=step)
+        envs = [make_env("Hopper-v5") for _ in range(2)]
+        returns = evaluate_policies(make_act_fn(policy.spec), policy.actor, [envs],
+                                    [policy.scaler], [3], index)[0]
+        row = logged[policy.env_step]
+        assert repr(float(np.mean(returns))) == row["return_mean"]
+        assert repr(float(np.std(returns))) == row["return_std"]
+        assert play_side_by_side(policy, 2, seed=3, eval_index=index)[0] == returns
+    early = ctoprl.load_policy(hopper_run, step=150)
+    assert early.kind == "checkpoint" and early.env_step == 150
+    assert not torch.equal(early.actor, ctoprl.load_policy(hopper_run).actor)
+    capsys.readouterr()
+    assert main(["evaluate", str(hopper_run), "--step", "150", "--episodes", "2"]) == 0
+    mean, std, _ = evaluate_run(hopper_run, episodes=2, step=150)
+    assert capsys.readouterr().out.strip() == (
+        f"{hopper_run}: return {mean:.2f} ± {std:.2f} over 2 episode(s)")
+
+
+# --------------------------------------------------------------------------- a killed run
+def test_a_killed_run_evaluates_its_newest_checkpoint(tmp_path):
+    out = tmp_path / "killed"
+    argv = [a if a != "300" else "200000" for a in TRAIN] + ["--out", str(out)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "ctoprl", *argv], env=env, cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while len(ckpt.list_checkpoints(out)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    newest = ckpt.list_checkpoints(out)[0][0]
+    assert newest >= 300 and not (out / "final_model.pt").exists()
+    assert json.loads((out / "status.json").read_text())["state"] == "running"
+    proc = ctoprl_cli("evaluate", str(out), "--episodes", "2")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.strip() == (f"ctoprl: note: {str(out)!r} holds no final_model.pt "
+                                   "(run state: interrupted); using its newest checkpoint, "
+                                   f"step {newest}")
+    mean, std, _ = evaluate_run(out, episodes=2, step=newest)
+    assert proc.stdout.strip() == f"{out}: return {mean:.2f} ± {std:.2f} over 2 episode(s)"
+    policy = ctoprl.load_policy(out, warn=lambda message: None)
+    assert policy.env_step == newest and policy.kind == "checkpoint"
+
+
+def test_a_damaged_newest_checkpoint_is_passed_over_a_planted_one_refused(run, tmp_path):
+    (run / "final_model.pt").unlink()
+    newest = run / "checkpoints" / "step_300.pt"
+    newest.write_bytes(newest.read_bytes()[:500])
+    said: list[str] = []
+    policy = ctoprl.load_policy(run, warn=said.append)
+    assert policy.env_step == 150
+    assert said[0].startswith(f"checkpoint {str(newest)!r} is corrupt")
+    assert "using its newest checkpoint, step 150" in said[1]
+
+    marker = tmp_path / "pwned"
+    data = torch.load(run / "checkpoints" / "step_150.pt", weights_only=True)
+    data["extra"] = [RunsCode(marker)]
+    torch.save(data, newest)
+    with pytest.raises(ckpt.UnsafeFileError, match="could run code"):
+        ctoprl.load_policy(run, warn=said.append)
+    proc = ctoprl_cli("evaluate", str(run), "--episodes", "1")
+    assert proc.returncode == 2
+    one_error_line(proc.stderr, f"checkpoint {str(newest)!r}", "refused")
+    assert not marker.exists()
+
+
+class RunsCode:
+    """Unpickling this runs a shell command that creates ``marker``: a crafted file."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {shlex.quote(str(self.marker))}",))
+
+
+# --------------------------------------------------------------------------- bad input
+def assert_one_line_errors(cases: dict[str, tuple[list[str], str]], folder: Path,
+                           capsys) -> None:
+    """Each command: exit 2, one line naming the problem, nothing printed or written."""
+    before = snapshot(folder)
+    for name, (argv, fragment) in cases.items():
+        capsys.readouterr()
+        assert main(argv) == 2, name
+        captured = capsys.readouterr()
+        assert captured.out == "", name
+        one_error_line(captured.err, fragment)
+        assert snapshot(folder) == before, name
+
+
+def test_bad_paths_and_steps_to_evaluate_are_one_line_errors(run, tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "empty").mkdir()
+    assert_one_line_errors({
+        "a missing path": (["evaluate", str(tmp_path / "nope")], "does not exist"),
+        "a step without checkpoint": (
+            ["evaluate", str(run), "--step", "77"],
+            f"run {str(run)!r} has no checkpoint of step 77 (its checkpoints: 150, 300)"),
+        "--step -1": (["evaluate", str(run), "--step", "-1"], "--step must be >= 0, got -1"),
+        "a folder with no model": (["evaluate", str(tmp_path / "empty")],
+                                   "holds no final_model.pt, no checkpoint"),
+        "another file": (["evaluate", str(tmp_path / "afile")], "is neither a run"),
+        "a checkpoint at another step": (
+            ["evaluate", str(run / "checkpoints" / "step_150.pt"), "--step", "300"],
+            "names another step"),
+    }, tmp_path, capsys)
