@@ -256,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_options(train)
     train.set_defaults(func=cmd_train)
 
-    add_policy_parsers(sub)  # evaluate (ctoprl.cli_policy)
+    add_policy_parsers(sub)  # evaluate, export (ctoprl.cli_policy)
 
     st = sub.add_parser("status", help="state, steps, score and checkpoint of a run's agents")
     st.add_argument("run_dir", help="a run folder (solo, or the --out of a multi-agent run)")

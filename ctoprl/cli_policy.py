@@ -1,7 +1,7 @@
-"""``ctoprl evaluate``: trained policies from any saved step.
+"""``ctoprl evaluate`` and ``ctoprl export``: trained policies from any saved step.
 
-It takes a run folder (its final model, ``--step N`` for one of its checkpoints, else
-its newest checkpoint), a checkpoint file, or an exported folder. Bad input
+Both take a run folder (its final model, ``--step N`` for one of its checkpoints, else
+its newest checkpoint), a checkpoint file, or (evaluate) an exported folder. Bad input
 stops with one line and exit code 2 before any work (:func:`ctoprl.cli.main` reports
 every ConfigError so).
 """
@@ -9,9 +9,11 @@ every ConfigError so).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from .config import AT_LEAST_ONE, NON_NEGATIVE
+from .config import AT_LEAST_ONE, NON_NEGATIVE, ConfigError
 from .training.evaluation import evaluate_policy
+from .training.export import export_model
 from .training.policy import load_policy
 
 SOURCE_HELP = ("a run folder (its final_model.pt; without one, its newest checkpoint), a "
@@ -28,8 +30,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    NON_NEGATIVE.check("--step", args.step)
+    if args.out is None:
+        raise ConfigError("the following arguments are required: --out")
+    if Path(args.out).resolve() == Path(args.run_dir).resolve():
+        raise ConfigError("--out names the run folder itself; export into another folder")
+    config = export_model(args.run_dir, args.out, step=args.step, overwrite=args.overwrite)
+    print(f"exported {config['algo']} seed {config['seed']} on {config['env']} at env step "
+          f"{config['env_step']} ({config['source']['kind']}) -> {args.out}")
+    return 0
+
+
 def add_policy_parsers(sub) -> None:
-    """The ``evaluate`` subcommand (hooked into :func:`ctoprl.cli.build_parser`)."""
+    """The ``evaluate`` and ``export`` subcommands (hooked into :func:`ctoprl.cli.build_parser`)."""
     ev = sub.add_parser("evaluate", help="evaluate a run's final model, any checkpoint or an "
                                          "exported model")
     ev.add_argument("run_dir", help=f"{SOURCE_HELP} or an exported folder")
@@ -39,3 +53,15 @@ def add_policy_parsers(sub) -> None:
     ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     ev.add_argument("--device", default="cpu", help="cpu or cuda")
     ev.set_defaults(func=cmd_evaluate)
+
+    ex = sub.add_parser("export", help="write a run's networks, config and model card to a "
+                                       "folder to share (safetensors, no pickle)")
+    ex.add_argument("run_dir", help=SOURCE_HELP)
+    ex.add_argument("--step", type=int, default=None, metavar="N",
+                    help="export the checkpoint of env step N (default: the final model)")
+    ex.add_argument("--out", default=None, metavar="DIR",
+                    help="the export folder: new or empty (model.safetensors, config.json, "
+                         "README.md)")
+    ex.add_argument("--overwrite", action="store_true",
+                    help="replace the export already in --out")
+    ex.set_defaults(func=cmd_export)

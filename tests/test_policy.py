@@ -1,6 +1,7 @@
-"""Trained policies (issue 11): ``ctoprl.load_policy`` of a final model and a checkpoint
-plays what ``ctoprl evaluate`` plays; ``evaluate`` takes any checkpointed step and a
-killed run.
+"""Trained policies (issue 11): ``ctoprl.load_policy`` of a final model, a checkpoint and
+an export plays what ``ctoprl evaluate`` plays; ``ctoprl export`` writes safetensors, a
+config and a model card that load back without any pickle; ``evaluate`` takes any
+checkpointed step, a killed run and an export.
 
 Everything starts from one tiny real cTOP run on Hopper-v5 (300 env steps, a checkpoint
 and an evaluation every 150), trained through the command line in a subprocess.
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shlex
 import shutil
 import signal
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 import ctoprl
 from ctoprl.algo.learner import make_act_fn
@@ -296,3 +299,149 @@ def test_bad_paths_and_steps_to_evaluate_are_one_line_errors(run, tmp_path, caps
             ["evaluate", str(run / "checkpoints" / "step_150.pt"), "--step", "300"],
             "names another step"),
     }, tmp_path, capsys)
+
+
+# --------------------------------------------------------------------------- export
+def test_export_writes_safetensors_a_config_and_a_model_card(hopper_run, tmp_path):
+    out = tmp_path / "export"
+    proc = ctoprl_cli("export", str(hopper_run), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == (f"exported ctop seed 3 on Hopper-v5 at env step 300 "
+                                   f"(final model) -> {out}")
+    assert sorted(p.name for p in out.iterdir()) == ["README.md", "config.json",
+                                                     "model.safetensors"]
+    tensors = load_file(out / "model.safetensors")  # safetensors alone, no ctoprl
+    spec, data = load_model(hopper_run / "final_model.pt")
+    for network, key, row in (("actor", "actor", 0), ("critic1", "critic", 0),
+                              ("critic2", "critic", 1), ("actor_target", "actor_target", 0),
+                              ("critic1_target", "critic_target", 0),
+                              ("critic2_target", "critic_target", 1)):
+        for i, layer in enumerate(data[key]):
+            name = f"{network}.{i // 2}.{'weight' if i % 2 == 0 else 'bias'}"
+            assert torch.equal(tensors[name], layer[row]), name
+    assert len(tensors) == 6 * 4 and tensors["actor.0.weight"].shape == (11, 8)
+    from safetensors import safe_open
+
+    with safe_open(str(out / "model.safetensors"), framework="pt") as f:
+        meta = f.metadata()
+    assert {k: meta[k] for k in ("format", "env", "algo", "seed", "env_step")} == {
+        "format": "ctoprl-export-1", "env": "Hopper-v5", "algo": "ctop", "seed": "3",
+        "env_step": "300"}
+
+    config = json.loads((out / "config.json").read_text())
+    run_meta = json.loads((hopper_run / "config.json").read_text())
+    assert config["config"] == run_meta["config"] and config["spec"] == data["spec"] | {
+        "actor_hidden": [8], "critic_hidden": [8]}
+    assert config["action_space"] == {"low": [-1.0] * 3, "high": [1.0] * 3,
+                                      "dtype": "float32"}
+    last = evals_rows(hopper_run)[-1]
+    assert config["evaluation"]["return_mean"] == float(last["return_mean"])
+    assert config["training"]["command"] == run_meta["command"]
+    assert config["versions"]["torch"] == torch.__version__
+
+    card = (out / "README.md").read_text()
+    command = "ctoprl " + shlex.join(TRAIN + ["--out", str(hopper_run)])
+    assert f"```bash\n{command}\n```" in card
+    score = f"{float(last['return_mean']):.2f} ± {float(last['return_std']):.2f} over 2"
+    for fact in ("| algorithm | `ctop`: cTOP", "| environment | `Hopper-v5` (gymnasium ",
+                 "| seed | 3 |", "| env steps | 300 (the final model) |",
+                 f"| evaluation | {score} episode(s) at env step 300",
+                 f"torch {torch.__version__}", "actor 11-8-3"):
+        assert fact in card, fact
+
+
+def test_an_export_plays_as_its_run_without_any_pickle(hopper_run, tmp_path, monkeypatch):
+    out = tmp_path / "export"
+    assert main(["export", str(hopper_run), "--out", str(out)]) == 0
+    from_run = ctoprl.load_policy(hopper_run)
+    expected = evaluate_run(hopper_run, episodes=3, seed=1)
+
+    def no_pickle(*args, **kwargs):
+        raise AssertionError("an export was unpickled")
+
+    monkeypatch.setattr(torch, "load", no_pickle)
+    monkeypatch.setattr(pickle, "load", no_pickle)
+    monkeypatch.setattr(pickle, "loads", no_pickle)
+    policy = ctoprl.load_policy(out)
+    assert policy.kind == "export" and policy.env_step == 300
+    assert (policy.env_id, policy.algo, policy.seed) == ("Hopper-v5", "ctop", 3)
+    assert torch.equal(policy.actor, from_run.actor)
+    obs = np.random.default_rng(0).normal(size=(4, 11))
+    np.testing.assert_array_equal(policy(obs), from_run(obs))
+    assert evaluate_run(out, episodes=3, seed=1) == expected
+    assert play_side_by_side(policy, 3, seed=1)[0] == expected[2]
+
+
+def test_export_of_a_checkpoint_step(hopper_run, tmp_path, capsys):
+    out = tmp_path / "early"
+    assert main(["export", str(hopper_run), "--step", "150", "--out", str(out)]) == 0
+    card = (out / "README.md").read_text()
+    first = evals_rows(hopper_run)[0]
+    assert "| env steps | 150 (checkpoint step_150.pt; the run was set to 300) |" in card
+    assert (f"{float(first['return_mean']):.2f} ± {float(first['return_std']):.2f} over 2 "
+            "episode(s) at env step 150") in card
+    policy = ctoprl.load_policy(out)
+    assert policy.env_step == 150
+    assert torch.equal(policy.actor, ctoprl.load_policy(hopper_run, step=150).actor)
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "2"]) == 0
+    mean, std, _ = evaluate_run(hopper_run, step=150, episodes=2)
+    assert capsys.readouterr().out.strip() == (
+        f"{out}: return {mean:.2f} ± {std:.2f} over 2 episode(s)")
+    # --overwrite replaces an export (and keeps what else the folder holds)
+    (out / "notes.txt").write_text("mine")
+    assert main(["export", str(hopper_run), "--out", str(out), "--overwrite"]) == 0
+    assert ctoprl.load_policy(out).env_step == 300 and (out / "notes.txt").exists()
+
+
+def test_bad_exports_are_one_line_errors_and_write_nothing(run, tmp_path, capsys):
+    export = tmp_path / "export"
+    assert main(["export", str(run), "--out", str(export)]) == 0
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("x")
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "empty").mkdir()
+    new = str(tmp_path / "new")
+    assert_one_line_errors({
+        "evaluate an export at a step": (["evaluate", str(export), "--step", "150"],
+                                         "is an exported model"),
+        "no --out": (["export", str(run)], "required: --out"),
+        "into a foreign folder": (["export", str(run), "--out", str(tmp_path / "mine"),
+                                   "--overwrite"], "is not empty and holds no export"),
+        "over an export": (["export", str(run), "--out", str(export)], "pass --overwrite"),
+        "into the run itself": (["export", str(run), "--out", str(run), "--overwrite"],
+                                "the run folder itself"),
+        "into a run": (["export", str(export), "--out", str(run), "--overwrite"],
+                       "holds a run"),
+        "onto a file": (["export", str(run), "--out", str(tmp_path / "afile")],
+                        "is not a folder"),
+        "an export": (["export", str(export), "--out", new], "is an export already"),
+        "a missing step": (["export", str(run), "--step", "7", "--out", new],
+                           "no checkpoint of step 7"),
+        "a folder with no model": (["export", str(tmp_path / "empty"), "--out", new],
+                                   "holds no final_model.pt"),
+    }, tmp_path, capsys)
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_damaged_or_foreign_export_is_named(run, tmp_path, capsys):
+    out = tmp_path / "export"
+    assert main(["export", str(run), "--out", str(out)]) == 0
+    model = out / "model.safetensors"
+    good = model.read_bytes()
+    marker = tmp_path / "pwned"
+    for damage in ("truncated", "a pickle"):
+        if damage == "truncated":
+            model.write_bytes(good[:-10])
+        else:  # a pickle that runs code, renamed: safetensors never unpickles it
+            torch.save({"x": RunsCode(marker)}, model)
+        capsys.readouterr()
+        assert main(["evaluate", str(out)]) == 2
+        one_error_line(capsys.readouterr().err, f"model {str(model)!r} is corrupt")
+    assert not marker.exists()
+    model.write_bytes(good)
+    config = json.loads((out / "config.json").read_text())
+    config["spec"]["actor_hidden"] = [16]
+    (out / "config.json").write_text(json.dumps(config))
+    assert main(["evaluate", str(out)]) == 2
+    one_error_line(capsys.readouterr().err, f"model {str(model)!r}: actor does not fit")
