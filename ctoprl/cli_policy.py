@@ -15,6 +15,7 @@ from .config import AT_LEAST_ONE, NON_NEGATIVE, ConfigError
 from .training.evaluation import evaluate_policy
 from .training.export import export_model
 from .training.policy import load_policy
+from .training.video import check_video_dir, check_video_support
 
 SOURCE_HELP = ("a run folder (its final_model.pt; without one, its newest checkpoint), a "
                "checkpoint file (<run>/checkpoints/step_<n>.pt)")
@@ -24,8 +25,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     AT_LEAST_ONE.check("--episodes", args.episodes)
     NON_NEGATIVE.check("--seed", args.seed)
     NON_NEGATIVE.check("--step", args.step)
+    if args.video is not None:
+        check_video_dir(args.video)
+        check_video_support()  # MUJOCO_GL=egl unless set; stops if no backend works
     policy = load_policy(args.run_dir, step=args.step, device=args.device)
-    mean, std, returns = evaluate_policy(policy, episodes=args.episodes, seed=args.seed)
+    mean, std, returns = evaluate_policy(policy, episodes=args.episodes, seed=args.seed,
+                                         video_dir=args.video)
+    if args.video is not None:
+        last = f" .. episode_{len(returns) - 1}.mp4" if len(returns) > 1 else ""
+        print(f"videos: {Path(args.video) / 'episode_0.mp4'}{last}")
     print(f"{args.run_dir}: return {mean:.2f} ± {std:.2f} over {len(returns)} episode(s)")
     return 0
 
@@ -52,6 +60,9 @@ def add_policy_parsers(sub) -> None:
     ev.add_argument("--episodes", type=int, default=10, help="episodes to run")
     ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     ev.add_argument("--device", default="cpu", help="cpu or cuda")
+    ev.add_argument("--video", default=None, metavar="DIR",
+                    help="write DIR/episode_<j>.mp4 of each episode (pip install "
+                         "'ctoprl[video]'; headless: MUJOCO_GL=egl, the default, or osmesa)")
     ev.set_defaults(func=cmd_evaluate)
 
     ex = sub.add_parser("export", help="write a run's networks, config and model card to a "

@@ -18,8 +18,8 @@ def _quiet_mujoco_deprecations() -> None:
     10-agent run. Pass such deprecations on once as a Python warning; forward the rest."""
     try:
         import mujoco
-    except ImportError:
-        return
+    except (ImportError, RuntimeError):  # RuntimeError: a MUJOCO_GL that MuJoCo refuses
+        return  # (building a MuJoCo env then fails with that message, as a ConfigError)
     previous = mujoco.get_mju_user_warning()
     seen: set[str] = set()
 
@@ -71,11 +71,13 @@ class ActionScaler:
         return (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(self.dtype)
 
 
-def make_env(env_id: str) -> gym.Env:
-    """Build one env and check it suits a TD3-family learner."""
+def make_env(env_id: str, render_mode: str | None = None) -> gym.Env:
+    """Build one env and check it suits a TD3-family learner (``render_mode``: as
+    ``gym.make``'s, e.g. ``"rgb_array"`` for the videos)."""
     check_env_id(env_id)
     try:
-        env = gym.make(env_id)
+        env = gym.make(env_id) if render_mode is None else gym.make(env_id,
+                                                                   render_mode=render_mode)
     except Exception as exc:  # noqa: BLE001 - e.g. a missing optional dependency
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ConfigError(f"cannot create env {env_id!r}: {first}") from None

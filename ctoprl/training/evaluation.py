@@ -13,19 +13,27 @@ from ..config import ConfigError
 from .envs import ActionScaler, env_dims, make_env
 from .policy import Policy, load_policy, note
 from .seeding import eval_seed
+from .video import (
+    StateRecorder,
+    check_video_dir,
+    check_video_env,
+    check_video_support,
+    write_videos,
+)
 
 
 def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = 0,
                  device: str = "cpu", step: int | None = None,
+                 video_dir: str | Path | None = None,
                  warn: Callable[[str], None] = note) -> tuple[float, float, list[float]]:
     """Mean and std of the deterministic policy's return over ``episodes`` episodes, of
     whatever :func:`ctoprl.training.policy.load_policy` takes: a run folder (its final
     model, the checkpoint of ``step``, else its newest checkpoint), a checkpoint file or an
-    exported folder."""
+    exported folder; ``video_dir``: an MP4 of each episode there (see :mod:`.video`)."""
     if episodes <= 0:
         raise ConfigError(f"--episodes must be positive, got {episodes}")
     policy = load_policy(run_dir, step=step, device=device, warn=warn)
-    return evaluate_policy(policy, episodes, seed)
+    return evaluate_policy(policy, episodes, seed, video_dir)
 
 
 def check_env_fits(policy: Policy, env) -> None:
@@ -43,19 +51,28 @@ def check_env_fits(policy: Policy, env) -> None:
                           f"{policy.action_space.high.max():g}] (another version of the env?)")
 
 
-def evaluate_policy(policy: Policy, episodes: int = 10,
-                    seed: int = 0) -> tuple[float, float, list[float]]:
+def evaluate_policy(policy: Policy, episodes: int = 10, seed: int = 0,
+                    video_dir: str | Path | None = None) -> tuple[float, float, list[float]]:
     """The policy's deterministic episodes, stepped side by side as the training's
     evaluations are (:func:`evaluate_policies`, evaluation index 0, reset seeds from
-    ``seed``)."""
+    ``seed``); with ``video_dir``, ``episode_<j>.mp4`` of each, rendered from the recorded
+    states afterwards (the returns are the same with or without)."""
+    if video_dir is not None:  # before any episode: one line if videos cannot be made
+        check_video_dir(video_dir)
+        check_video_support()
+        check_video_env(policy.env_id)
     envs = [make_env(policy.env_id) for _ in range(episodes)]
     try:
         check_env_fits(policy, envs[0])
+        if video_dir is not None:
+            envs = [StateRecorder(env) for env in envs]
         returns = evaluate_policies(make_act_fn(policy.spec), policy.actor, [envs],
                                     [policy.scaler], [seed], 0, policy.device)[0]
     finally:
         for env in envs:
             env.close()
+    if video_dir is not None:
+        write_videos(policy.env_id, [env.states for env in envs], video_dir)
     return float(np.mean(returns)), float(np.std(returns)), returns
 
 
