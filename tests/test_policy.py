@@ -441,11 +441,20 @@ def test_a_damaged_or_foreign_export_is_named(run, tmp_path, capsys):
         one_error_line(capsys.readouterr().err, f"model {str(model)!r} is corrupt")
     assert not marker.exists()
     model.write_bytes(good)
-    config = json.loads((out / "config.json").read_text())
+    config_path = out / "config.json"
+    good_config = config_path.read_text()
+    config = json.loads(good_config)
     config["spec"]["actor_hidden"] = [16]
-    (out / "config.json").write_text(json.dumps(config))
+    config_path.write_text(json.dumps(config))
     assert main(["evaluate", str(out)]) == 2
     one_error_line(capsys.readouterr().err, f"model {str(model)!r}: actor does not fit")
+    # trained on other action bounds than the env's here: refused before any episode
+    config = json.loads(good_config)
+    config["action_space"]["high"] = [2.0] * 3
+    config_path.write_text(json.dumps(config))
+    assert main(["evaluate", str(out)]) == 2
+    one_error_line(capsys.readouterr().err, "env 'Hopper-v5' here has 11 observations and "
+                   "3 actions in [-1, 1]; the policy was trained on 11 and 3 in [-1, 2]")
 
 
 # --------------------------------------------------------------------------- video
