@@ -11,8 +11,9 @@ _os.environ.setdefault(
 
 from .config import ConfigError, TrainConfig  # noqa: E402
 from .training.api import configure_torch, train, train_group  # noqa: E402
+from .training.policy import Policy, load_policy  # noqa: E402
 from .training.trainer import Trainer  # noqa: E402
 from .version import __version__  # noqa: E402
 
-__all__ = ["ConfigError", "TrainConfig", "Trainer", "__version__", "configure_torch", "train",
-           "train_group"]
+__all__ = ["ConfigError", "Policy", "TrainConfig", "Trainer", "__version__", "configure_torch",
+           "load_policy", "train", "train_group"]

@@ -12,6 +12,7 @@ from ..training.stopping import Stopped
 from ..training.trainer import OutputError
 from ..version import __version__
 from .evaluate import add_evaluate_parser
+from .export import add_export_parser
 from .options import error
 from .report import add_report_parser
 from .status import add_status_parser
@@ -26,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     add_train_parser(sub)
     add_evaluate_parser(sub)
+    add_export_parser(sub)
     add_status_parser(sub)
     add_sweep_parser(sub)
     add_report_parser(sub)

@@ -9,8 +9,12 @@ import warnings
 from typing import Any
 
 import gymnasium as gym
-import mujoco
 import numpy as np
+
+try:
+    import mujoco
+except (ImportError, RuntimeError):  # RuntimeError: a MUJOCO_GL that MuJoCo refuses
+    mujoco = None  # (building a MuJoCo env then fails with that message, as a ConfigError)
 
 from ..config import ConfigError, TrainConfig, parse_env_kwargs
 
@@ -19,6 +23,8 @@ def _quiet_mujoco_deprecations() -> None:
     """MuJoCo 4 warns on stderr (and into MUJOCO_LOG.TXT) about a deprecated attribute in
     Gymnasium's own model files each time Walker2d/HalfCheetah are built: 110 lines for a
     10-agent run. Pass such deprecations on once as a Python warning; forward the rest."""
+    if mujoco is None:
+        return
     previous = mujoco.get_mju_user_warning()
     seen: set[str] = set()
 
@@ -70,12 +76,16 @@ class ActionScaler:
         return (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(self.dtype)
 
 
-def make_env(env_id: str, kwargs: dict[str, Any] | None = None) -> gym.Env:
-    """Build one env (``kwargs``: those of ``gymnasium.make``) and check it suits a
-    TD3-family learner."""
+def make_env(env_id: str, kwargs: dict[str, Any] | None = None,
+             render_mode: str | None = None) -> gym.Env:
+    """Build one env (``kwargs``: those of ``gymnasium.make``; ``render_mode``: as its,
+    e.g. ``"rgb_array"`` for the videos) and check it suits a TD3-family learner."""
     check_env_id(env_id)
+    options = dict(kwargs or {})
+    if render_mode is not None:
+        options["render_mode"] = render_mode
     try:
-        env = gym.make(env_id, **(kwargs or {}))
+        env = gym.make(env_id, **options)
     except Exception as exc:  # noqa: BLE001 - e.g. a missing optional dependency
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         given = f" with --env-kwargs {json.dumps(kwargs)}" if kwargs else ""
