@@ -82,7 +82,10 @@ CONTROLLER = "controller"  # the optimism controller's options: per agent
 EXECUTION = "execution"    # how the update runs (compile, device, checkpoints): shared; not
                            # part of what a run computes, so a sweep may rerun with others
 PROCESS = "process"        # set per worker process (threads): a resume may change it
-ROLES = (AGENT, ENV, LENGTH, LEARNER, SCHEDULE, CONTROLLER, EXECUTION, PROCESS)
+HOOKS = "hooks"            # what is done after an agent's evaluations (keep the best model,
+                           # stop at a score): per agent, part of what the run is; a resume
+                           # keeps them (the best score so far is in the checkpoint)
+ROLES = (AGENT, ENV, LENGTH, LEARNER, SCHEDULE, CONTROLLER, EXECUTION, PROCESS, HOOKS)
 # Roles whose fields must be equal for agents to share a stack (one update, one loop).
 STACK_ROLES = (ENV, LENGTH, LEARNER, SCHEDULE, EXECUTION)
 # Roles whose fields a resumed run may change: the rest must be the run's own.
@@ -178,6 +181,14 @@ class TrainConfig:
         50_000, "env steps between checkpoints (also one at the end); each writes only the "
                 "replay data of its interval: < 2%% of training time up to ~1000 steps/s with "
                 "5 agents (bench/checkpoint_cost.py)", COUNT, EXECUTION)
+
+    # --- evaluation hooks (ours; ctoprl.training.hooks) ---
+    save_best: bool = _text(
+        False, "keep best_model.pt beside final_model.pt: the model of the evaluation with "
+               "the best mean return so far", HOOKS)
+    stop_at_return: float | None = _opt(
+        None, "stop an agent once an evaluation's mean return reaches this (state "
+              "\"stopped\", final_model.pt of that env step)", FINITE, HOOKS)
 
     # --- execution ---
     compile: bool = _text(True, "torch.compile the update", EXECUTION, cost=True)

@@ -81,3 +81,20 @@ def test_differences_names_each_changed_identity_field() -> None:
     old["bandit_lr"] = 0.2
     now = replace(BASE, bandit_lr=0.2, bandit_decay=0.8)
     assert cfg.differences(old, now, cfg.IDENTITY_FIELDS) == []
+
+
+@pytest.mark.parametrize("name", cfg.field_names(cfg.HOOKS))
+def test_hook_fields_are_per_agent_identity_kept_by_a_resume(name: str) -> None:
+    """--save-best and --stop-at-return: agents with other values share a stack; they are
+    part of what a run is (a sweep compares them) and a resume may not change them."""
+    other = replace(BASE, **{name: other_value(name)}).resolved()
+    assert cfg.stack_key(BASE) == cfg.stack_key(other)
+    jobs = make_jobs([BASE, other], [Path("a"), Path("b")], processes=1)
+    assert [len(j.configs) for j in jobs] == [2]
+    assert name in cfg.IDENTITY_FIELDS and name not in cfg.RESUME_MUTABLE
+    with pytest.raises(cfg.ConfigError, match=f"--{cfg.kebab(name)}"):
+        cfg.check_resume_config(BASE.to_dict(), other, "run")
+
+
+def test_hook_fields() -> None:
+    assert cfg.field_names(cfg.HOOKS) == ("save_best", "stop_at_return")

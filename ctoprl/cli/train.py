@@ -12,7 +12,7 @@ from ..runs.manifest import run_configs, write_manifest
 from ..runs.packing import agent_dir, check_jobs_memory, make_jobs, parse_seeds, plan_text
 from ..runs.resume import resume_jobs
 from ..runs.workers import run_jobs
-from ..storage.runfolder import check_new_run_dir
+from ..storage.runfolder import DONE_STATES, check_new_run_dir
 from ..training.envs import config_env
 from .options import add_config_options, config_from_args, explicit_options
 
@@ -38,10 +38,13 @@ def add_train_parser(sub) -> argparse.ArgumentParser:
 
 
 def print_results(results: list[dict]) -> int:
+    """One line per agent; 0 when every agent is done (finished, or stopped by an
+    evaluation hook such as --stop-at-return), else 1."""
     for r in results:
+        why = f" ({r['message']})" if r["state"] == "stopped" and r.get("message") else ""
         print(f"{r['state']}: {r['algo']} seed {r['seed']} on {r['env']}: "
-              f"final evaluation {r['final_eval']:.1f}  ->  {r['run_dir']}")
-    return 0 if all(r["state"] == "finished" for r in results) else 1
+              f"final evaluation {r['final_eval']:.1f}{why}  ->  {r['run_dir']}")
+    return 0 if all(r["state"] in DONE_STATES for r in results) else 1
 
 
 def cmd_train(args: argparse.Namespace) -> int:

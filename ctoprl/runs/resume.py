@@ -3,15 +3,16 @@
 Used by ``ctoprl train --resume`` and by ``ctoprl sweep``, both of which decide when they
 plan, so that a worker only carries the decision out.
 
-Per run folder (:func:`classify_run`): *skip* (finished, ``env_step >= total_steps``),
-*resume* (interrupted, killed while running, or finished and extended, with a valid
-checkpoint; it keeps the execution options its checkpoints were written with), *redo*
-(failed, or no checkpoint: from scratch) or *new* (no run there). A folder holding a run
-with other options (the config's identity fields) is refused, as is one still trained by a
-live process. Per stack of ``train --resume`` (:func:`stack_action`): the stack as it was
-laid out resumes from the newest checkpoint all its members hold (a failed member comes
-back failed), unless every member is finished ("skip") or none got past its first
-checkpoint ("new": killed before or while writing it).
+Per run folder (:func:`classify_run`): *skip* (finished, ``env_step >= total_steps``, or
+stopped by an evaluation hook: done, never trained further, even with a larger
+``total_steps``), *resume* (interrupted, killed while running, or finished and extended,
+with a valid checkpoint; it keeps the execution options its checkpoints were written
+with), *redo* (failed, or no checkpoint: from scratch) or *new* (no run there). A folder
+holding a run with other options (the config's identity fields) is refused, as is one
+still trained by a live process. Per stack of ``train --resume`` (:func:`stack_action`):
+the stack as it was laid out resumes from the newest checkpoint all its members hold (a
+failed member comes back failed), unless every member is finished or stopped ("skip") or
+none got past its first checkpoint ("new": killed before or while writing it).
 """
 
 from __future__ import annotations
@@ -62,6 +63,9 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
     state = str(status.get("state", "unknown"))
     if finished(status, config):
         return RunDecision(config, run_dir, "skip", "finished", config.total_steps)
+    if state == "stopped":
+        return RunDecision(config, run_dir, "skip", f"stopped: {status.get('message') or '?'}",
+                           int(status.get("env_step", 0) or 0))
     if state == "failed":
         return RunDecision(config, run_dir, "redo", f"failed: {status.get('message') or '?'}")
     if running_elsewhere(status):
@@ -96,13 +100,20 @@ def _check_same_run(saved: dict, config: TrainConfig, run_dir: Path) -> None:
                           f"{saved_total}); use another --out, or --overwrite")
 
 
+def stopped(status: dict | None) -> bool:
+    """A run stopped by an evaluation hook (a target reached, a callback): done."""
+    return (status or {}).get("state") == "stopped"
+
+
 def stack_action(job: StackJob) -> str:
     """How ``train --resume`` goes on with a stack: "resume" from its checkpoints, "skip"
-    (every agent finished at its total_steps), or "new" (no checkpoint written yet: a
-    stack not started, or killed before or during its first checkpoint)."""
+    (every agent finished at its total_steps or stopped by an evaluation hook), or "new"
+    (no checkpoint written yet: a stack not started, or killed before or during its first
+    checkpoint)."""
     found = [list_checkpoints(d) for d in job.run_dirs]  # listed, not read: a resume reads them
-    if all(finished(read_status(d), c) and f and f[0][0] == c.total_steps
-           for c, d, f in zip(job.configs, job.run_dirs, found)):
+    statuses = [read_status(d) for d in job.run_dirs]
+    if all(stopped(s) or (finished(s, c) and f and f[0][0] == c.total_steps)
+           for c, s, f in zip(job.configs, statuses, found)):
         return "skip"
     if any(not f for f in found) and all(len(f) <= 1 for f in found):
         return "new"

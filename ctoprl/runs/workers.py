@@ -72,10 +72,13 @@ def run_job(job: StackJob, progress: bool = False, overwrite: bool = False,
 
 
 def _finished_result(config: TrainConfig, run_dir: Path) -> dict:
-    last = (read_status(run_dir) or {}).get("last_eval")
+    status = read_status(run_dir) or {}
+    last = status.get("last_eval")
+    stopped = status.get("state") == "stopped"  # by an evaluation hook: done as well
     return {"run_dir": str(run_dir), "algo": config.algo, "seed": config.seed,
             "env": config.env, "final_eval": float("nan") if last is None else float(last),
-            "state": "finished"}
+            "state": "stopped" if stopped else "finished",
+            "message": str(status.get("message") or "") if stopped else ""}
 
 
 def _stopped(signum: int, hint: str | None) -> stopping.Stopped:

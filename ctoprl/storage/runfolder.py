@@ -75,6 +75,11 @@ def on_this_host(status: dict[str, Any]) -> bool:
     return status.get("host", socket.gethostname()) == socket.gethostname()
 
 
+# The terminal states of a run that is done: trained to its total_steps, or stopped early by
+# an evaluation hook (ctoprl.training.hooks: a target score reached, a callback).
+DONE_STATES = ("finished", "stopped")
+
+
 def effective_state(status: dict[str, Any] | None) -> str:
     """The state of a run: a "running" status whose process is gone reads "interrupted"."""
     if not status:

@@ -13,6 +13,7 @@ from ..runs.locks import SWEEP_LOCK, locked, release, try_lock, wait_for_run_loc
 from ..runs.packing import check_memory
 from ..runs.workers import SCHEDULER_SIGNALS, one_line
 from ..storage.files import read_json, write_json_atomic
+from ..storage.runfolder import DONE_STATES
 from .backends import LocalBackend, RayBackend
 from .estimate import calibrate, estimate
 from .grid import Grid
@@ -157,7 +158,7 @@ def _execute(plan: Plan, backend, bar: bool) -> int:
 def _summary(plan: Plan, progress: Progress, interrupted: bool) -> int:
     results = progress.results
     agents = [r for kind, payload in results.values() if kind == "done" for r in payload]
-    finished = sum(r["state"] == "finished" for r in agents)
+    finished = sum(r["state"] in DONE_STATES for r in agents)  # stopped by a hook: done
     errors = [i for i, (kind, _) in results.items() if kind == "error"]
     failed_agents = len(agents) - finished + sum(len(plan.jobs[i].configs) for i in errors)
     skipped = plan.counts().get("skip", 0)

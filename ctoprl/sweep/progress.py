@@ -7,7 +7,7 @@ import sys
 import time
 from typing import Any
 
-from ..storage.runfolder import read_status
+from ..storage.runfolder import DONE_STATES, read_status
 from .plan import Plan
 from .text import fmt_duration
 
@@ -54,7 +54,7 @@ class Progress:
             scores = ", ".join(f"{r['algo']} seed {r['seed']} {r['final_eval']:.1f}"
                                + ("" if r["state"] == "finished" else f" ({r['state']})")
                                for r in payload)
-            state = "done" if all(r["state"] == "finished" for r in payload) else "failed"
+            state = "done" if all(r["state"] in DONE_STATES for r in payload) else "failed"
             self.say(f"sweep: [{i + 1}/{self.n}] {state} {sj.label} in {took}: {scores}")
         elif kind == "interrupted":
             self.say(f"sweep: [{i + 1}/{self.n}] interrupted {sj.label} after {took}")
@@ -71,7 +71,7 @@ class Progress:
             step = self.base[r.run_dir]
             if r.action != "skip":
                 status = read_status(r.run_dir) or {}
-                if status.get("state") in ("running", "finished", "interrupted", "failed"):
+                if status.get("state") in ("running", "interrupted", "failed", *DONE_STATES):
                     step = max(step, int(status.get("env_step", 0) or 0))
             done += min(step, r.config.total_steps)
         if done > self.bar.n:

@@ -46,7 +46,11 @@ class Agent:
     episode_return: float = 0.0
     episode_length: int = 0
     last_eval: float = float("nan")
+    best_eval: float = -math.inf  # the best evaluation mean of the run so far
     active: bool = True
+    # Why an agent is no longer active: "failed" or "stopped" (training.hooks); "" if it is.
+    outcome: str = ""
+    message: str = ""  # the reason it failed or stopped
     env_step: int = 0
     # The training env's last reset ({"seed": s} or {"rng": np_random state before it})
     # and the env actions played since: enough to rebuild the env exactly on a resume.
@@ -95,9 +99,15 @@ class Agent:
 
     # -- status --
     def fail(self, message: str, env_step: int) -> None:
-        self.active = False
+        self.active, self.outcome, self.message = False, "failed", message
         self.logger.status("failed", env_step, self.config.total_steps, message)
         print(f"ctoprl: run {self.run_dir} failed: {message}", flush=True)
+
+    def stop(self, message: str, env_step: int) -> None:
+        """Stopped by an evaluation hook (:mod:`ctoprl.training.hooks`): done, not failed."""
+        self.active, self.outcome, self.message = False, "stopped", message
+        self.logger.status("stopped", env_step, self.config.total_steps, message,
+                           last_eval=self.last_eval)
 
     def report_running(self, env_step: int, **extra: Any) -> None:
         if self.active:
@@ -132,7 +142,8 @@ class Agent:
         return {"run_dir": str(self.run_dir), "algo": self.config.algo,
                 "seed": self.config.seed, "env": self.config.env,
                 "final_eval": self.last_eval,
-                "state": "finished" if self.active else "failed"}
+                "state": "finished" if self.active else self.outcome or "failed",
+                "message": self.message}
 
 
 def build_agent(config: TrainConfig, run_dir: Path) -> tuple[Agent, torch.Generator]:

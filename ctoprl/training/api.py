@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from ..config import ConfigError, TrainConfig
+from .hooks import Callback
 from .stopping import stop_on_signals
 from .trainer import Trainer
 
@@ -38,8 +40,14 @@ def build_trainer(configs: list[TrainConfig], run_dirs: list[Path], resume: bool
 
 def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
           progress: bool = True, tensorboard: bool = True,
-          write_plots: bool = True, resume: bool = False) -> dict[str, Any]:
-    """Train one agent into the folder ``out``; returns its result summary.
+          write_plots: bool = True, resume: bool = False,
+          callbacks: Sequence[Callback] | None = None) -> dict[str, Any]:
+    """Train one agent into the folder ``out``; returns its result summary (its
+    ``state``: "finished", "stopped" by an evaluation hook, or "failed").
+
+    ``callbacks``: called after each evaluation with a
+    :class:`~ctoprl.training.hooks.Evaluation`; one returning True stops the agent (see
+    :mod:`ctoprl.training.hooks`).
 
     ``resume``: go on from the run's newest valid checkpoint in ``out`` (the config must
     be the run's, but ``total_steps`` may be raised to extend it).
@@ -52,14 +60,15 @@ def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
     with stop_on_signals():  # from here: a stop signal while the envs are built counts too
         trainer = build_trainer([config], [Path(out)], resume=resume, overwrite=overwrite,
                                 progress=progress, tensorboard=tensorboard,
-                                write_plots=write_plots)
+                                write_plots=write_plots, callbacks=callbacks)
         return trainer.run()[0]
 
 
 def train_group(configs: list[TrainConfig], run_dirs: list[Path], resume: bool = False,
                 overwrite: bool = False, **options: Any) -> list[dict]:
     """Train agents that share :func:`ctoprl.config.stack_key` as one stack (``options``:
-    those of :class:`~ctoprl.training.trainer.Trainer`)."""
+    those of :class:`~ctoprl.training.trainer.Trainer`, ``callbacks`` among them: each is
+    called after every evaluation of every active agent and may stop that agent)."""
     configure_torch(configs[0])
     with stop_on_signals():
         return build_trainer(configs, run_dirs, resume=resume, overwrite=overwrite,

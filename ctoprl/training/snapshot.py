@@ -148,7 +148,8 @@ def agent_snapshot(agent: Agent, i: int, stack: Stack, loop: LoopCounters,
         "agent": {"beta": agent.beta, "episode": agent.episode,
                   "episode_return": agent.episode_return,
                   "episode_length": agent.episode_length, "last_eval": agent.last_eval,
-                  "active": agent.active, "env_step": agent.env_step},
+                  "best_eval": agent.best_eval, "active": agent.active,
+                  "outcome": agent.outcome, "env_step": agent.env_step},
         "metrics": {"sums": sums[:, i].clone(), "counts": [int(c) for c in counts]},
         "logs": dict(positions),
     }
@@ -188,6 +189,9 @@ def restore_agent(agent: Agent, p: dict[str, Any], where: str) -> None:
     agent.episode_return = float(saved["episode_return"])
     agent.episode_length = int(saved["episode_length"])
     agent.last_eval, agent.active = float(saved["last_eval"]), bool(saved["active"])
+    # checkpoints from before the evaluation hooks: no best yet, inactive meant failed
+    agent.best_eval = float(saved.get("best_eval", -np.inf))
+    agent.outcome = str(saved.get("outcome", "" if agent.active else "failed"))
     agent.env_step = int(saved["env_step"])
     actions = p["env"]["actions"].numpy()
     agent.env_reset = dict(p["env"]["reset"])

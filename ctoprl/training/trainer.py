@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,7 @@ from .agent import Agent, build_agent
 from .builder import learner_spec
 from .envs import config_env, env_dims
 from .evaluation import evaluate_policies
+from .hooks import BEST_MODEL, Callback, Evaluation, check_callbacks, stop_reason
 from .metrics import TrainMetrics
 from .models import save_model
 from .plots import plot_run
@@ -81,12 +82,15 @@ class Trainer:
 
     Build one with :meth:`fresh` or :meth:`resumed`; every check runs before anything is
     written. ``progress``: a progress bar; ``write_plots``: the run's plots at the end;
-    ``resume_hint``: how to go on after a stop by a signal, for the status message."""
+    ``resume_hint``: how to go on after a stop by a signal, for the status message;
+    ``callbacks``: called after each evaluation of each active agent, able to stop it
+    (:mod:`ctoprl.training.hooks`)."""
 
     def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
                  progress: bool = True, tensorboard: bool = True, write_plots: bool = False,
-                 resume_hint: str | None = None):
+                 resume_hint: str | None = None, callbacks: Sequence[Callback] | None = None):
         self.configs, self.run_dirs = _checked_stack(configs, run_dirs)
+        self.callbacks = check_callbacks(callbacks)
         self.progress, self.tensorboard, self.write_plots = progress, tensorboard, write_plots
         self.resume_hint = resume_hint or (
             f"resume with ctoprl train --resume {self.run_dirs[0]}" if len(self.run_dirs) == 1
@@ -350,7 +354,7 @@ class Trainer:
                                    [a.scaler for a in self.agents],
                                    [a.config.seed for a in self.agents],
                                    self.loop.eval_index, self.device)
-        for agent, returns in zip(self.agents, scores):
+        for i, (agent, returns) in enumerate(zip(self.agents, scores)):
             if not agent.active:
                 continue
             agent.last_eval = float(np.mean(returns))
@@ -359,6 +363,23 @@ class Trainer:
                                    "episodes": len(returns),
                                    "wall_s": time.perf_counter() - self._t0})
             agent.report_running(self.env_step)
+            self._after_evaluation(i, returns)
+
+    def _after_evaluation(self, i: int, returns) -> None:
+        """The evaluation hooks of agent ``i``: its best model, then whether it stops."""
+        agent = self.agents[i]
+        if agent.last_eval > agent.best_eval:
+            agent.best_eval = agent.last_eval
+            if agent.config.save_best:
+                save_model(agent.run_dir / BEST_MODEL, self.spec, self.stack.state, i,
+                           agent.config)
+        event = Evaluation(i, agent.config, agent.run_dir, self.env_step, agent.last_eval,
+                           float(np.std(returns)), tuple(float(r) for r in returns),
+                           agent.best_eval)
+        reason = stop_reason(event, self.callbacks)
+        if reason is not None:
+            self._write_final(i)
+            agent.stop(reason, self.env_step)
 
     def _checkpoint(self) -> None:
         """Write every agent's checkpoint of this env step, then drop the old ones."""
@@ -405,11 +426,16 @@ class Trainer:
             if agent.logger is None:
                 continue
             if agent.active and state == "finished":
-                save_model(agent.run_dir / "final_model.pt", self.spec, self.stack.state, i,
-                           agent.config)
-                if self.write_plots:
-                    plot_run(agent.run_dir)
+                self._write_final(i)
             agent.finish(state, message)
+
+    def _write_final(self, i: int) -> None:
+        """Agent ``i``'s final model (and plots) from the stack as it is now."""
+        agent = self.agents[i]
+        save_model(agent.run_dir / "final_model.pt", self.spec, self.stack.state, i,
+                   agent.config)
+        if self.write_plots:
+            plot_run(agent.run_dir)
 
 
 def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
