@@ -160,6 +160,7 @@ OUT_OF_RANGE = [
     (["--target-noise-clip", "-0.5"], "--target-noise-clip must be >= 0, got -0.5"),
     (["--beta-min", "1", "--beta-max", "0.5"], "--beta-min 1.0 must not exceed --beta-max 0.5"),
     (["--beta-min", "nan"], "--beta-min must be a finite number, got nan"),
+    (["--stop-at-return", "inf"], "--stop-at-return must be a finite number, got inf"),
     (["--beta-max", "inf"], "--beta-max must be a finite number, got inf"),
     (["--beta-init", "uniform(-inf,1)"],
      "--beta-init: the bounds must be finite, got 'uniform(-inf,1)'"),
@@ -193,7 +194,7 @@ def test_out_of_range_option_is_one_line_exit_2_and_writes_nothing(tmp_path, cap
 
 def test_every_numeric_option_has_a_range_in_the_table():
     numeric = [f for f in fields(TrainConfig) if str(f.type).split()[0] in ("int", "float")]
-    assert len(numeric) == 31  # the filter finds them all
+    assert len(numeric) == 32  # the filter finds them all
     tested = {a.split("=")[0] for extra, _ in OUT_OF_RANGE for a in extra if a.startswith("--")}
     for f in numeric:
         assert "range" in f.metadata, f.name  # what TrainConfig.validate checks
