@@ -8,6 +8,7 @@ from dataclasses import fields
 
 from ..config import TrainConfig, load_config_file
 from ..sweep import PRESETS, GridSpec, SweepOptions, build_grid, run_sweep
+from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV
 from .options import add_config_options, config_from_args
 
 
@@ -51,7 +52,11 @@ def add_sweep_parser(sub) -> argparse.ArgumentParser:
                         "(compiles once per kind when the config compiles) [default: on]")
     r.add_argument("--overwrite", action="store_true",
                    help="train every run again from scratch, replacing what is there")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-progress", action="store_true",
+                   help="no progress display (neither the bar nor the plain lines)")
+    r.add_argument("--progress-every", type=float, default=None, metavar="SECONDS",
+                   help="seconds between plain progress lines when stdout or stderr is not a "
+                        f"terminal [default: ${EVERY_ENV}, else {DEFAULT_EVERY_S:g}]")
     add_config_options(p)
     p.set_defaults(func=cmd_sweep)
     return p
@@ -71,7 +76,8 @@ def sweep_options(args: argparse.Namespace) -> SweepOptions:
     return SweepOptions(backend=args.backend, ray_address=args.ray_address,
                         processes=args.processes, gpus_per_job=args.gpus_per_job,
                         dry_run=args.dry_run, calibrate=args.calibrate,
-                        overwrite=args.overwrite, progress=not args.no_progress)
+                        overwrite=args.overwrite, progress=not args.no_progress,
+                        progress_every=args.progress_every)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

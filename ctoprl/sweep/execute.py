@@ -35,11 +35,13 @@ class SweepOptions:
     calibrate: bool = True
     overwrite: bool = False
     progress: bool = True
+    progress_every: float | None = None  # seconds between plain progress lines
 
     def check(self) -> None:
         """Every input check of these options, one line each."""
         AT_LEAST_ONE.check("--processes", self.processes)
         POSITIVE.check("--gpus-per-job", self.gpus_per_job)
+        POSITIVE.check("--progress-every", self.progress_every)
         if self.ray_address and self.backend != "ray":
             raise ConfigError("--ray-address needs --backend ray")
 
@@ -88,7 +90,7 @@ def _locked_sweep(grid: Grid, options: SweepOptions, backend) -> int:
             if lock_fd is None:
                 raise busy
         _write_sweep_file(grid, plan)
-        return _execute(plan, backend, options.progress)
+        return _execute(plan, backend, options.progress, options.progress_every)
     finally:
         release(lock_fd)
 
@@ -134,8 +136,8 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _execute(plan: Plan, backend, bar: bool) -> int:
-    progress = Progress(plan, bar=bar)
+def _execute(plan: Plan, backend, bar: bool, every_s: float | None = None) -> int:
+    progress = Progress(plan, bar=bar, every_s=every_s)
     old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, *SCHEDULER_SIGNALS)}
     # Ctrl-C, ``kill -INT`` (even where a shell started us with SIGINT ignored) and a
     # scheduler's SIGTERM or SIGUSR1 all stop the sweep cleanly.

@@ -1,13 +1,16 @@
-"""Progress of a sweep: one line per stack when it starts and ends, and one bar over every
-agent's env steps (read from the runs' status files)."""
+"""Progress of a sweep: one line per stack when it starts and ends, and one display over
+every agent's env steps (read from the runs' status files, which a remote Ray worker
+writes too): a bar on a terminal, else a plain line every ``every_s`` seconds (see
+:mod:`ctoprl.training.progress`)."""
 
 from __future__ import annotations
 
-import sys
+import math
 import time
 from typing import Any
 
 from ..storage.runfolder import read_status
+from ..training.progress import ProgressDisplay
 from .plan import Plan
 from .text import fmt_duration
 
@@ -15,9 +18,7 @@ POLL_S = 2.0
 
 
 class Progress:
-    def __init__(self, plan: Plan, bar: bool = True):
-        from tqdm.auto import tqdm  # optional display: imported only for a sweep
-
+    def __init__(self, plan: Plan, bar: bool = True, every_s: float | None = None):
         self.plan = plan
         self.t0 = time.monotonic()
         self.started_at: dict[int, float] = {}
@@ -26,15 +27,13 @@ class Progress:
         self.done_steps = sum(r.step for r in plan.runs)
         total = sum(r.config.total_steps for r in plan.runs)
         self.base = {r.run_dir: r.step for r in plan.runs}
-        self.bar = tqdm(total=total, initial=self.done_steps, unit="step", unit_scale=True,
-                        desc="sweep", dynamic_ncols=True, disable=not bar, smoothing=0.1,
-                        file=sys.stderr)
+        self.display = ProgressDisplay(total, initial=self.done_steps, desc="sweep",
+                                       enabled=bar, every_s=every_s)
         self.last_poll = 0.0
         self.n = len(plan.jobs)
 
     def say(self, text: str) -> None:
-        self.bar.write(text, file=sys.stdout)
-        sys.stdout.flush()
+        self.display.write(text)
 
     def started(self, i: int) -> None:
         sj = self.plan.jobs[i]
@@ -63,20 +62,23 @@ class Progress:
         self.poll(force=True)
 
     def poll(self, force: bool = False) -> None:
-        if self.bar.disable or (not force and time.monotonic() - self.last_poll < POLL_S):
+        if not self.display.enabled or (not force
+                                        and time.monotonic() - self.last_poll < POLL_S):
             return
         self.last_poll = time.monotonic()
-        done = 0
+        done, evals = 0, []
         for r in self.plan.runs:
             step = self.base[r.run_dir]
             if r.action != "skip":
                 status = read_status(r.run_dir) or {}
                 if status.get("state") in ("running", "finished", "interrupted", "failed"):
                     step = max(step, int(status.get("env_step", 0) or 0))
+                    last = status.get("last_eval")
+                    if isinstance(last, (int, float)) and math.isfinite(last):
+                        evals.append(float(last))
             done += min(step, r.config.total_steps)
-        if done > self.bar.n:
-            self.bar.update(done - self.bar.n)
+        self.display.update(done, sum(evals) / len(evals) if evals else None)
 
     def close(self) -> None:
         self.poll(force=True)
-        self.bar.close()
+        self.display.close()

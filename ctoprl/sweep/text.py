@@ -2,25 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
+from ..training.progress import fmt_duration
 from .plan import Plan
 
-
-def fmt_duration(seconds: float | None) -> str:
-    if seconds is None or not math.isfinite(seconds):
-        return "?"
-    s = int(round(seconds))
-    d, s = divmod(s, 86400)
-    h, s = divmod(s, 3600)
-    m, s = divmod(s, 60)
-    if d:
-        return f"{d}d{h:02d}h"
-    if h:
-        return f"{h}h{m:02d}m"
-    if m:
-        return f"{m}m{s:02d}s"
-    return f"{s}s"
+__all__ = ["fmt_duration", "plan_text"]
 
 
 def plan_text(plan: Plan, memory: tuple[int, int | None] | None = None) -> str:

@@ -47,6 +47,7 @@ from .evaluation import evaluate_policies
 from .metrics import TrainMetrics
 from .models import save_model
 from .plots import plot_run
+from .progress import ProgressDisplay
 from .snapshot import (
     LoopCounters,
     agent_snapshot,
@@ -80,14 +81,19 @@ class Trainer:
     """Trains a stack of agents whose configs share :func:`ctoprl.config.stack_key`.
 
     Build one with :meth:`fresh` or :meth:`resumed`; every check runs before anything is
-    written. ``progress``: a progress bar; ``write_plots``: the run's plots at the end;
+    written. ``progress``: a progress display (:mod:`ctoprl.training.progress`: a bar on a
+    terminal, else a plain line every ``progress_every`` seconds); ``report``: called
+    instead with (agent env steps, sum of the last evaluations, how many) every 100 env
+    steps, for a display in another process; ``write_plots``: the run's plots at the end;
     ``resume_hint``: how to go on after a stop by a signal, for the status message."""
 
     def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
                  progress: bool = True, tensorboard: bool = True, write_plots: bool = False,
-                 resume_hint: str | None = None):
+                 resume_hint: str | None = None, progress_every: float | None = None,
+                 report: Callable[[int, float, int], None] | None = None):
         self.configs, self.run_dirs = _checked_stack(configs, run_dirs)
         self.progress, self.tensorboard, self.write_plots = progress, tensorboard, write_plots
+        self.progress_every, self.report = progress_every, report
         self.resume_hint = resume_hint or (
             f"resume with ctoprl train --resume {self.run_dirs[0]}" if len(self.run_dirs) == 1
             else "resume with train_group(..., resume=True)")
@@ -326,9 +332,8 @@ class Trainer:
             self._evaluate()
         if step % c0.checkpoint_every == 0 or step == total:
             self._checkpoint()
-        if bar is not None and (step % 100 == 0 or step == total):
-            bar.update(step - bar.n)
-            bar.set_postfix(self._postfix(), refresh=False)
+        if step % 100 == 0 or step == total:
+            self._show_progress(bar)
 
     def _log_train(self) -> None:
         rows = self.metrics.rows(self.env_step)
@@ -381,18 +386,23 @@ class Trainer:
                               f"{self.env_step}; {self.resume_hint}")
 
     # -- progress and the end --
-    def _progress_bar(self):
-        if not self.progress:
+    def _progress_bar(self) -> ProgressDisplay | None:
+        if not self.progress or self.report is not None:
             return None
-        from tqdm.auto import tqdm  # optional display: imported only with a bar
+        return ProgressDisplay(self.c0.total_steps, initial=self.env_step, unit="step",
+                               desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))}"
+                                    f" {self.c0.env}", every_s=self.progress_every)
 
-        return tqdm(total=self.c0.total_steps, initial=self.env_step, unit="step",
-                    dynamic_ncols=True,
-                    desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))} "
-                         f"{self.c0.env}")
-
-    def _postfix(self) -> dict[str, str]:
+    def _show_progress(self, bar: ProgressDisplay | None) -> None:
+        """The display of this process, or the report to another's (reads counts only)."""
         scores = [a.last_eval for a in self.agents if math.isfinite(a.last_eval)]
+        if self.report is not None:
+            self.report(sum(a.env_step for a in self.agents), float(sum(scores)), len(scores))
+        if bar is not None:
+            bar.update(self.env_step, float(np.mean(scores)) if scores else None,
+                       self._postfix(scores))
+
+    def _postfix(self, scores: list[float]) -> dict[str, str]:
         post = {"eval": f"{np.mean(scores):.1f}" if scores else "-"}
         if self.spec.kind == "top":
             post["beta"] = f"{np.mean([a.beta for a in self.agents]):+.3f}"
