@@ -7,13 +7,14 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from ..config import AT_LEAST_ONE, ConfigError, TrainConfig
+from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, TrainConfig
 from ..runs.manifest import run_configs, write_manifest
 from ..runs.packing import agent_dir, check_jobs_memory, make_jobs, parse_seeds, plan_text
 from ..runs.resume import resume_jobs
 from ..runs.workers import run_jobs
 from ..storage.runfolder import check_new_run_dir
 from ..training.envs import config_env
+from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV
 from .options import add_config_options, config_from_args, explicit_options
 
 
@@ -30,7 +31,12 @@ def add_train_parser(sub) -> argparse.ArgumentParser:
                        help="replace a run already in the output folder")
     train.add_argument("--processes", type=int, default=None,
                        help="worker processes (default: one per stack, at most one per core)")
-    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--no-progress", action="store_true",
+                       help="no progress display (neither the bar nor the plain lines)")
+    train.add_argument("--progress-every", type=float, default=None, metavar="SECONDS",
+                       help="seconds between plain progress lines when stdout or stderr is "
+                            f"not a terminal (default: ${EVERY_ENV}, else "
+                            f"{DEFAULT_EVERY_S:g})")
     train.add_argument("--verbose", action="store_true", help="print the plan for one agent too")
     add_config_options(train)
     train.set_defaults(func=cmd_train)
@@ -46,6 +52,7 @@ def print_results(results: list[dict]) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     AT_LEAST_ONE.check("--processes", args.processes)
+    POSITIVE.check("--progress-every", args.progress_every)
     if args.resume is not None:
         return cmd_resume(args)
     if args.out is None:
@@ -68,7 +75,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not solo:  # what `train --resume` and `status` need to find the agents again
         write_manifest(out, jobs, processes)
     results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=args.overwrite,
-                       resume_hint=f"resume with ctoprl train --resume {out}")
+                       resume_hint=f"resume with ctoprl train --resume {out}",
+                       progress_every=args.progress_every)
     return print_results(results)
 
 
@@ -93,7 +101,8 @@ def cmd_resume(args: argparse.Namespace) -> int:
             print(f"ctoprl: no checkpoint yet for {job.label}: starting it from the "
                   "beginning", flush=True)
     results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=True,
-                       resume_hint=f"resume with ctoprl train --resume {run}")
+                       resume_hint=f"resume with ctoprl train --resume {run}",
+                       progress_every=args.progress_every)
     return print_results(results)
 
 

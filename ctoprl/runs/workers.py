@@ -16,6 +16,7 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -24,12 +25,14 @@ from ..config import ConfigError, TrainConfig
 from ..storage.runfolder import read_status
 from ..training import stopping
 from ..training.api import train_group
+from ..training.progress import ProgressDisplay
 from .locks import lock_runs, release
 from .packing import StackJob
 
 # What a scheduler stops a job with (SLURM: SIGUSR1 first when asked, then SIGTERM).
 SCHEDULER_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGUSR1")
                           if hasattr(signal, name))
+POLL_S = 0.5  # how often the pool's parent reads its workers' progress
 
 
 def one_line(exc: BaseException) -> str:
@@ -55,16 +58,19 @@ def die_with_parent(sig: int = signal.SIGKILL) -> None:
 
 
 def run_job(job: StackJob, progress: bool = False, overwrite: bool = False,
-            hint: str | None = None) -> list[dict]:
+            hint: str | None = None, progress_every: float | None = None,
+            report: Callable[[int, float, int], None] | None = None) -> list[dict]:
     """Carry out one planned stack: skip, resume, or train it from scratch ("redo", or
-    "new" replacing what is there only with ``overwrite``)."""
+    "new" replacing what is there only with ``overwrite``). ``report``: the stack's
+    progress goes there instead of a display of its own (see :class:`Trainer`)."""
     signum = stopping.requested()
     if signum is not None:  # stopped before this stack began: it is left as it is
         raise _stopped(signum, hint)
     configs = [replace(c, threads=job.threads) for c in job.configs]
     if job.action == "skip":
         return [_finished_result(c, d) for c, d in zip(configs, job.run_dirs)]
-    options = {"progress": progress, "write_plots": True, "resume_hint": hint}
+    options = {"progress": progress, "write_plots": True, "resume_hint": hint,
+               "progress_every": progress_every, "report": report}
     if job.action == "resume":
         return train_group(configs, job.run_dirs, resume=True, **options)
     return train_group(configs, job.run_dirs, overwrite=job.action == "redo" or overwrite,
@@ -84,55 +90,110 @@ def _stopped(signum: int, hint: str | None) -> stopping.Stopped:
 
 
 def run_jobs(jobs: list[StackJob], processes: int, progress: bool = True,
-             overwrite: bool = False, resume_hint: str | None = None) -> list[dict]:
-    """Train every planned stack: in this process when there is one worker, else in a
-    pool. ``resume_hint``: how to go on after a stop by a signal, for the status."""
+             overwrite: bool = False, resume_hint: str | None = None,
+             progress_every: float | None = None) -> list[dict]:
+    """Train every planned stack: in this process when there is one worker (each stack
+    its own display in turn), else in a pool (one display over all agents, in this
+    process). ``progress_every``: seconds between plain progress lines when the output is
+    not a terminal; ``resume_hint``: how to go on after a stop by a signal, for the
+    status."""
     workers = min(processes, len(jobs))
     if workers > 1:
-        return _run_pool(jobs, workers, progress, overwrite, resume_hint)
+        return _run_pool(jobs, workers, progress, overwrite, resume_hint, progress_every)
     results = []
     with stopping.stop_on_signals():  # also between stacks and while one is built
         for job in jobs:
-            results += run_job(job, progress, overwrite, resume_hint)
+            results += run_job(job, progress, overwrite, resume_hint, progress_every)
     return results
 
 
-def _init_worker(shared) -> None:
+# The pool's progress channel: per stack, its agents' env steps, the sum of their last
+# evaluations and how many there are. status.json is written at evaluations and
+# checkpoints only (thousands of env steps apart, with an fsync), too coarse for a bar;
+# a store into shared memory every 100 env steps costs nothing. One writer per slot, a
+# reader that tolerates a stale value: no lock.
+SLOTS = 3
+_progress_array = None
+
+
+def _init_worker(shared, progress_array) -> None:
+    global _progress_array
     die_with_parent()
     stopping.follow(shared)
+    _progress_array = progress_array
 
 
-def _pool_job(job: StackJob, progress: bool, overwrite: bool,
+def _slot_reporter(index: int) -> Callable[[int, float, int], None]:
+    array = _progress_array
+
+    def report(steps: int, eval_sum: float, eval_n: int) -> None:
+        array[SLOTS * index:SLOTS * index + SLOTS] = [float(steps), eval_sum, float(eval_n)]
+    return report
+
+
+def _pool_job(index: int, job: StackJob, overwrite: bool,
               hint: str | None) -> tuple[str, Any]:
     """A stack in a pool worker: ("done", results) or ("stopped", signal number)."""
     try:
-        return "done", run_job(job, progress, overwrite, hint)
+        return "done", run_job(job, False, overwrite, hint, report=_slot_reporter(index))
     except stopping.Stopped as exc:  # the pool passes on Exceptions only
         return "stopped", exc.signum
 
 
+def pool_display(jobs: list[StackJob], progress: bool,
+                 every_s: float | None) -> ProgressDisplay:
+    """The one display of a pool: every agent's env steps, from where each stack begins."""
+    total = sum(c.total_steps for j in jobs for c in j.configs)
+    initial = sum(_start_step(j) * len(j.configs) for j in jobs)
+    return ProgressDisplay(total, initial=initial, desc="train", enabled=progress,
+                           every_s=every_s)
+
+
+def _start_step(job: StackJob) -> int:
+    if job.action == "skip":
+        return min(c.total_steps for c in job.configs)
+    return job.step if job.action == "resume" else 0
+
+
+def _show_pool(display: ProgressDisplay, jobs: list[StackJob], array) -> None:
+    values = list(array)
+    steps = sum(max(int(values[SLOTS * i]), _start_step(j) * len(j.configs))
+                for i, j in enumerate(jobs))
+    n = sum(values[SLOTS * i + 2] for i in range(len(jobs)))
+    evals = sum(values[SLOTS * i + 1] for i in range(len(jobs)))
+    display.update(steps, evals / n if n else None)
+
+
 def _run_pool(jobs: list[StackJob], workers: int, progress: bool, overwrite: bool,
-              hint: str | None) -> list[dict]:
+              hint: str | None, progress_every: float | None = None) -> list[dict]:
     """The jobs in a pool of ``workers`` processes.
 
     The parent records a stop signal and writes it to an integer that every worker polls
     at each env step (a signal to the parent alone stops them all); a worker records its
     own signals too (SLURM, a terminal signal the whole process group). Stopped workers
     start no further stack. Then Stopped is raised with the parent's signal, else a
-    worker's."""
+    worker's. The workers draw nothing: they report their progress to this process."""
     ctx = mp.get_context("spawn")  # fresh interpreters: no forked torch thread pools
     shared = ctx.RawValue("i", 0)  # written from a signal handler: no lock
+    array = ctx.RawArray("d", SLOTS * len(jobs))
+    display = pool_display(jobs, progress, progress_every)
     with stopping.stop_on_signals(share=shared):
-        pool = ctx.Pool(workers, initializer=_init_worker, initargs=(shared,))
+        pool = ctx.Pool(workers, initializer=_init_worker, initargs=(shared, array))
         try:
-            outcomes = pool.starmap_async(
-                _pool_job, [(job, progress, overwrite, hint) for job in jobs]).get()
+            pending = pool.starmap_async(
+                _pool_job, [(i, job, overwrite, hint) for i, job in enumerate(jobs)])
+            while not pending.ready():
+                pending.wait(POLL_S)
+                _show_pool(display, jobs, array)
+            outcomes = pending.get()
         except BaseException:
             # A job's error (the pool raises it once every job has ended), or the parent's
             # own: the workers, which only record SIGTERM, are told to die on it.
             shared.value = stopping.ABORT
             pool.terminate()
             raise
+        finally:
+            display.close()
         pool.close()
         pool.join()
         own = stopping.requested()
