@@ -1,8 +1,9 @@
 """One progress display, for a stack, a multi-process ``ctoprl train`` and a sweep.
 
-On a terminal (stdout and stderr both TTYs) it is a tqdm bar on stderr. Anywhere else (CI,
-nohup, a SLURM log) carriage-return bars would fill the log with half-drawn lines, so it
-prints a plain line on stdout every ``every_s`` seconds (and one at the end)::
+On a terminal (stdout and stderr both TTYs; or in Jupyter) it is a tqdm bar on stderr.
+Anywhere else (CI, nohup, a SLURM log) carriage-return bars would fill the log with
+half-drawn lines, so it prints a plain line on stdout every ``every_s`` seconds (and one
+at the end)::
 
     progress: 12000/45000 agent-steps (26.7%), 310 agent-steps/s, ETA 1m46s, eval -150.3
 
@@ -57,7 +58,10 @@ def default_every_s() -> float:
 
 
 def is_terminal() -> bool:
-    """Whether both stdout and stderr are terminals (a bar can be drawn and seen)."""
+    """Whether a bar can be drawn and seen: stdout and stderr both terminals, or a Jupyter
+    kernel (whose streams are no TTYs, but where tqdm.auto draws a widget)."""
+    if "ipykernel" in sys.modules:
+        return True
     return all(getattr(f, "isatty", lambda: False)() for f in (sys.stdout, sys.stderr))
 
 
