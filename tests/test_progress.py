@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from ctoprl.cli import main
 from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.training.api import train
 from ctoprl.training.progress import (
@@ -210,3 +211,19 @@ def test_sweep_prints_plain_lines_when_not_a_terminal(tmp_path):
     assert {int(m.group(2)) for m in found} == {800}  # 2 runs x 400 env steps
     assert counts == sorted(counts) and counts[-1] == 800
     assert "sweep: 2 stack(s) in " in proc.stdout and proc.stdout.count(" done Pendulum-v1 ") == 2
+
+
+# --------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("command", ["train", "sweep"])
+def test_bad_interval_is_one_line_exit_2_and_writes_nothing(tmp_path, monkeypatch, capsys,
+                                                            command):
+    out = tmp_path / "out"
+    base = [command, "--out", str(out), "--env", "Pendulum-v1", "--no-compile"]
+    assert main([*base, "--progress-every", "0"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "ctoprl: error: --progress-every must be positive, got 0.0")
+    monkeypatch.setenv(EVERY_ENV, "soon")
+    assert main(base) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"ctoprl: error: {EVERY_ENV} must be a number of seconds, got 'soon'")
+    assert not out.exists()

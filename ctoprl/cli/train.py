@@ -14,7 +14,7 @@ from ..runs.resume import resume_jobs
 from ..runs.workers import run_jobs
 from ..storage.runfolder import check_new_run_dir
 from ..training.envs import config_env
-from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV
+from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV, default_every_s
 from .options import add_config_options, config_from_args, explicit_options
 
 
@@ -53,6 +53,8 @@ def print_results(results: list[dict]) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     AT_LEAST_ONE.check("--processes", args.processes)
     POSITIVE.check("--progress-every", args.progress_every)
+    if args.progress_every is None and not args.no_progress:
+        default_every_s()  # a bad $CTOPRL_PROGRESS_EVERY: one line, before any work
     if args.resume is not None:
         return cmd_resume(args)
     if args.out is None:

@@ -13,6 +13,7 @@ from ..runs.locks import SWEEP_LOCK, locked, release, try_lock, wait_for_run_loc
 from ..runs.packing import check_memory
 from ..runs.workers import SCHEDULER_SIGNALS, one_line
 from ..storage.files import read_json, write_json_atomic
+from ..training.progress import default_every_s
 from .backends import LocalBackend, RayBackend
 from .estimate import calibrate, estimate
 from .grid import Grid
@@ -42,6 +43,8 @@ class SweepOptions:
         AT_LEAST_ONE.check("--processes", self.processes)
         POSITIVE.check("--gpus-per-job", self.gpus_per_job)
         POSITIVE.check("--progress-every", self.progress_every)
+        if self.progress_every is None and self.progress:
+            default_every_s()  # a bad $CTOPRL_PROGRESS_EVERY: one line, before any work
         if self.ray_address and self.backend != "ray":
             raise ConfigError("--ray-address needs --backend ray")
 

@@ -47,7 +47,7 @@ from .evaluation import evaluate_policies
 from .metrics import TrainMetrics
 from .models import save_model
 from .plots import plot_run
-from .progress import ProgressDisplay
+from .progress import ProgressDisplay, default_every_s
 from .snapshot import (
     LoopCounters,
     agent_snapshot,
@@ -93,6 +93,8 @@ class Trainer:
                  report: Callable[[int, float, int], None] | None = None):
         self.configs, self.run_dirs = _checked_stack(configs, run_dirs)
         self.progress, self.tensorboard, self.write_plots = progress, tensorboard, write_plots
+        if progress and report is None and progress_every is None:
+            progress_every = default_every_s()  # checked before anything is written
         self.progress_every, self.report = progress_every, report
         self.resume_hint = resume_hint or (
             f"resume with ctoprl train --resume {self.run_dirs[0]}" if len(self.run_dirs) == 1
