@@ -14,6 +14,7 @@ from ..runs.packing import check_memory
 from ..runs.workers import SCHEDULER_SIGNALS, one_line
 from ..storage.files import read_json, write_json_atomic
 from ..storage.runfolder import DONE_STATES
+from ..training.progress import default_every_s
 from .backends import LocalBackend, RayBackend
 from .estimate import calibrate, estimate
 from .grid import Grid
@@ -36,11 +37,15 @@ class SweepOptions:
     calibrate: bool = True
     overwrite: bool = False
     progress: bool = True
+    progress_every: float | None = None  # seconds between plain progress lines
 
     def check(self) -> None:
         """Every input check of these options, one line each."""
         AT_LEAST_ONE.check("--processes", self.processes)
         POSITIVE.check("--gpus-per-job", self.gpus_per_job)
+        POSITIVE.check("--progress-every", self.progress_every)
+        if self.progress_every is None and self.progress:
+            default_every_s()  # a bad $CTOPRL_PROGRESS_EVERY: one line, before any work
         if self.ray_address and self.backend != "ray":
             raise ConfigError("--ray-address needs --backend ray")
 
@@ -89,7 +94,7 @@ def _locked_sweep(grid: Grid, options: SweepOptions, backend) -> int:
             if lock_fd is None:
                 raise busy
         _write_sweep_file(grid, plan)
-        return _execute(plan, backend, options.progress)
+        return _execute(plan, backend, options.progress, options.progress_every)
     finally:
         release(lock_fd)
 
@@ -135,8 +140,8 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _execute(plan: Plan, backend, bar: bool) -> int:
-    progress = Progress(plan, bar=bar)
+def _execute(plan: Plan, backend, bar: bool, every_s: float | None = None) -> int:
+    progress = Progress(plan, bar=bar, every_s=every_s)
     old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, *SCHEDULER_SIGNALS)}
     # Ctrl-C, ``kill -INT`` (even where a shell started us with SIGINT ignored) and a
     # scheduler's SIGTERM or SIGUSR1 all stop the sweep cleanly.
