@@ -36,6 +36,9 @@ from ctoprl.training.evaluation import evaluate_policies, evaluate_run
 from ctoprl.training.models import load_model
 from ctoprl.training.seeding import eval_seed
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # for any pytest import mode
+from test_loading import one_error_line  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 TRAIN = ["train", "--env", "Hopper-v5", "--algo", "ctop", "--seed", "3", "--total-steps",
          "300", "--random-steps", "150", "--learning-starts", "150", "--batch-size", "8",
@@ -71,15 +74,6 @@ def evals_rows(run_dir: Path) -> list[dict[str, str]]:
 
     with open(run_dir / "evals.csv", newline="") as f:
         return list(csv.DictReader(f))
-
-
-def one_error_line(err: str, *fragments: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("ctoprl: error: "), lines[0]
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:
