@@ -15,7 +15,7 @@ into layers), so Adam and the Polyak averaging are one kernel per stack.
 The update is ``update(state, batch, beta, noise, update_actor) -> (state,
 metrics)``: no randomness inside (the replay indices and the smoothing noise
 are drawn outside, from each agent's own generator), beta a tensor input (a
-new beta never recompiles), so its tensor math is one ``torch.compile``d
+new beta never recompiles), so its tensor math is one compiled
 function; Adam's step counts and bias corrections stay on the host.
 """
 
@@ -27,6 +27,7 @@ from typing import Any
 import torch
 
 from . import losses
+from .compiled import DirectCompiled
 from .networks import MLPLayout, Params, init_mlp, mlp_forward, stack_params
 
 ADAM_BETAS = (0.9, 0.999)
@@ -38,6 +39,9 @@ ADAM_EPS = 1e-8
 AgentState = dict[str, Any]
 STATE_PARAM_KEYS = ("actor", "critic", "actor_target", "critic_target",
                     "actor_m", "actor_v", "critic_m", "critic_v")
+# The minibatch record: obs/next_obs [n, B, obs_dim], action [n, B, act_dim], reward and
+# terminated [n, B].
+BATCH_KEYS = ("obs", "action", "reward", "next_obs", "terminated")
 
 
 @dataclass(frozen=True)
@@ -246,7 +250,7 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
     ``critic_loss``, ``actor_loss`` (NaN when the actor did not update) and ``q_mean``,
     and with ``act_obs`` (``[n, obs_dim]``) ``action``: the updated actors' deterministic
     actions there (what :func:`make_act_fn` gives). The input state is not modified.
-    ``compile_options`` go to ``torch.compile(options=)`` (inductor settings); by default
+    ``compile_options`` are inductor settings (``torch._inductor.config``); by default
     :data:`CPU_COMPILE_OPTIONS` on a CPU ``device``.
     """
     if compile_options is None and torch.device(device).type == "cpu":
@@ -276,7 +280,7 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
 
     def tensor_update(state: AgentState, batch: dict[str, torch.Tensor], beta: torch.Tensor,
                       noise: torch.Tensor, adam: torch.Tensor, act_obs: torch.Tensor | None,
-                      update_actor: bool):
+                      *, update_actor: bool):
         """The tensor math of one update; ``adam`` holds :func:`adam_scalars` of the
         critic step and of the actor step."""
         new = dict(state)
@@ -308,17 +312,21 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
                                             act_obs.unsqueeze(1), output_tanh=True).squeeze(1)
         return new, metrics
 
+    def flat_update(*inputs: torch.Tensor | None, update_actor: bool) -> dict[str, torch.Tensor]:
+        """:func:`tensor_update` on a flat list of inputs, returning one flat dict (the
+        state's keys, then ``metric/<name>``): what :class:`DirectCompiled` takes."""
+        n_state, n_batch = len(STATE_PARAM_KEYS), len(BATCH_KEYS)
+        state = dict(zip(STATE_PARAM_KEYS, inputs[:n_state]))
+        batch = dict(zip(BATCH_KEYS, inputs[n_state:n_state + n_batch]))
+        beta, noise, adam, act_obs = inputs[n_state + n_batch:]
+        new, metrics = tensor_update(state, batch, beta, noise, adam, act_obs,
+                                     update_actor=update_actor)
+        return {**new, **{f"metric/{k}": v for k, v in metrics.items()}}
+
     if compile:
-        # Every spec (shapes, algorithm, precision, the policy-delay flag) is one cache entry
-        # of this one code object, so a process that trains several groups one after another
-        # (a sweep worker, a test session) would hit dynamo's default limit of 8.
-        dynamo_config = torch._dynamo.config
-        dynamo_config.recompile_limit = max(dynamo_config.recompile_limit, 512)
-        if hasattr(dynamo_config, "accumulated_recompile_limit"):
-            dynamo_config.accumulated_recompile_limit = max(
-                dynamo_config.accumulated_recompile_limit, 4096)
-        tensor_update = torch.compile(tensor_update, fullgraph=True, dynamic=False,
-                                      options=compile_options)
+        # Traced and compiled once per input signature, then called without dynamo (see
+        # ctoprl.algo.compiled): ~0.15 ms less per update than torch.compile.
+        flat_update = DirectCompiled(flat_update, compile_options)
 
     def update(state: AgentState, batch: dict[str, torch.Tensor], beta: torch.Tensor,
                noise: torch.Tensor, update_actor: bool, act_obs: torch.Tensor | None = None):
@@ -328,8 +336,10 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
         adam = torch.tensor([*adam_scalars(critic_t, spec.critic_lr),
                              *adam_scalars(max(actor_t, 1), spec.actor_lr)],
                             dtype=torch.float32, device=state["critic"].device)
-        tensors = {k: state[k] for k in STATE_PARAM_KEYS}
-        new, metrics = tensor_update(tensors, batch, beta, noise, adam, act_obs, update_actor)
+        out = flat_update(*[state[k] for k in STATE_PARAM_KEYS], *[batch[k] for k in BATCH_KEYS],
+                          beta, noise, adam, act_obs, update_actor=update_actor)
+        new = {k: out[k] for k in STATE_PARAM_KEYS}
+        metrics = {k[len("metric/"):]: v for k, v in out.items() if k.startswith("metric/")}
         new["critic_t"] = torch.tensor(float(critic_t))
         new["actor_t"] = torch.tensor(float(actor_t))
         return new, metrics
