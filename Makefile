@@ -5,6 +5,8 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.ctoprl-installed
 # Exact versions of everything `make setup` installs (see tools/lockfile.py).
 LOCK   := constraints.txt
+# The bench extra (SBX, JAX: the peer of bench/throughput.py), locked beside it.
+BENCH_LOCK := bench/constraints.txt
 # Where pip finds torch's CPU build when no local copy is at hand, e.g.
 # `make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu`.
 TORCH_INDEX ?=
@@ -14,7 +16,7 @@ TORCH_FROM := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX),)
 LATEST ?= .venv-latest
 LATEST_TORCH ?= torch==2.13.0
 
-.PHONY: setup demo test test-fast test-latest lock lint bench clean
+.PHONY: setup demo test test-fast test-latest lock lint bench bench-setup lock-bench clean
 
 # Everything from the lock, torch first (a plain `torch` pulls a multi-GB CUDA build), the
 # package built without build isolation so that its build backend is the locked one too;
@@ -24,7 +26,7 @@ $(STAMP): pyproject.toml $(LOCK)
 	$(PY) -m pip install -q -c $(LOCK) pip setuptools
 	$(PY) -m pip install -q -c $(LOCK) $(TORCH_FROM) torch
 	$(PY) -m pip install -q -c $(LOCK) --no-build-isolation -e ".[dev,ray,video]"
-	$(PY) tools/lockfile.py check $(PY) $(LOCK)
+	$(PY) tools/lockfile.py check $(PY) $(LOCK) $(BENCH_LOCK)
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -60,8 +62,19 @@ lock: test-latest
 lint: setup
 	$(VENV)/bin/ruff check ctoprl tests bench tools
 
-bench: setup
-	$(PY) bench/throughput.py --quick
+# The throughput benchmark with SBX measured in the same invocation, in both precisions.
+bench: bench-setup
+	$(PY) bench/throughput.py --quick --precision f32
+	$(PY) bench/throughput.py --quick --precision bf16
+
+bench-setup: setup
+	$(PY) -m pip install -q -c $(LOCK) -c $(BENCH_LOCK) --no-build-isolation -e ".[bench]"
+	$(PY) tools/lockfile.py check $(PY) $(LOCK) $(BENCH_LOCK)
+
+# A new bench lock: the newest SBX and JAX that fit the main lock.
+lock-bench: setup
+	$(PY) -m pip install -q -c $(LOCK) --no-build-isolation -e ".[bench]"
+	$(PY) tools/lockfile.py write $(PY) $(BENCH_LOCK) --beside $(LOCK)
 
 clean:
 	rm -rf $(VENV) $(LATEST) runs .pytest_cache

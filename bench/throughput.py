@@ -9,6 +9,12 @@ compare like with like on the same machine at the same moment.
     python bench/throughput.py --precision f32  # the default precision
     python bench/throughput.py --profile        # where an update's time goes
 
+The cases are those of the speed goals: TD3 on Hopper-v5, TOP-TD3 (and cTOP) alone on
+HalfCheetah-v5, and 5 cTOP + 5 TOP-TD3 on HalfCheetah-v5; SBX's TD3 on Hopper-v5 (``make
+bench-setup`` installs it from bench/constraints.txt) is the peer every ratio is taken
+against. Beside GFLOP/s against the measured matmul ceiling, each case shows the memory
+traffic its optimizer steps need at the least against the measured streaming bandwidth.
+
 Rates come from each run's train.csv (``steps_per_s`` per agent, every 1,000
 steps), dropping the first two intervals, which hold the compiles.
 """
@@ -28,6 +34,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from ctoprl.algo.networks import MLPLayout  # noqa: E402
 from ctoprl.config import TrainConfig, parse_sizes  # noqa: E402
 from ctoprl.runs.packing import StackJob  # noqa: E402
 from ctoprl.runs.workers import run_jobs  # noqa: E402
@@ -61,6 +68,32 @@ def matmul_ceiling(precision: str, threads: int) -> float:
             best = min(best, (time.perf_counter() - t) / reps)
         best_gflops = max(best_gflops, 2 * max(n, 1) * 256**3 / best / 1e9)
     return best_gflops
+
+
+def bandwidth_ceiling(threads: int) -> float:
+    """Best GB/s of a streaming update over arrays far larger than the caches (a = a + s*b,
+    the access pattern of Adam and the target averaging: two reads and one write)."""
+    torch.set_num_threads(threads)
+    a, b = torch.zeros(16 * 2**20), torch.ones(16 * 2**20)  # 64 MiB each
+    best = float("inf")
+    for _ in range(8):
+        t = time.perf_counter()
+        a.add_(b, alpha=0.5)
+        best = min(best, time.perf_counter() - t)
+    return 3 * 4 * a.numel() / best / 1e9
+
+
+def optimizer_bytes(config: TrainConfig, obs_dim: int, act_dim: int) -> float:
+    """Bytes that Adam and the target averaging must stream per update (per agent), at the
+    least: Adam reads a parameter, its gradient and both moments and writes three (28 B
+    per f32 parameter); the averaging reads a target and its parameter and writes the
+    target (12 B). The critics step every update, the actor and all targets every
+    ``policy_delay``-th."""
+    c = config.resolved()
+    n_out = c.n_quantiles if c.is_top else 1
+    actor = MLPLayout((obs_dim, *parse_sizes(c.actor_hidden), act_dim)).n_params
+    critics = 2 * MLPLayout((obs_dim + act_dim, *parse_sizes(c.critic_hidden), n_out)).n_params
+    return 28.0 * critics + (28.0 * actor + 12.0 * (actor + critics)) / c.policy_delay
 
 
 def mlp_flops(sizes: tuple[int, ...], batch: int) -> float:
@@ -186,13 +219,20 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+# The cases, and the goals in SBX units (issue 12: the TOP reference ran at 0.19x SBX on the
+# development machine, so 10x and 12x the TOP reference read 1.9x and 2.25x SBX).
+SOLO_CASES = {"td3": "Hopper-v5", "top-td3": "HalfCheetah-v5", "ctop": "HalfCheetah-v5"}
+GOALS = {"td3 Hopper-v5": 3.0, "top-td3 HalfCheetah-v5": 1.9, "5 ctop + 5 top-td3": 2.25}
+
+
+def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short budgets (< 5 minutes)")
     parser.add_argument("--precision", default="bf16", choices=("f32", "bf16"))
     parser.add_argument("--steps", type=int, default=None, help="measured steps per case")
     parser.add_argument("--cases", default="td3,top-td3,ctop,group",
-                        help="which cases: td3, top-td3, ctop, group, sbx")
+                        help="which cases: td3 (Hopper-v5), top-td3, ctop (HalfCheetah-v5), "
+                             "group, none")
     parser.add_argument("--group-processes", default=None,
                         help="process counts tried for the 10-agent group "
                              "(default 1,2; --quick: 2, the default plan on 2 cores)")
@@ -200,72 +240,93 @@ def main() -> None:
                         help="torch threads of a solo agent (default: all cores)")
     parser.add_argument("--no-sbx", action="store_true", help="skip SBX")
     parser.add_argument("--profile", action="store_true", help="print the update's profile")
-    args = parser.parse_args()
-    cores = os.cpu_count() or 1
+    return parser.parse_args()
+
+
+def run_cases(args: argparse.Namespace, cores: int) -> list[dict]:
     threads = args.threads or cores
     measured = args.steps or (3000 if args.quick else 6000)
     group_measured = max(2000, measured // 2) if args.quick else measured
     cases = args.cases.split(",")
     group_processes = args.group_processes or ("2" if args.quick else "1,2")
-
-    def cfg(algo: str, env: str, seed: int = 0, steps: int = measured) -> TrainConfig:
-        return TrainConfig(algo=algo, env=env, seed=seed, total_steps=WARMUP + steps,
-                           random_steps=WARMUP, learning_starts=WARMUP, eval_every=10**9,
-                           eval_episodes=1, log_every=1000, precision=args.precision,
-                           compile=True)
-
     results = []
     with tempfile.TemporaryDirectory(prefix="ctoprl-bench-") as tmp:
         root = Path(tmp)
-        for algo in ("td3", "top-td3", "ctop"):
+        for algo, env in SOLO_CASES.items():
             if algo in cases:
-                results.append(run_case(f"{algo} Hopper-v5", [cfg(algo, "Hopper-v5")], 1,
+                results.append(run_case(f"{algo} {env}", [bench_config(args, algo, env)], 1,
                                         root, threads))
                 print(f"  done: {results[-1]['name']}", flush=True)
         if "group" in cases:
-            group = [cfg(a, "HalfCheetah-v5", s, group_measured)
+            group = [bench_config(args, a, "HalfCheetah-v5", s, group_measured)
                      for a in ("ctop", "top-td3") for s in range(5)]
             for procs in (int(p) for p in group_processes.split(",")):
                 results.append(run_case(f"5 ctop + 5 top-td3 HalfCheetah-v5 ({procs} proc)",
                                         [replace(c) for c in group], procs, root, cores))
                 print(f"  done: {results[-1]['name']}", flush=True)
-    sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", measured)
+    return results
 
-    ceiling = matmul_ceiling(args.precision, cores)
-    print(f"\nctoprl throughput, precision {args.precision}, {cores} cores "
-          f"(solo agents: {threads} thread(s)), "
-          f"torch {torch.__version__}; matmul ceiling {ceiling:.0f} GFLOP/s")
-    print(f"{'case':48s} {'agent-steps/s':>13s} {'GFLOP/s':>8s} {'% ceil':>7s} {'vs SBX':>7s}")
+
+def bench_config(args: argparse.Namespace, algo: str, env: str, seed: int = 0,
+                 steps: int | None = None) -> TrainConfig:
+    steps = steps or args.steps or (3000 if args.quick else 6000)
+    return TrainConfig(algo=algo, env=env, seed=seed, total_steps=WARMUP + steps,
+                       random_steps=WARMUP, learning_starts=WARMUP, eval_every=10**9,
+                       eval_episodes=1, log_every=1000, precision=args.precision,
+                       compile=True)
+
+
+def print_table(results: list[dict], sbx: float | None, precision: str, cores: int,
+                threads: int) -> None:
+    ceiling, bandwidth = matmul_ceiling(precision, cores), bandwidth_ceiling(cores)
+    print(f"\nctoprl throughput, precision {precision}, {cores} cores "
+          f"(solo agents: {threads} thread(s)), torch {torch.__version__}; ceilings: matmul "
+          f"{ceiling:.0f} GFLOP/s, memory {bandwidth:.1f} GB/s")
+    print(f"{'case':48s} {'agent-steps/s':>13s} {'GFLOP/s':>8s} {'% ceil':>7s} "
+          f"{'opt GB/s':>8s} {'% ceil':>7s} {'vs SBX':>7s}")
     for r in results:
         c = r["config"]
         env = make_env(c.env)
         obs_dim, act_dim = env_dims(env)
         env.close()
-        gflops = r["agent_steps_per_s"] * update_flops(c, obs_dim, act_dim) / 1e9
-        ratio = f"{r['agent_steps_per_s'] / sbx:.2f}x" if sbx and c.algo == "td3" else ""
-        print(f"{r['name']:48s} {r['agent_steps_per_s']:13.1f} {gflops:8.1f} "
-              f"{100 * gflops / ceiling:6.1f}% {ratio:>7s}")
+        rate = r["agent_steps_per_s"]
+        gflops = rate * update_flops(c, obs_dim, act_dim) / 1e9
+        gbytes = rate * optimizer_bytes(c, obs_dim, act_dim) / 1e9
+        ratio = f"{rate / sbx:.2f}x" if sbx else ""
+        print(f"{r['name']:48s} {rate:13.1f} {gflops:8.1f} {100 * gflops / ceiling:6.1f}% "
+              f"{gbytes:8.2f} {100 * gbytes / bandwidth:6.1f}% {ratio:>7s}")
     if sbx is not None:
         print(f"{'SBX TD3 Hopper-v5 (JAX, same nets)':48s} {sbx:13.1f}")
     else:
-        print("SBX not installed (pip install 'ctoprl[bench]'): no side-by-side ratio")
-    targets = {"td3 Hopper-v5": ("TD3 >= 3x SBX", lambda v: sbx and v >= 3 * sbx),
-               "top-td3 Hopper-v5": ("TOP-TD3 >= 200", lambda v: v >= 200),
-               "ctop Hopper-v5": ("cTOP >= 200", lambda v: v >= 200)}
-    print("\ntargets:")
+        print("SBX not installed (`make bench-setup`): no side-by-side ratio")
+    print("  (opt GB/s: the bytes Adam and the target averaging stream at the least)")
+
+
+def print_goals(results: list[dict], sbx: float | None) -> None:
+    print("\ngoals (side by side with SBX in this invocation):")
     for r in results:
-        name = r["name"]
-        if name in targets:
-            label, ok = targets[name]
-            print(f"  {label:28s} {r['agent_steps_per_s']:8.1f}  "
-                  f"{'met' if ok(r['agent_steps_per_s']) else 'NOT met'}")
-        elif name.startswith("5 ctop"):
-            v = r["agent_steps_per_s"]
-            print(f"  {'10-agent group >= 400':28s} {v:8.1f}  {'met' if v >= 400 else 'NOT met'}"
-                  f"  ({name})")
+        goal = next((g for prefix, g in GOALS.items() if r["name"].startswith(prefix)), None)
+        if goal is None:
+            continue
+        rate = r["agent_steps_per_s"]
+        if sbx is None:
+            print(f"  {r['name']:48s} {rate:8.1f}  no SBX: not judged")
+            continue
+        verdict = "met" if rate >= goal * sbx else "NOT met"
+        print(f"  {r['name']:48s} {rate / sbx:5.2f}x SBX, goal >= {goal:.2f}x  {verdict}")
+
+
+def main() -> None:
+    args = parse_args()
+    cores = os.cpu_count() or 1
+    results = run_cases(args, cores)
+    sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", args.steps or
+                                                  (3000 if args.quick else 6000))
+    print_table(results, sbx, args.precision, cores, args.threads or cores)
+    print_goals(results, sbx)
     if args.profile:
         print("\nprofile of one cTOP update (compiled, 1 agent, HalfCheetah shapes):")
-        print(profile_update(cfg("ctop", "HalfCheetah-v5"), 1))
+        print(profile_update(bench_config(args, "ctop", "HalfCheetah-v5"), 1))
 
 
 if __name__ == "__main__":

@@ -1,10 +1,12 @@
 """The lock file: exact versions of every package ``make setup`` installs.
 
 ``write PYTHON LOCK``: freeze the environment of the interpreter PYTHON into LOCK (a pip
-constraints file). ``check PYTHON LOCK``: exit 1, naming each package, when that
-environment holds a package the lock lacks or a version other than the lock's (a fresh
-install that drifted from what was tested). ctoprl itself (installed editable) is left out.
-The standard library only: this runs before anything is installed.
+constraints file). ``write PYTHON LOCK --beside BASE``: only the packages BASE lacks (the
+bench extra's lock, ``bench/constraints.txt``, beside the main one). ``check PYTHON LOCK
+[LOCK ...]``: exit 1, naming each package, when that environment holds a package the
+locks lack or a version other than theirs (a fresh install that drifted from what was
+tested). ctoprl itself (installed editable) is left out. The standard library only: this
+runs before anything is installed.
 """
 
 from __future__ import annotations
@@ -20,6 +22,12 @@ HEADER = """\
 # `make setup` installs (pip constraints, `pip install -c constraints.txt`), frozen from an
 # environment in which the whole test suite passed. Regenerate with `make lock` (which
 # first runs the suite on the newest releases); never edit by hand.
+# Frozen {date} with Python {python}.
+"""
+BESIDE_HEADER = """\
+# The lock of the packages that `make bench` adds to the development environment (the
+# `bench` extra: SBX and JAX, for bench/throughput.py's side-by-side peer), beside
+# constraints.txt. Regenerate with `make lock-bench`; never edit by hand.
 # Frozen {date} with Python {python}.
 """
 
@@ -48,19 +56,25 @@ def normalise(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
-def write(python: str, lock: Path) -> int:
+def write(python: str, lock: Path, beside: Path | None = None) -> int:
     pins = freeze(python)
+    if beside is not None:
+        base = parse(beside.read_text())
+        pins = {name: version for name, version in pins.items() if name not in base}
     version = subprocess.run([python, "-c", "import platform; print(platform.python_version())"],
                              check=True, capture_output=True, text=True).stdout.strip()
     lines = [f"{name}=={pins[name]}" for name in sorted(pins)]
-    lock.write_text(HEADER.format(date=time.strftime("%Y-%m-%d"), python=version)
+    header = HEADER if beside is None else BESIDE_HEADER
+    lock.write_text(header.format(date=time.strftime("%Y-%m-%d"), python=version)
                     + "\n".join(lines) + "\n")
     print(f"lockfile: wrote {len(lines)} pins to {lock}")
     return 0
 
 
-def check(python: str, lock: Path) -> int:
-    want, have = parse(lock.read_text()), freeze(python)
+def check(python: str, locks: list[Path]) -> int:
+    want, have = {}, freeze(python)
+    for lock in locks:
+        want.update(parse(lock.read_text()))
     problems = [f"{name} {have[name]} is installed but not in the lock" for name in sorted(have)
                 if name not in want]
     problems += [f"{name} {have[name]} is installed, the lock says {want[name]}"
@@ -71,11 +85,19 @@ def check(python: str, lock: Path) -> int:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 3 or argv[0] not in ("write", "check"):
-        print("usage: lockfile.py write|check PYTHON LOCK", file=sys.stderr)
+    usage = "usage: lockfile.py write PYTHON LOCK [--beside BASE] | check PYTHON LOCK [LOCK ...]"
+    if len(argv) < 3 or argv[0] not in ("write", "check"):
+        print(usage, file=sys.stderr)
         return 2
-    command, python, lock = argv[0], argv[1], Path(argv[2])
-    return write(python, lock) if command == "write" else check(python, lock)
+    command, python, paths = argv[0], argv[1], argv[2:]
+    if command == "check":
+        return check(python, [Path(p) for p in paths])
+    if len(paths) == 1:
+        return write(python, Path(paths[0]))
+    if len(paths) == 3 and paths[1] == "--beside":
+        return write(python, Path(paths[0]), beside=Path(paths[2]))
+    print(usage, file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":
