@@ -85,13 +85,16 @@ PROCESS = "process"        # set per worker process (threads): a resume may chan
 HOOKS = "hooks"            # what is done after an agent's evaluations (keep the best model,
                            # stop at a score): per agent, part of what the run is; a resume
                            # keeps them (the best score so far is in the checkpoint)
-ROLES = (AGENT, ENV, LENGTH, LEARNER, SCHEDULE, CONTROLLER, EXECUTION, PROCESS, HOOKS)
+TRACKING = "tracking"      # where a copy of the logs goes (Weights & Biases): per agent; not
+                           # part of what a run computes, so a resume or a sweep may change it
+ROLES = (AGENT, ENV, LENGTH, LEARNER, SCHEDULE, CONTROLLER, EXECUTION, PROCESS, HOOKS,
+         TRACKING)
 # Roles whose fields must be equal for agents to share a stack (one update, one loop).
 STACK_ROLES = (ENV, LENGTH, LEARNER, SCHEDULE, EXECUTION)
 # Roles whose fields a resumed run may change: the rest must be the run's own.
-RESUME_MUTABLE_ROLES = (LENGTH, PROCESS)
+RESUME_MUTABLE_ROLES = (LENGTH, PROCESS, TRACKING)
 # Roles outside a run's identity (what it computes): a sweep reruns a run with other values.
-NOT_IDENTITY_ROLES = (LENGTH, EXECUTION, PROCESS)
+NOT_IDENTITY_ROLES = (LENGTH, EXECUTION, PROCESS, TRACKING)
 
 
 def _opt(default: Any, text: str, allowed: Range, role: str, cost: bool = False) -> Any:
@@ -101,9 +104,12 @@ def _opt(default: Any, text: str, allowed: Range, role: str, cost: bool = False)
                  metadata={"help": text, "range": allowed, "role": role, "cost": cost})
 
 
-def _text(default: Any, text: str, role: str, cost: bool = False) -> Any:
-    """A text or switch config field with its help text, role and ``cost`` flag."""
-    return field(default=default, metadata={"help": text, "role": role, "cost": cost})
+def _text(default: Any, text: str, role: str, cost: bool = False, shown: str | None = None
+          ) -> Any:
+    """A text or switch config field with its help text, role and ``cost`` flag
+    (``shown``: the default as ``--help`` words it, when not its value)."""
+    return field(default=default, metadata={"help": text, "role": role, "cost": cost,
+                                            "shown": shown})
 
 
 @dataclass
@@ -190,6 +196,18 @@ class TrainConfig:
         None, "stop an agent once an evaluation's mean return reaches this (state "
               "\"stopped\", final_model.pt of that env step)", FINITE, HOOKS)
 
+    # --- experiment tracking (ours; ctoprl.storage.tracking): a copy of the logs ---
+    wandb: bool | None = _text(
+        None, "log the config, evaluations, episodes (beta, the bandit's arm probabilities) "
+              "and train scalars to Weights & Biases too, one W&B run per agent (needs "
+              "ctoprl[wandb]; honours WANDB_MODE=offline); a --wandb-* option implies it, "
+              "--no-wandb turns it off", TRACKING, shown="off")
+    wandb_project: str | None = _text(None, "W&B project", TRACKING,
+                                      shown="$WANDB_PROJECT, else ctoprl")
+    wandb_group: str | None = _text(None, "W&B group of the runs", TRACKING,
+                                    shown="the --out folder's name for several agents")
+    wandb_tags: str | None = _text(None, "W&B tags, e.g. baseline,v2", TRACKING, shown="none")
+
     # --- execution ---
     compile: bool = _text(True, "torch.compile the update", EXECUTION, cost=True)
     device: str = _text("cpu", "cpu, cuda or auto", EXECUTION, cost=True)
@@ -247,6 +265,7 @@ class TrainConfig:
         parse_sizes(self.critic_hidden, "critic-hidden")
         parse_arms(self.bandit_arms)
         parse_beta_init(self.beta_init)
+        check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
 
     # ---- serialisation ---------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -382,6 +401,28 @@ def parse_sizes(text: str | None, option: str = "hidden") -> tuple[int, ...]:
     if not sizes or any(s <= 0 for s in sizes):
         raise ConfigError(f"--{option} must be positive integers, got {text!r}")
     return sizes
+
+
+def parse_tags(text: str | None, option: str = "--wandb-tags") -> tuple[str, ...]:
+    """``a,b`` -> ("a", "b"), each once; W&B takes tags of 1 to 64 characters."""
+    if text is None:
+        return ()
+    tags = tuple(dict.fromkeys(t.strip() for t in str(text).split(",") if t.strip()))
+    if not tags or any(len(t) > 64 for t in tags):
+        raise ConfigError(f"{option} must be comma-separated tags of 1 to 64 characters, "
+                          f"got {text!r}")
+    return tags
+
+
+def check_wandb_names(project: str | None, group: str | None, tags: str | None) -> None:
+    """The names W&B refuses, refused here first (one line, before any work)."""
+    bad = [c for c in "/\\#?%:" if c in str(project)]
+    if project is not None and (not str(project).strip() or len(project) > 128 or bad):
+        raise ConfigError("--wandb-project must be 1 to 128 characters without any of "
+                          f"/ \\ # ? % :, got {project!r}")
+    if group is not None and (not str(group).strip() or len(group) > 128):
+        raise ConfigError(f"--wandb-group must be 1 to 128 characters, got {group!r}")
+    parse_tags(tags)
 
 
 def parse_env_kwargs(text: str | dict) -> dict[str, Any]:

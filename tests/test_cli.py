@@ -328,10 +328,11 @@ def test_help_lists_every_option_with_its_default(capsys):
         flag = "--" + f.name.replace("_", "-")
         assert flag in text, flag
         default = f.default if f.default is not MISSING else None
-        for expected in _expected_default(f.name, default):
+        shown = f.metadata.get("shown")  # the default in words (--wandb: off)
+        for expected in [f"[default: {shown}]"] if shown else _expected_default(f.name, default):
             assert "".join(expected.split()) in squeezed, (flag, expected)
             own = "".join(chunks.get(flag, "").split())
-            if f.type != "bool":
+            if not f.type.startswith("bool"):
                 assert "".join(expected.split()) in own, (flag, expected, own)
     for literal in ("[default: 1000000]", "[default: 256]", "[default: 0.005]",
                     "[default: 'Hopper-v5']", "[default: 'ctop']", "--no-compile"):

@@ -12,6 +12,7 @@ from ctoprl.config import TrainConfig
 from ctoprl.runs.packing import make_jobs
 
 BASE = TrainConfig(algo="ctop", env="Hopper-v5").resolved()
+TRACKING = ("wandb", "wandb_project", "wandb_group", "wandb_tags")
 
 
 def other_value(name: str):
@@ -20,7 +21,8 @@ def other_value(name: str):
     special = {"env": "Walker2d-v5", "env_kwargs": '{"ctrl_cost_weight": 0.05}',
                "actor_hidden": "64,64", "critic_hidden": "64,64",
                "precision": "bf16", "device": "auto", "beta_init": "0.5",
-               "bandit_arms": "-1,0,0.5", "algo": "top-td3"}
+               "bandit_arms": "-1,0,0.5", "algo": "top-td3", "wandb": True,
+               "wandb_project": "p", "wandb_group": "g", "wandb_tags": "a,b"}
     if name in special:
         return special[name]
     if isinstance(value, bool):
@@ -40,10 +42,11 @@ def test_every_field_has_a_known_role() -> None:
 
 
 def test_derived_sets() -> None:
-    assert cfg.RESUME_MUTABLE == ("total_steps", "threads")
+    assert cfg.RESUME_MUTABLE == ("total_steps", *TRACKING, "threads")
     assert set(cfg.field_names(cfg.EXECUTION)) == {"compile", "device", "checkpoint_every"}
     assert "seed" in cfg.IDENTITY_FIELDS and "bandit_decay" in cfg.IDENTITY_FIELDS
-    assert not set(cfg.IDENTITY_FIELDS) & {"total_steps", "threads", "compile", "device"}
+    assert not set(cfg.IDENTITY_FIELDS) & {"total_steps", "threads", "compile", "device",
+                                           *TRACKING}
 
 
 @pytest.mark.parametrize("name", cfg.field_names(*cfg.STACK_ROLES))
@@ -98,3 +101,22 @@ def test_hook_fields_are_per_agent_identity_kept_by_a_resume(name: str) -> None:
 
 def test_hook_fields() -> None:
     assert cfg.field_names(cfg.HOOKS) == ("save_best", "stop_at_return")
+
+
+def test_tracking_fields() -> None:
+    assert cfg.field_names(cfg.TRACKING) == TRACKING
+
+
+@pytest.mark.parametrize("name", TRACKING)
+def test_tracking_fields_are_per_agent_outside_identity_and_resume_mutable(name: str) -> None:
+    """--wandb and its options: where a copy of the logs goes. Agents with other values share
+    a stack, a sweep does not see another run in them, and a resume may change them (start
+    tracking, stop it with --no-wandb, another project)."""
+    other = replace(BASE, **{name: other_value(name)}).resolved()
+    assert cfg.stack_key(BASE) == cfg.stack_key(other)
+    jobs = make_jobs([BASE, other], [Path("a"), Path("b")], processes=1)
+    assert [len(j.configs) for j in jobs] == [2]
+    assert name not in cfg.IDENTITY_FIELDS and name in cfg.RESUME_MUTABLE
+    assert cfg.differences(BASE.to_dict(), other, cfg.IDENTITY_FIELDS) == []
+    cfg.check_resume_config(BASE.to_dict(), other, "run")  # no error
+    cfg.check_resume_config(other.to_dict(), BASE, "run")

@@ -43,7 +43,8 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("hyperparameters (SPEC defaults)")
     for f in fields(TrainConfig):
         default = f.default if f.default is not MISSING else None
-        help_text = f"{f.metadata.get('help', '')} [default: {_default_text(f.name, default)}]"
+        shown = f.metadata.get("shown") or _default_text(f.name, default)
+        help_text = f"{f.metadata.get('help', '')} [default: {shown}]"
         kind = _field_type(f.type)
         flag = f"--{kebab(f.name)}"
         if kind is bool:

@@ -1,4 +1,5 @@
-"""What a run writes (SPEC section 7): CSV logs, TensorBoard events, config and status."""
+"""What a run writes (SPEC section 7): CSV logs, TensorBoard events, config and status,
+and the optional W&B copy of the scalars (:mod:`ctoprl.storage.tracking`)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from typing import Any
 from ..version import __version__
 from .files import write_json_atomic
 from .runfolder import process_start
+from .tracking import WandbRun
 
 EVAL_COLUMNS = ("env_step", "return_mean", "return_std", "episodes", "wall_s")
 EPISODE_COLUMNS = ("episode", "env_step", "return", "length")
@@ -107,6 +109,7 @@ class RunLogger:
                                EPISODE_COLUMNS + tuple(controller_columns), pos.get("episodes"))
         self.train = CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS, pos.get("train"))
         self.tb = None
+        self.tracker: WandbRun | None = None  # a W&B copy of every scalar TensorBoard gets
         if tensorboard:
             # heavy (it imports tensorboard): only for runs that write its events
             from torch.utils.tensorboard import SummaryWriter
@@ -153,11 +156,13 @@ class RunLogger:
         write_json_atomic(self.run_dir / "status.json", data)
 
     def _scalars(self, prefix: str, row: dict[str, Any], step: int) -> None:
-        if self.tb is None:
-            return
-        for key, value in row.items():
-            if key != "env_step" and isinstance(value, (int, float)):
+        values = {k: v for k, v in row.items()
+                  if k != "env_step" and isinstance(v, (int, float))}
+        if self.tb is not None:
+            for key, value in values.items():
                 self.tb.add_scalar(f"{prefix}/{key}", value, step)
+        if self.tracker is not None:
+            self.tracker.log(prefix, values, step)
 
     def log_eval(self, row: dict[str, Any]) -> None:
         self.evals.write(row)
@@ -174,8 +179,13 @@ class RunLogger:
         self.train.write(row)
         self._scalars("train", row, row["env_step"])
 
-    def close(self) -> None:
-        for log in (self.evals, self.episodes, self.train):
-            log.close()
-        if self.tb is not None:
-            self.tb.close()
+    def close(self, state: str = "finished", message: str = "") -> None:
+        """Close the files, then end the W&B run (if any) with the run's ``state``."""
+        try:
+            for log in (self.evals, self.episodes, self.train):
+                log.close()
+            if self.tb is not None:
+                self.tb.close()
+        finally:
+            if self.tracker is not None:
+                self.tracker.finish(state, message)

@@ -15,6 +15,9 @@ RUN_MARKERS = ("config.json", "status.json")
 RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
              "final_model.pt", "learning_curve.png", "beta.png")
 RUN_FOLDERS = ("tb", "checkpoints")
+# The id of the run's W&B copy (ctoprl.storage.tracking); its files, when W&B writes them
+# into the run folder, are wandb/*run-<time>-<id>*.
+WANDB_ID_FILE = "wandb_run.json"
 
 
 def is_run_dir(path: Path) -> bool:
@@ -38,6 +41,11 @@ def clear_run_dir(run_dir: Path) -> None:
         (run_dir / name).unlink(missing_ok=True)
     for name in RUN_FOLDERS:
         shutil.rmtree(run_dir / name, ignore_errors=True)
+    wandb_id = (read_json(run_dir / WANDB_ID_FILE) or {}).get("id")
+    if isinstance(wandb_id, str) and wandb_id.isalnum():  # this run's W&B files, no others
+        for folder in (run_dir / "wandb").glob(f"*run-*-{wandb_id}*"):
+            shutil.rmtree(folder, ignore_errors=True)
+    (run_dir / WANDB_ID_FILE).unlink(missing_ok=True)
 
 
 def read_status(run_dir: Path) -> dict[str, Any] | None:

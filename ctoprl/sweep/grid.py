@@ -9,6 +9,7 @@ from typing import Any
 
 from ..config import ALGOS, NON_NEGATIVE, ConfigError, TrainConfig
 from ..runs.packing import agent_dir, parse_seeds
+from ..storage.tracking import require_tracking
 from ..training.envs import config_env
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -89,6 +90,7 @@ def build_grid(spec: GridSpec) -> Grid:
         raise ConfigError("--seeds must be non-negative")
     configs = [replace(base, algo=a, env=e, seed=s).resolved()
                for e in envs for a in algos for s in seeds]
+    require_tracking(configs)  # --wandb without wandb installed
     for c in {c.env: c for c in configs}.values():
         config_env(c).close()  # unknown ids, bad kwargs, non-Box or unbounded actions
     out_text = spec.out or preset.get("out")

@@ -127,7 +127,8 @@ class Agent:
             print(f"ctoprl: cannot write the status of {self.run_dir}: {exc}",
                   file=sys.stderr, flush=True)
         try:
-            self.logger.close()
+            self.logger.close(state if self.active else self.outcome or state,
+                              message if self.active else self.message)
         except OSError:
             if state == "finished":
                 raise

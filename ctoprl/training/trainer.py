@@ -40,6 +40,7 @@ from ..storage.runfolder import (
     is_run_dir,
     read_status,
 )
+from ..storage.tracking import require_tracking, start_agent_run
 from .agent import Agent, build_agent
 from .builder import learner_spec
 from .envs import config_env, env_dims
@@ -226,8 +227,9 @@ class Trainer:
                 clear_run_dir(d)
         for agent in self.agents:
             agent.logger = RunLogger(agent.run_dir, agent.controller.columns, self.tensorboard)
-            agent.logger.write_config(agent.config.to_dict(),
-                                      {"obs_dim": self.obs_dim, "act_dim": self.act_dim})
+            dims = {"obs_dim": self.obs_dim, "act_dim": self.act_dim}
+            agent.logger.write_config(agent.config.to_dict(), dims)
+            agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, dims, False)
             agent.logger.status("running", 0, agent.config.total_steps)
             agent.begin()
 
@@ -242,6 +244,8 @@ class Trainer:
             except LogPositionError as exc:
                 raise ConfigError(f"cannot resume {str(agent.run_dir)!r}: {exc}") from None
             agent.logger.note_resume(agent.config.to_dict(), step)
+            dims = {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "resumed_at": step}
+            agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, dims, True)
             agent.report_running(agent.env_step, checkpoint_step=step)
 
     def _loop(self) -> None:
@@ -459,6 +463,7 @@ def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
     configs = [c.resolved() for c in configs]
     if len({stack_key(c) for c in configs}) != 1:
         raise ConfigError("agents of one stack must share env, shapes and schedule")
+    require_tracking(configs)  # --wandb without wandb: one line, before any work
     run_dirs = [Path(d) for d in run_dirs]
     if len(set(run_dirs)) != len(run_dirs):
         raise ConfigError("two agents of the stack would write the same folder")

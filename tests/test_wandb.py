@@ -1,0 +1,340 @@
+"""Weights & Biases tracking (``--wandb``), for real: offline W&B runs read back.
+
+Every W&B run here is offline (``WANDB_MODE=offline``) in a fresh process whose home, W&B
+cache, config and data folders lie in the test's temporary folder. The test reads the
+``.wandb`` file W&B wrote (its record log: a 7-byte header, then 32 KiB blocks of records
+with a CRC-32, as LevelDB's log) into protobuf ``Record`` messages and compares what W&B
+holds with the CSV files, the record.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import struct
+import subprocess
+import sys
+import types
+import zlib
+from pathlib import Path
+
+import pytest
+
+from ctoprl.cli import main
+from ctoprl.config import TrainConfig
+from ctoprl.storage.logs import RunLogger
+from ctoprl.storage.tracking import Tracking, WandbRun, run_names, wandb_installed
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # for any pytest import mode
+from test_loading import one_error_line  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+# wandb's own import (for its protobuf classes) warns about an OpenTelemetry rename
+pytestmark = pytest.mark.filterwarnings("ignore:The opentelemetry._logs module is deprecated")
+needs_wandb = pytest.mark.skipif(not wandb_installed(), reason="needs ctoprl[wandb]")
+INSTALL = "--wandb needs the wandb package: pip install 'ctoprl[wandb]'"
+# A tiny run on Pendulum cut to 25-step episodes: 8 episodes per 200 steps.
+TINY = ["--env", "Pendulum-v1", "--env-kwargs", '{"max_episode_steps": 25}',
+        "--random-steps", "50", "--learning-starts", "50", "--batch-size", "8",
+        "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
+        "--eval-every", "100", "--eval-episodes", "1", "--log-every", "50",
+        "--checkpoint-every", "100", "--no-compile", "--threads", "1", "--no-progress"]
+
+
+# --------------------------------------------------------------------------- helpers
+def offline_env(tmp_path: Path, wandb_dir: bool = True) -> dict[str, str]:
+    """An environment in which W&B runs offline and writes nothing outside ``tmp_path``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WANDB_")}
+    home = tmp_path / "home"
+    home.mkdir(exist_ok=True)
+    env.update(HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
+               XDG_CACHE_HOME=str(home / ".cache"), WANDB_MODE="offline", WANDB_SILENT="true",
+               WANDB_CACHE_DIR=str(tmp_path / "wb-cache"),
+               WANDB_CONFIG_DIR=str(tmp_path / "wb-config"),
+               WANDB_DATA_DIR=str(tmp_path / "wb-data"),
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    if wandb_dir:
+        env["WANDB_DIR"] = str(tmp_path / "wb")
+    return env
+
+
+def ctoprl(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess:
+    cwd.mkdir(exist_ok=True)
+    proc = subprocess.run([sys.executable, "-m", "ctoprl", *args], capture_output=True,
+                          text=True, env=env, cwd=cwd, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc
+
+
+def wandb_records(path: Path):
+    """The protobuf records of a ``.wandb`` file, checksums checked."""
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    data = path.read_bytes()
+    assert struct.unpack("<4sHB", data[:7]) == (b":W&B", 0xBEE1, 0)
+    block, i, parts = 32768, 7, b""
+    while i + 7 <= len(data):
+        if block - i % block < 7:  # no room for a header: the block's rest is padding
+            i += block - i % block
+            continue
+        crc, length, kind = struct.unpack("<IHB", data[i:i + 7])
+        chunk = data[i + 7:i + 7 + length]
+        assert zlib.crc32(chunk, zlib.crc32(bytes([kind]))) == crc, f"bad checksum at {i}"
+        i += 7 + length
+        parts = chunk if kind in (1, 2) else parts + chunk  # full/first, middle/last
+        if kind in (1, 4):
+            record = pb.Record()
+            record.ParseFromString(parts)
+            yield record
+
+
+class OfflineRun:
+    """What one offline W&B run holds: its run record, config, history and summary."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.run, self.config, self.history, self.summary, self.exit = None, {}, [], {}, None
+        for r in wandb_records(path):
+            kind = r.WhichOneof("record_type")
+            if kind == "run":
+                self.run = r.run
+                self.config.update(self._items(r.run.config.update))
+            elif kind == "config":
+                self.config.update(self._items(r.config.update))
+            elif kind == "history":
+                self.history.append(self._items(r.history.item))
+            elif kind == "summary":
+                self.summary.update(self._items(r.summary.update))
+            elif kind == "exit":
+                self.exit = r.exit.exit_code
+
+    @staticmethod
+    def _items(items) -> dict:
+        return {it.key or "/".join(it.nested_key): json.loads(it.value_json) for it in items}
+
+    def rows(self, prefix: str) -> dict[int, dict]:
+        """env step -> the ``<prefix>/*`` values logged at it (one W&B row each)."""
+        found = {}
+        for row in self.history:
+            values = {k.split("/", 1)[1]: v for k, v in row.items()
+                      if k.startswith(prefix + "/")}
+            if values:
+                assert row["env_step"] not in found, f"{prefix} twice at {row['env_step']}"
+                found[row["env_step"]] = values
+        return found
+
+
+def offline_runs(wandb_dir: Path, run_id: str) -> list[OfflineRun]:
+    """The offline runs of W&B id ``run_id`` below ``wandb_dir``, oldest first."""
+    files = sorted(wandb_dir.glob(f"wandb/offline-run-*-{run_id}*/run-{run_id}.wandb"))
+    return [OfflineRun(f) for f in files]
+
+
+def csv_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def same(logged, written: str) -> bool:
+    """A W&B value equals a CSV cell (floats exactly, as the CSV's repr round-trips)."""
+    value = float(written)
+    return math.isnan(logged) if math.isnan(value) else float(logged) == value
+
+
+def assert_rows_match(logged: dict[int, dict], path: Path, skip=("env_step",)) -> None:
+    rows = csv_rows(path)
+    assert sorted(logged) == [int(r["env_step"]) for r in rows], path
+    for r in rows:
+        values = logged[int(r["env_step"])]
+        assert set(values) == set(r) - set(skip), path
+        bad = {k: (values[k], r[k]) for k in values if not same(values[k], r[k])}
+        assert not bad, (path, bad)
+
+
+def no_wandb_files_in_home(env: dict[str, str]) -> None:
+    home = Path(env["HOME"])
+    assert [p for p in home.rglob("*") if "wandb" in p.name.lower()] == []
+
+
+# --------------------------------------------------------------------------- the real thing
+@needs_wandb
+def test_train_logs_evals_episodes_and_train_scalars_to_offline_wandb(tmp_path):
+    """cTOP and TOP-TD3 as one stack (two W&B runs in one process), the W&B files in each
+    run folder: W&B holds every evals.csv, episodes.csv and train.csv value at its env step,
+    beta and the bandit's arm probabilities among them, and the resolved config."""
+    env = offline_env(tmp_path, wandb_dir=False)
+    out, cwd = tmp_path / "out", tmp_path / "cwd"
+    # --wandb-project and --wandb-tags imply --wandb
+    ctoprl(["train", *TINY, "--algo", "ctop,top-td3", "--seeds", "0", "--processes", "1",
+            "--total-steps", "200", "--wandb-project", "ctoprl-test", "--wandb-tags",
+            "smoke,ci,smoke", "--out", str(out)], env, cwd)
+    for algo, extra in (("ctop", {"beta", "beta_bar", "delta", "feedback_norm", "grad"}),
+                        ("top-td3", {"beta", "arm", "p_0", "p_1"})):
+        run_dir = out / "Pendulum-v1" / algo / "seed_0"
+        run_id = json.loads((run_dir / "wandb_run.json").read_text())["id"]
+        (run,) = offline_runs(run_dir, run_id)
+        assert run.run.run_id == run_id and run.run.project == "ctoprl-test"
+        assert run.run.display_name == f"Pendulum-v1/{algo}/seed_0"
+        assert run.run.run_group == "out" and run.run.job_type == "train"
+        assert list(run.run.tags) == ["smoke", "ci"]
+        saved = json.loads((run_dir / "config.json").read_text())
+        assert {k: run.config[k] for k in saved["config"]} == saved["config"]
+        assert run.config["obs_dim"] == 3 and run.config["act_dim"] == 1
+        assert_rows_match(run.rows("eval"), run_dir / "evals.csv")
+        episodes = run.rows("episode")
+        assert len(episodes) == 8 and extra <= set(next(iter(episodes.values())))
+        assert_rows_match(episodes, run_dir / "episodes.csv", skip=("env_step", "episode"))
+        assert_rows_match(run.rows("train"), run_dir / "train.csv")
+        assert run.summary["state"] == "finished" and run.exit == 0
+        # beta and (TOP-TD3) the arm probabilities moved: logged, not constants
+        assert len({v["beta_bar" if algo == "ctop" else "p_0"] for v in episodes.values()}) > 1
+    assert list(cwd.iterdir()) == []  # nothing in the working folder
+    no_wandb_files_in_home(env)
+
+
+@needs_wandb
+def test_a_resume_continues_the_same_wandb_run(tmp_path):
+    """Extending a tracked run keeps tracking it (the saved config says --wandb) under the
+    same W&B id; offline that is a second offline run of that id, which holds the rows the
+    resume wrote. With WANDB_DIR set, W&B writes there and not into the run folder."""
+    env = offline_env(tmp_path)
+    run_dir, cwd = tmp_path / "solo", tmp_path / "cwd"
+    ctoprl(["train", *TINY, "--algo", "ctop", "--total-steps", "100", "--wandb",
+            "--out", str(run_dir)], env, cwd)
+    ctoprl(["train", "--resume", str(run_dir), "--total-steps", "200", "--no-progress"],
+           env, cwd)
+    run_id = json.loads((run_dir / "wandb_run.json").read_text())["id"]
+    first, second = offline_runs(tmp_path / "wb", run_id)
+    assert not (run_dir / "wandb").exists()
+    assert first.run.display_name == second.run.display_name == "solo"
+    assert first.run.run_group == "" and first.config["total_steps"] == 100
+    assert second.config["total_steps"] == 200 and second.config["resumed_at"] == 100
+    evals = {**first.rows("eval"), **second.rows("eval")}
+    assert sorted(second.rows("eval")) == [200]
+    assert_rows_match(evals, run_dir / "evals.csv")
+    episodes = {**first.rows("episode"), **second.rows("episode")}
+    assert_rows_match(episodes, run_dir / "episodes.csv", skip=("env_step", "episode"))
+    assert second.summary["state"] == "finished"
+    no_wandb_files_in_home(env)
+
+
+# --------------------------------------------------------------------------- without wandb
+BLOCKED = """
+import sys
+sys.modules["wandb"] = None  # as if wandb were not installed: importing it fails
+from ctoprl.cli import main
+codes = [main(argv) for argv in {argvs!r}]
+print(codes)
+"""
+
+
+def test_wandb_without_the_package_is_one_line_error_before_any_work(tmp_path):
+    """--wandb (train, sweep) without wandb: exit 2, one line each, nothing written; and
+    ctoprl trains without wandb."""
+    argvs = [["train", *TINY, "--total-steps", "60", "--wandb", "--out", str(tmp_path / "a")],
+             ["sweep", *TINY, "--total-steps", "60", "--wandb", "--no-calibrate",
+              "--out", str(tmp_path / "b")],
+             ["train", *TINY, "--total-steps", "60", "--out", str(tmp_path / "c")]]
+    env = offline_env(tmp_path)
+    proc = subprocess.run([sys.executable, "-c", BLOCKED.format(argvs=argvs)],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert proc.stdout.strip().splitlines()[-1] == "[2, 2, 0]", proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("ctoprl: error")]
+    assert len(errors) == 2
+    for line in errors:
+        one_error_line(line, INSTALL)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert (tmp_path / "c" / "evals.csv").is_file()
+
+
+# --------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("argv, fragment", [
+    (["--wandb-tags", ","], "--wandb-tags must be comma-separated tags of 1 to 64 characters"),
+    (["--wandb-tags", "a," + "x" * 65], "--wandb-tags must be comma-separated tags"),
+    (["--wandb-project", "team/project"], "--wandb-project must be 1 to 128 characters"),
+    (["--wandb-group", "g" * 129], "--wandb-group must be 1 to 128 characters"),
+])
+def test_bad_wandb_options_are_one_line_errors(tmp_path, capsys, argv, fragment):
+    out = tmp_path / "out"
+    assert main(["train", *TINY, "--total-steps", "60", *argv, "--out", str(out)]) == 2
+    one_error_line(capsys.readouterr().err, fragment)
+    assert not out.exists()
+
+
+def test_tracking_options_and_names():
+    base = TrainConfig()
+    assert Tracking.of(base) is None
+    assert Tracking.of(TrainConfig(wandb=True)) == Tracking()
+    assert Tracking.of(TrainConfig(wandb_tags="a, b,a")) == Tracking(tags=("a", "b"))
+    assert Tracking.of(TrainConfig(wandb=False, wandb_project="p")) is None  # --no-wandb
+    c = TrainConfig(algo="top-td3", env="Hopper-v5", seed=3)
+    assert run_names(Path("res/x/Hopper-v5/top-td3/seed_3"), c) == (
+        "Hopper-v5/top-td3/seed_3", "x")
+    assert run_names(Path("runs/mine"), c) == ("mine", None)
+    assert run_names(Path("res/x/Hopper-v5/ctop/seed_3"), c) == ("seed_3", None)
+
+
+# --------------------------------------------------------------------------- W&B failing
+class FakeRun:
+    def __init__(self, fail_log: bool):
+        self.fail_log, self.logged, self.finished = fail_log, [], None
+        self.summary = {}
+
+    def define_metric(self, *args, **kwargs):
+        pass
+
+    def log(self, data):
+        if self.fail_log:
+            raise ConnectionError("lost\nmore")
+        self.logged.append(data)
+
+    def finish(self, exit_code=0):
+        self.finished = exit_code
+
+
+def fake_wandb(init) -> types.ModuleType:
+    module = types.ModuleType("wandb")
+    module.init, module.Settings = init, (lambda **kw: kw)
+    return module
+
+
+def test_wandb_that_cannot_start_costs_only_the_wandb_copy(monkeypatch, capsys, tmp_path):
+    def init(**kwargs):
+        raise RuntimeError("no server")
+
+    monkeypatch.setitem(sys.modules, "wandb", fake_wandb(init))
+    assert WandbRun.start(Tracking(), tmp_path, "x", {}, "train") is None
+    err = capsys.readouterr().err.strip()
+    assert err == ("ctoprl: W&B start failed (RuntimeError: no server); going on without "
+                   "W&B (the CSV and TensorBoard logs are complete)")
+
+
+def test_a_failing_wandb_log_leaves_the_csv_logs_whole(monkeypatch, capsys, tmp_path):
+    runs = []
+
+    def init(**kwargs):
+        runs.append(FakeRun(fail_log=len(runs) == 1))
+        assert kwargs["reinit"] == "create_new" and kwargs["id"] == "abc"
+        return runs[-1]
+
+    monkeypatch.setitem(sys.modules, "wandb", fake_wandb(init))
+    for name in ("good", "bad"):
+        logger = RunLogger(tmp_path / name, ("beta",), tensorboard=False)
+        logger.tracker = WandbRun.start(Tracking(), tmp_path, name, {}, "train", run_id="abc")
+        for step in (10, 20):
+            logger.log_episode({"episode": step // 10, "env_step": step, "return": -1.5,
+                                "length": 10, "beta": 0.25})
+        logger.log_eval({"env_step": 20, "return_mean": 3.0, "return_std": 0.0,
+                         "episodes": 1, "wall_s": 1.0})
+        logger.close("failed", "boom")
+        assert len(csv_rows(tmp_path / name / "episodes.csv")) == 2
+        assert len(csv_rows(tmp_path / name / "evals.csv")) == 1
+    good, bad = runs
+    assert good.logged[0] == {"env_step": 10, "episode/return": -1.5, "episode/length": 10,
+                              "episode/beta": 0.25}
+    assert len(good.logged) == 3 and good.finished == 1
+    assert good.summary == {"state": "failed", "message": "boom"}
+    assert bad.logged == [] and bad.finished is None  # given up after its first failure
+    assert capsys.readouterr().err.count("ctoprl: W&B log failed (ConnectionError: lost)") == 1
