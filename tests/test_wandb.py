@@ -29,6 +29,7 @@ from ctoprl.storage.tracking import Tracking, WandbRun, run_names, wandb_install
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # for any pytest import mode
 from test_loading import one_error_line  # noqa: E402
+from test_report import make_grid  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 # wandb's own import (for its protobuf classes) warns about an OpenTelemetry rename
@@ -220,6 +221,47 @@ def test_a_resume_continues_the_same_wandb_run(tmp_path):
     no_wandb_files_in_home(env)
 
 
+@needs_wandb
+def test_report_logs_its_tables_and_figures_to_one_wandb_run(tmp_path):
+    results = tmp_path / "results"
+    make_grid(results, envs=("Hopper-v5",), seeds=3, episodes=True)
+    env = offline_env(tmp_path)
+    proc = ctoprl(["report", str(results), "--wandb-group", "sweeps", "--bootstrap-reps",
+                   "50"], env, tmp_path / "cwd")
+    assert "report: wrote" in proc.stdout
+    (path,) = (tmp_path / "wb").glob("wandb/offline-run-*/run-*.wandb")
+    run = OfflineRun(path)
+    assert run.run.job_type == "report" and run.run.run_group == "sweeps"
+    assert run.run.display_name == "report results" and run.config["bootstrap_reps"] == 50
+    (row,) = run.history
+    files = path.parent / "files"
+    for name in ("table", "aggregate"):
+        assert row[f"{name}/_type"] == "table-file"
+        logged = json.loads((files / row[f"{name}/path"]).read_text())
+        with (results / f"{name}.csv").open(newline="") as f:
+            header, *body = list(csv.reader(f))
+        assert logged["columns"] == header and len(logged["data"]) == len(body) > 0
+        for got, want in zip(logged["data"], body):
+            assert len(got) == len(want) and all(map(cell_matches, got, want)), (got, want)
+    pngs = sorted(p.stem for p in results.glob("*.png"))
+    assert len(pngs) == 4  # curves, beta, arms, aggregate
+    assert sorted({k.split("/")[1] for k in row if k.startswith("figures/")}) == pngs
+    for stem in pngs:
+        assert row[f"figures/{stem}/_type"] == "image-file"
+        logged = (files / row[f"figures/{stem}/path"]).read_bytes()
+        assert logged == (results / f"{stem}.png").read_bytes()
+    no_wandb_files_in_home(env)
+
+
+def cell_matches(got, text: str) -> bool:
+    """A wandb.Table cell is the CSV's cell, typed: empty None, true/false, numbers."""
+    if got is None or isinstance(got, bool):
+        return text == {None: "", True: "true", False: "false"}[got]
+    if isinstance(got, (int, float)):
+        return float(text) == got
+    return got == text
+
+
 # --------------------------------------------------------------------------- without wandb
 BLOCKED = """
 import sys
@@ -231,21 +273,25 @@ print(codes)
 
 
 def test_wandb_without_the_package_is_one_line_error_before_any_work(tmp_path):
-    """--wandb (train, sweep) without wandb: exit 2, one line each, nothing written; and
-    ctoprl trains without wandb."""
+    """--wandb (train, sweep), a --wandb-* option (report) without wandb: exit 2, one line
+    each, nothing written; and ctoprl trains without wandb."""
+    make_grid(tmp_path / "results", envs=("Hopper-v5",), seeds=1)
+    before = sorted(p.name for p in (tmp_path / "results").iterdir())
     argvs = [["train", *TINY, "--total-steps", "60", "--wandb", "--out", str(tmp_path / "a")],
              ["sweep", *TINY, "--total-steps", "60", "--wandb", "--no-calibrate",
               "--out", str(tmp_path / "b")],
+             ["report", str(tmp_path / "results"), "--wandb-tags", "x"],
              ["train", *TINY, "--total-steps", "60", "--out", str(tmp_path / "c")]]
     env = offline_env(tmp_path)
     proc = subprocess.run([sys.executable, "-c", BLOCKED.format(argvs=argvs)],
                           capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
-    assert proc.stdout.strip().splitlines()[-1] == "[2, 2, 0]", proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[2, 2, 2, 0]", proc.stderr
     errors = [line for line in proc.stderr.splitlines() if line.startswith("ctoprl: error")]
-    assert len(errors) == 2
+    assert len(errors) == 3
     for line in errors:
         one_error_line(line, INSTALL)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert sorted(p.name for p in (tmp_path / "results").iterdir()) == before
     assert (tmp_path / "c" / "evals.csv").is_file()
 
 
@@ -261,6 +307,8 @@ def test_bad_wandb_options_are_one_line_errors(tmp_path, capsys, argv, fragment)
     assert main(["train", *TINY, "--total-steps", "60", *argv, "--out", str(out)]) == 2
     one_error_line(capsys.readouterr().err, fragment)
     assert not out.exists()
+    assert main(["report", str(tmp_path), *argv]) == 2
+    one_error_line(capsys.readouterr().err, fragment)
 
 
 def test_tracking_options_and_names():

@@ -10,8 +10,9 @@ from __future__ import annotations
 import argparse
 import math
 
-from ..config import AT_LEAST_ONE, NON_NEGATIVE, ConfigError, Range
+from ..config import AT_LEAST_ONE, NON_NEGATIVE, ConfigError, Range, check_wandb_names
 from ..report import ReportError, write_report
+from ..storage.tracking import Tracking
 from .options import error
 
 
@@ -51,6 +52,16 @@ def add_report_parser(sub) -> argparse.ArgumentParser:
                         "[default: the paper's TD3 score, else this grid's TD3 mean]")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap [default: 0]")
     p.add_argument("--no-plots", action="store_true", help="tables only, no figures")
+    w = p.add_argument_group("Weights & Biases (needs ctoprl[wandb]; honours WANDB_MODE)")
+    w.add_argument("--wandb", action=argparse.BooleanOptionalAction, default=None,
+                   help="log the tables (as wandb.Table) and the figures to one W&B run of "
+                        "job type report; a --wandb-* option implies it [default: off]")
+    w.add_argument("--wandb-project", default=None,
+                   help="W&B project [default: $WANDB_PROJECT, else ctoprl]")
+    w.add_argument("--wandb-group", default=None,
+                   help="W&B group [default: the first RESULTS folder's name, a sweep's "
+                        "default group]")
+    w.add_argument("--wandb-tags", default=None, help="W&B tags, e.g. baseline,v2")
     p.set_defaults(func=cmd_report)
     return p
 
@@ -61,6 +72,7 @@ def check_options(args: argparse.Namespace) -> None:
     AT_LEAST_ONE.check("--bootstrap-reps", args.bootstrap_reps)
     Range(0, 1, low_open=True, high_open=True).check("--confidence", args.confidence)
     NON_NEGATIVE.check("--seed", args.seed)  # a NumPy seed
+    check_wandb_names(args.wandb_project, args.wandb_group, args.wandb_tags)
     for task, score in args.reference or []:
         if not math.isfinite(score) or score == 0:  # it divides the task's scores
             raise ConfigError(f"--reference {task}={score}: the score must be finite and "
@@ -76,7 +88,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         result = write_report(args.roots, out=args.out, last_k=args.last_k,
                               references=dict(args.reference) if args.reference else None,
                               bootstrap_reps=args.bootstrap_reps, confidence=args.confidence,
-                              seed=args.seed, plots=not args.no_plots)
+                              seed=args.seed, plots=not args.no_plots,
+                              tracking=Tracking.asked(args.wandb, args.wandb_project,
+                                                      args.wandb_group, args.wandb_tags))
     except ReportError as exc:
         return error(str(exc))
     print(result.text)

@@ -14,6 +14,8 @@ into the first root (or ``out``):
 - ``compare.md``, ``compare.csv`` (two or more roots): the same cells side by side,
   one column per root, and each root's difference from the first (:mod:`.compare`).
 
+With ``tracking``, the CSVs and figures also go to one W&B run (:mod:`.tracking`).
+
 Nothing is printed: :class:`ReportResult` carries the paths written and the text.
 """
 
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..storage.tracking import Tracking, require_wandb
 from .aggregate import (
     AGGREGATE_COLUMNS,
     Aggregate,
@@ -37,6 +40,7 @@ from .figures import plot_aggregate, write_figures
 from .load import scan_root
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
 from .table import ResultsTable, build_table
+from .tracking import log_report
 
 
 class ReportError(ValueError):
@@ -72,18 +76,22 @@ def write_report(
     confidence: float = 0.95,
     seed: int = 0,
     plots: bool = True,
+    tracking: Tracking | None = None,
 ) -> ReportResult:
     """Write the table, figures and aggregates of ``roots[0]`` (and compare.* for more roots).
 
     ``out`` defaults to the first root. ``references`` overrides the per-task normalisers of
     the aggregates. Raises :class:`ReportError` for a missing root, a root without runs, or
-    ``last_k < 1``.
+    ``last_k < 1``. ``tracking``: log the tables and figures to W&B too (one run, job type
+    "report"; a ConfigError before any work when wandb is not installed).
     """
     roots = [Path(roots)] if isinstance(roots, str | Path) else [Path(r) for r in roots]
     if not roots:
         raise ReportError("no results folder given")
     if last_k < 1:
         raise ReportError(f"last_k must be at least 1, got {last_k}")
+    if tracking is not None:
+        require_wandb()
     tables = [_table_for(root, last_k) for root in roots]  # every root checked before writing
     out = Path(out) if out is not None else roots[0]
     out.mkdir(parents=True, exist_ok=True)
@@ -99,6 +107,10 @@ def write_report(
     if len(tables) > 1:
         compare_md, compare_paths = _write_compare_files(tables, roots, out)
         paths += compare_paths
+    if tracking is not None:
+        log_report(paths, tracking, roots, out, {
+            "last_k": last_k, "references": dict(references or {}), "plots": plots,
+            "bootstrap_reps": bootstrap_reps, "confidence": confidence, "seed": seed})
     return ReportResult(out, paths, table_md, aggregate_md, compare_md, table, agg)
 
 

@@ -3,6 +3,7 @@ a backend and say how it went. The Python API of ``ctoprl sweep``."""
 
 from __future__ import annotations
 
+import shlex
 import signal
 import sys
 import time
@@ -14,6 +15,7 @@ from ..runs.packing import check_memory
 from ..runs.workers import SCHEDULER_SIGNALS, one_line
 from ..storage.files import read_json, write_json_atomic
 from ..storage.runfolder import DONE_STATES
+from ..storage.tracking import Tracking
 from ..training.progress import default_every_s
 from .backends import LocalBackend, RayBackend
 from .estimate import calibrate, estimate
@@ -86,7 +88,7 @@ def _locked_sweep(grid: Grid, options: SweepOptions, backend) -> int:
             return 0
         if not plan.jobs:
             print(f"sweep: nothing to do: all {len(plan.runs)} run(s) are finished; "
-                  f"tables and plots: ctoprl report {grid.out}")
+                  f"tables and plots: {report_command(grid)}")
             return 0
         if lock_fd is None:
             grid.out.mkdir(parents=True, exist_ok=True)
@@ -134,6 +136,16 @@ def _write_sweep_file(grid: Grid, plan: Plan) -> None:
     write_json_atomic(path, data)
 
 
+def report_command(grid: Grid) -> str:
+    """The ``ctoprl report`` of the sweep; with W&B tracking, to the same project and group."""
+    tracking = Tracking.of(grid.base)
+    if tracking is None:
+        return f"ctoprl report {grid.out}"
+    named = [f"--wandb-{k} {shlex.quote(v)}" for k, v in
+             (("project", tracking.project), ("group", tracking.group)) if v]
+    return " ".join([f"ctoprl report {grid.out} --wandb", *named])
+
+
 def _interrupt(signum, frame) -> None:
     for sig in SCHEDULER_SIGNALS:  # one clean stop; no second interrupt
         signal.signal(sig, signal.SIG_IGN)
@@ -177,5 +189,5 @@ def _summary(plan: Plan, progress: Progress, interrupted: bool) -> int:
           f"{failed_agents} failed, {skipped} skipped (finished before)", flush=True)
     for i in errors:
         print(f"  failed: {plan.jobs[i].label}: {results[i][1]}")
-    print(f"sweep: tables and plots: ctoprl report {plan.grid.out}")
+    print(f"sweep: tables and plots: {report_command(plan.grid)}")
     return 0 if failed_agents == 0 else 1
