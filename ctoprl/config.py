@@ -209,7 +209,8 @@ class TrainConfig:
     wandb_tags: str | None = _text(None, "W&B tags, e.g. baseline,v2", TRACKING, shown="none")
 
     # --- execution ---
-    compile: bool = _text(True, "torch.compile the update", EXECUTION, cost=True)
+    compile: bool = _text(True, "compile the update with inductor (torch's compiler)",
+                          EXECUTION, cost=True)
     device: str = _text("cpu", "cpu, cuda or auto", EXECUTION, cost=True)
     precision: str = _text("f32", "f32 or bf16 hidden-layer matmuls", LEARNER, cost=True)
     threads: int | None = _opt(None, "torch threads (0 or unset: all cores of this process)",
