@@ -239,7 +239,7 @@ CPU_COMPILE_OPTIONS: dict[str, Any] = {"cpp_wrapper": True}
 
 def make_update_fn(spec: LearnerSpec, compile: bool = True,
                    compile_options: dict[str, Any] | None = None,
-                   device: torch.device | str = "cpu"):
+                   device: torch.device | str = "cpu", compiler: str = "direct"):
     """Return ``update(state, batch, beta, noise, update_actor) -> (state, metrics)``.
 
     ``batch``: obs/next_obs ``[n, B, obs_dim]``, action ``[n, B, act_dim]``,
@@ -251,7 +251,9 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
     and with ``act_obs`` (``[n, obs_dim]``) ``action``: the updated actors' deterministic
     actions there (what :func:`make_act_fn` gives). The input state is not modified.
     ``compile_options`` are inductor settings (``torch._inductor.config``); by default
-    :data:`CPU_COMPILE_OPTIONS` on a CPU ``device``.
+    :data:`CPU_COMPILE_OPTIONS` on a CPU ``device``. ``compiler``: ``"direct"``
+    (:class:`~ctoprl.algo.compiled.DirectCompiled`) or ``"torch.compile"`` (the same graph
+    through dynamo, kept for the side-by-side benchmark and the test that both agree).
     """
     if compile_options is None and torch.device(device).type == "cpu":
         compile_options = dict(CPU_COMPILE_OPTIONS)
@@ -323,10 +325,13 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
                                      update_actor=update_actor)
         return {**new, **{f"metric/{k}": v for k, v in metrics.items()}}
 
-    if compile:
+    if compile and compiler == "direct":
         # Traced and compiled once per input signature, then called without dynamo (see
-        # ctoprl.algo.compiled): ~0.15 ms less per update than torch.compile.
+        # ctoprl.algo.compiled): 0.1-0.5 ms less per update than torch.compile.
         flat_update = DirectCompiled(flat_update, compile_options)
+    elif compile:
+        flat_update = torch.compile(flat_update, fullgraph=True, dynamic=False,
+                                    options=compile_options)
 
     def update(state: AgentState, batch: dict[str, torch.Tensor], beta: torch.Tensor,
                noise: torch.Tensor, update_actor: bool, act_obs: torch.Tensor | None = None):
