@@ -343,7 +343,11 @@ def test_interrupted_sweep_resumes_to_the_same_results(reference, tmp_path, sig)
     proc = subprocess.Popen(sweep_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env=_env(), cwd=ROOT)
     deadline = time.monotonic() + SWEEP_TIMEOUT
-    while not list(out.glob("Hopper-v5/*/seed_*/checkpoints/step_400.pt")):
+    # Signal once a stack has completed its periodic checkpoint at step 400 (its status.json
+    # says so last, after the checkpoint files and the pruning), so that the stop lands
+    # between periodic checkpoints: step_400.pt alone appears while that checkpoint is still
+    # being written, and a stop then is (rightly) taken at step 400.
+    while not any(s.get("checkpoint_step") == 400 for s in statuses(out).values()):
         assert proc.poll() is None, proc.communicate()[0]
         assert time.monotonic() < deadline
         time.sleep(0.05)
