@@ -205,8 +205,6 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
             kernels.append((us, event.key))
         elif "CompiledFxGraph" in event.key:
             parts["kernel launches (Python wrapper)"] += us
-        elif "Cache Lookup" in event.key:
-            parts["dynamo guard checks"] += us
         else:
             parts["other"] += us
     total = sum(parts.values())
@@ -243,9 +241,14 @@ def parse_args() -> argparse.Namespace:
     return parser.parse_args()
 
 
+def measured_steps(args: argparse.Namespace) -> int:
+    """Env steps measured per case after the warm-up."""
+    return args.steps or (3000 if args.quick else 6000)
+
+
 def run_cases(args: argparse.Namespace, cores: int) -> list[dict]:
     threads = args.threads or cores
-    measured = args.steps or (3000 if args.quick else 6000)
+    measured = measured_steps(args)
     group_measured = max(2000, measured // 2) if args.quick else measured
     cases = args.cases.split(",")
     group_processes = args.group_processes or ("2" if args.quick else "1,2")
@@ -269,7 +272,7 @@ def run_cases(args: argparse.Namespace, cores: int) -> list[dict]:
 
 def bench_config(args: argparse.Namespace, algo: str, env: str, seed: int = 0,
                  steps: int | None = None) -> TrainConfig:
-    steps = steps or args.steps or (3000 if args.quick else 6000)
+    steps = steps or measured_steps(args)
     return TrainConfig(algo=algo, env=env, seed=seed, total_steps=WARMUP + steps,
                        random_steps=WARMUP, learning_starts=WARMUP, eval_every=10**9,
                        eval_episodes=1, log_every=1000, precision=args.precision,
@@ -320,8 +323,7 @@ def main() -> None:
     args = parse_args()
     cores = os.cpu_count() or 1
     results = run_cases(args, cores)
-    sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", args.steps or
-                                                  (3000 if args.quick else 6000))
+    sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", measured_steps(args))
     print_table(results, sbx, args.precision, cores, args.threads or cores)
     print_goals(results, sbx)
     if args.profile:

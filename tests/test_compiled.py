@@ -3,6 +3,7 @@ by its input signature instead of dynamo's guards."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from ctoprl.algo.compiled import DirectCompiled
@@ -67,3 +68,11 @@ def test_the_update_compiled_directly_equals_torch_compile_bit_for_bit():
     for key in STATE_PARAM_KEYS:
         assert torch.equal(states[0][key], states[1][key]), key
     assert torch.equal(actions[0], actions[1])
+
+
+def test_an_unknown_compiler_is_refused():
+    spec = LearnerSpec(kind="td3", obs_dim=3, act_dim=1, actor_hidden=(4,), critic_hidden=(4,),
+                       n_quantiles=1, gamma=0.99, tau=0.005, actor_lr=1e-3, critic_lr=1e-3,
+                       target_noise=0.2, target_noise_clip=0.5, kappa=1.0, sigma_eps=1e-4)
+    with pytest.raises(ValueError, match="compiler must be 'direct' or 'torch.compile'"):
+        make_update_fn(spec, compiler="dynamo")

@@ -255,6 +255,8 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
     (:class:`~ctoprl.algo.compiled.DirectCompiled`) or ``"torch.compile"`` (the same graph
     through dynamo, kept for the side-by-side benchmark and the test that both agree).
     """
+    if compiler not in ("direct", "torch.compile"):
+        raise ValueError(f"compiler must be 'direct' or 'torch.compile', got {compiler!r}")
     if compile_options is None and torch.device(device).type == "cpu":
         compile_options = dict(CPU_COMPILE_OPTIONS)
 
