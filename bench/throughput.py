@@ -280,7 +280,7 @@ def bench_config(args: argparse.Namespace, algo: str, env: str, seed: int = 0,
 
 
 def print_table(results: list[dict], sbx: float | None, precision: str, cores: int,
-                threads: int) -> None:
+                threads: int, sbx_skipped: bool = False) -> None:
     ceiling, bandwidth = matmul_ceiling(precision, cores), bandwidth_ceiling(cores)
     print(f"\nctoprl throughput, precision {precision}, {cores} cores "
           f"(solo agents: {threads} thread(s)), torch {torch.__version__}; ceilings: matmul "
@@ -300,6 +300,8 @@ def print_table(results: list[dict], sbx: float | None, precision: str, cores: i
               f"{gbytes:8.2f} {100 * gbytes / bandwidth:6.1f}% {ratio:>7s}")
     if sbx is not None:
         print(f"{'SBX TD3 Hopper-v5 (JAX, same nets)':48s} {sbx:13.1f}")
+    elif sbx_skipped:
+        print("SBX skipped (--no-sbx): no side-by-side ratio")
     else:
         print("SBX not installed (`make bench-setup`): no side-by-side ratio")
     print("  (opt GB/s: the bytes Adam and the target averaging stream at the least)")
@@ -324,7 +326,7 @@ def main() -> None:
     cores = os.cpu_count() or 1
     results = run_cases(args, cores)
     sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", measured_steps(args))
-    print_table(results, sbx, args.precision, cores, args.threads or cores)
+    print_table(results, sbx, args.precision, cores, args.threads or cores, args.no_sbx)
     print_goals(results, sbx)
     if args.profile:
         print("\nprofile of one cTOP update (compiled, 1 agent, HalfCheetah shapes):")
