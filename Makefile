@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml $(LOCK)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q -c $(LOCK) pip setuptools
 	$(PY) -m pip install -q -c $(LOCK) $(TORCH_FROM) torch
-	$(PY) -m pip install -q -c $(LOCK) --no-build-isolation -e ".[dev,ray,video,wandb]"
+	$(PY) -m pip install -q -c $(LOCK) --no-build-isolation -e ".[dev,ray,video,wandb,dmc]"
 	$(PY) tools/lockfile.py check $(PY) $(LOCK) $(BENCH_LOCK)
 	touch $(STAMP)
 
@@ -51,7 +51,7 @@ test-latest:
 	$(PYTHON) -m venv $(LATEST)
 	$(LATEST)/bin/python -m pip install -q --upgrade pip setuptools
 	$(LATEST)/bin/python -m pip install -q $(TORCH_FROM) $(LATEST_TORCH)
-	$(LATEST)/bin/python -m pip install -q -e ".[dev,ray,video,wandb]"
+	$(LATEST)/bin/python -m pip install -q -e ".[dev,ray,video,wandb,dmc]"
 	$(LATEST)/bin/python -m pip list --format=freeze > $(LATEST)/versions.txt
 	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider
 
