@@ -20,7 +20,7 @@ from ..config import TrainConfig
 from ..storage.logs import RunLogger
 from .builder import make_controller
 from .envs import ActionScaler, config_env
-from .seeding import agent_seeds
+from .seeding import agent_seeds, env_rng_state, reset_seeded
 
 
 def flat_obs(obs) -> np.ndarray:
@@ -52,7 +52,8 @@ class Agent:
     outcome: str = ""
     message: str = ""  # the reason it failed or stopped
     env_step: int = 0
-    # The training env's last reset ({"seed": s} or {"rng": np_random state before it})
+    # The training env's last reset ({"seed": s}, or its random state before it: see
+    # seeding.env_rng_state)
     # and the env actions played since: enough to rebuild the env exactly on a resume.
     env_reset: dict = field(default_factory=dict)
     env_actions: list = field(default_factory=list)
@@ -62,8 +63,9 @@ class Agent:
     # -- the episode --
     def begin(self) -> None:
         """The first episode of a fresh run: reset the env with the agent's env seed."""
-        self.env_reset, self.env_actions = {"seed": self.env_seed}, []
-        self.obs = flat_obs(self.env.reset(seed=self.env_seed)[0])
+        obs, seed = reset_seeded(self.env, self.env_seed)  # the seed the env took
+        self.env_reset, self.env_actions = {"seed": seed}, []
+        self.obs = flat_obs(obs)
         self.beta = self.controller.begin_episode()
 
     def step_env(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool] | None:
@@ -81,7 +83,7 @@ class Agent:
 
     def reset_env(self) -> np.ndarray:
         """A new episode's first observation (the env's RNG state is kept for a resume)."""
-        self.env_reset = {"rng": self.env.unwrapped.np_random.bit_generator.state}
+        self.env_reset = env_rng_state(self.env)
         self.env_actions = []
         return flat_obs(self.env.reset()[0])
 

@@ -32,6 +32,7 @@ from ..storage.checkpoints import (
 )
 from .agent import Agent
 from .replay import StackedReplay
+from .seeding import set_env_rng_state
 from .stack import Stack
 
 # ---------------------------------------------------------------------------
@@ -162,10 +163,7 @@ def restore_env(env, reset: dict[str, Any], actions: np.ndarray, expected_obs: n
     if "seed" in reset:
         obs, _ = env.reset(seed=int(reset["seed"]))
     else:
-        state = reset["rng"]
-        bit_generator = getattr(np.random, state["bit_generator"])()
-        bit_generator.state = state
-        env.unwrapped.np_random = np.random.Generator(bit_generator)
+        set_env_rng_state(env, reset)
         obs, _ = env.reset()
     for action in actions:
         obs, *_ = env.step(action)
