@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import ConfigError, TrainConfig, stack_key
+from ..storage.runfolder import env_folder
 from ..training.envs import config_env, env_dims
 from ..training.replay import StackedReplay
 
@@ -45,8 +46,9 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def agent_dir(out: Path, config: TrainConfig) -> Path:
-    """The SPEC's layout of a multi-agent run: ``<out>/<env>/<algo>/seed_<n>/``."""
-    return Path(out) / config.env / config.algo / f"seed_{config.seed}"
+    """The SPEC's layout of a multi-agent run: ``<out>/<env>/<algo>/seed_<n>/`` (the env
+    one folder level: :func:`env_folder`)."""
+    return Path(out) / env_folder(config.env) / config.algo / f"seed_{config.seed}"
 
 
 @dataclass

@@ -20,6 +20,13 @@ RUN_FOLDERS = ("tb", "checkpoints")
 WANDB_ID_FILE = "wandb_run.json"
 
 
+def env_folder(env_id: str) -> str:
+    """The folder of an env in a multi-agent run's layout: one level, its id with each
+    ``/`` (a namespace: ``dm_control/cheetah-run-v0``) as ``+``, which no Gymnasium id
+    holds, so that two ids never share a folder."""
+    return env_id.replace("/", "+")
+
+
 def is_run_dir(path: Path) -> bool:
     return any((Path(path) / m).exists() for m in RUN_MARKERS)
 

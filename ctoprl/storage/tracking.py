@@ -33,7 +33,7 @@ from typing import Any
 
 from ..config import ConfigError, TrainConfig, parse_tags
 from .files import read_json, write_json_atomic
-from .runfolder import WANDB_ID_FILE
+from .runfolder import WANDB_ID_FILE, env_folder
 
 INSTALL_HINT = "pip install 'ctoprl[wandb]'"
 DEFAULT_PROJECT = "ctoprl"
@@ -90,7 +90,7 @@ def run_names(run_dir: Path, config: TrainConfig) -> tuple[str, str | None]:
     sweep) -> ("<env>/<algo>/seed_<n>", "<out>"'s name); another folder -> (its name, None)."""
     path = Path(run_dir).resolve()
     layout = (path.name == f"seed_{config.seed}" and path.parent.name == config.algo
-              and path.parent.parent.name == config.env)
+              and path.parent.parent.name == env_folder(config.env))
     if layout:
         return f"{config.env}/{config.algo}/{path.name}", path.parents[2].name or None
     return path.name, None

@@ -26,6 +26,8 @@ def _quiet_mujoco_deprecations() -> None:
     if mujoco is None:
         return
     previous = mujoco.get_mju_user_warning()
+    if getattr(previous, "ctoprl", False):  # installed already, and nobody replaced it
+        return
     seen: set[str] = set()
 
     def handler(message: str) -> None:
@@ -39,23 +41,55 @@ def _quiet_mujoco_deprecations() -> None:
         else:
             warnings.warn(f"MuJoCo: {message.strip()}", RuntimeWarning, stacklevel=1)
 
+    handler.ctoprl = True
     mujoco.set_mju_user_warning(handler)
 
 
 _quiet_mujoco_deprecations()
 
 
+# Env id namespaces registered by another package once it is imported: namespace ->
+# (the package, the extra that installs it).
+NAMESPACE_PACKAGES = {"dm_control": ("shimmy", "dmc")}
+
+
+def _import_quietly(module: str) -> None:
+    """Import a package that registers envs, without its import-time noise (dm_control's
+    GLFW probe warns when there is no display), and keep MuJoCo's warnings handled here:
+    dm_control installs its own handler (an absl line per deprecation per env built)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        importlib.import_module(module)
+    _quiet_mujoco_deprecations()
+
+
+def _register_namespace(env_id: str) -> None:
+    """Import the package behind ``env_id``'s namespace (``dm_control/...``: shimmy), or
+    say in one line which extra installs it."""
+    namespace = env_id.split("/", 1)[0] if "/" in env_id else ""
+    if namespace not in NAMESPACE_PACKAGES or env_id in gym.registry:
+        return
+    package, extra = NAMESPACE_PACKAGES[namespace]
+    try:
+        _import_quietly(package)
+    except ImportError as exc:
+        raise ConfigError(f"{env_id!r} needs {package} ({exc}): pip install "
+                          f"'ctoprl[{extra}]'") from None
+
+
 def check_env_id(env_id: str) -> None:
     """Refuse an unknown env id with a one-line error that suggests close ids.
 
-    ``module:EnvId`` first imports ``module`` (which registers its envs), as gym.make does.
+    ``module:EnvId`` first imports ``module`` (which registers its envs), as gym.make does;
+    an id in a namespace of :data:`NAMESPACE_PACKAGES` imports its package.
     """
     if ":" in env_id:
         module, _, env_id = env_id.partition(":")
         try:
-            importlib.import_module(module)
+            _import_quietly(module)
         except ImportError as exc:
             raise ConfigError(f"cannot import {module!r} for its envs: {exc}") from None
+    _register_namespace(env_id)
     if env_id in gym.registry:
         return
     close = difflib.get_close_matches(env_id, list(gym.registry.keys()), n=3, cutoff=0.6)
