@@ -13,6 +13,10 @@ one frame in memory. An episode of L steps gives L + 1 frames (the reset state, 
 one per step) at the env's ``render_fps``, of the renderer's size (480 x 480 for
 Gymnasium's MuJoCo envs).
 
+DeepMind Control Suite envs (shimmy's wrapper of a dm_control env) are recorded and
+replayed the same way through their ``physics`` (its full state: qpos, qvel, act), rendered
+by dm_control's own renderer (240 x 320) at 1 / ``dt`` frames per second.
+
 Headless machines render through EGL (Mesa's, or a GPU driver's) or OSMesa: ``MUJOCO_GL``
 picks the backend, ``egl`` when the user has not set it. :func:`check_video_support`
 stops with one line naming what is missing before any work.
@@ -28,7 +32,6 @@ import warnings
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 
 from ..config import ConfigError
 from .envs import make_env
@@ -111,13 +114,48 @@ def check_video_support() -> str:
     return backend
 
 
+def _physics(base):
+    """A dm_control env's physics behind shimmy's wrapper, or None."""
+    return getattr(getattr(base, "_env", None), "physics", None)
+
+
+def _is_mujoco_env(base) -> bool:
+    return all(hasattr(base, name) for name in ("set_state", "data", "mujoco_renderer"))
+
+
+def sim_state(env: gym.Env):
+    """The simulator's state of a MuJoCo or dm_control env, enough to render it again."""
+    base = env.unwrapped
+    if _is_mujoco_env(base):
+        return base.data.qpos.copy(), base.data.qvel.copy()
+    return _physics(base).get_state().copy()
+
+
+def set_sim_state(env: gym.Env, state) -> None:
+    base = env.unwrapped
+    if _is_mujoco_env(base):
+        base.set_state(*state)
+        return
+    physics = _physics(base)
+    with physics.reset_context():  # recomputes positions and contacts for the renderer
+        physics.set_state(state)
+
+
+def _fps(env: gym.Env) -> int:
+    # shimmy's render_fps for dm_control is control_timestep * 1000, not its inverse
+    if _physics(env.unwrapped) is not None:
+        return round(1.0 / env.unwrapped.dt)
+    return env.metadata.get("render_fps") or round(1.0 / env.unwrapped.dt)
+
+
 def check_video_env(env_id: str, kwargs: dict | None = None) -> None:
-    """ConfigError unless ``env_id`` is a MuJoCo env: one with Gymnasium's ``MujocoEnv``
-    interface (``set_state``, ``data`` and ``mujoco_renderer``), whose states replay."""
+    """ConfigError unless ``env_id`` is a MuJoCo env (Gymnasium's ``MujocoEnv`` interface:
+    ``set_state``, ``data`` and ``mujoco_renderer``) or a dm_control one (``physics``),
+    whose states replay."""
     env = make_env(env_id, kwargs)
     try:
         base = env.unwrapped
-        if not all(hasattr(base, name) for name in ("set_state", "data", "mujoco_renderer")):
+        if not _is_mujoco_env(base) and _physics(base) is None:
             raise ConfigError(f"--video renders MuJoCo envs; {env_id!r} is "
                               f"{type(env.unwrapped).__name__}, not one")
     finally:
@@ -125,15 +163,14 @@ def check_video_env(env_id: str, kwargs: dict | None = None) -> None:
 
 
 class StateRecorder(gym.Wrapper):
-    """Records a MuJoCo env's (qpos, qvel) after its reset and after every step."""
+    """Records a MuJoCo or dm_control env's state after its reset and after every step."""
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
-        self.states: list[tuple[np.ndarray, np.ndarray]] = []
+        self.states: list = []
 
     def _record(self) -> None:
-        data = self.env.unwrapped.data
-        self.states.append((data.qpos.copy(), data.qvel.copy()))
+        self.states.append(sim_state(self.env))
 
     def reset(self, **kwargs):
         out = self.env.reset(**kwargs)
@@ -147,7 +184,7 @@ class StateRecorder(gym.Wrapper):
         return out
 
 
-def write_videos(env_id: str, episodes: list[list[tuple[np.ndarray, np.ndarray]]],
+def write_videos(env_id: str, episodes: list[list],
                  video_dir: str | Path, kwargs: dict | None = None) -> list[Path]:
     """One MP4 per episode (``episode_<j>.mp4``, replacing a file of that name): each of
     its states rendered by one ``rgb_array`` env of ``env_id``."""
@@ -159,7 +196,7 @@ def write_videos(env_id: str, episodes: list[list[tuple[np.ndarray, np.ndarray]]
     paths = []
     try:
         env.reset(seed=0)  # rendering needs a reset first; each frame then sets its state
-        fps = env.metadata.get("render_fps") or round(1.0 / env.unwrapped.dt)
+        fps = _fps(env)
         for j, states in enumerate(episodes):
             path, part = video_path(folder, j), folder / f"episode_{j}.partial.mp4"
             # macro_block_size 2: frames keep the renderer's (even) size; yuv420p needs it
@@ -167,8 +204,8 @@ def write_videos(env_id: str, episodes: list[list[tuple[np.ndarray, np.ndarray]]
                                         codec="libx264", macro_block_size=2,
                                         ffmpeg_log_level="error")
             try:
-                for qpos, qvel in states:
-                    env.unwrapped.set_state(qpos, qvel)
+                for state in states:
+                    set_sim_state(env, state)
                     writer.append_data(env.render())
             finally:
                 writer.close()
