@@ -16,6 +16,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The paper's Table 1: 3 algorithms x 3 tasks x 5 seeds, 1M env steps each.
     "table1": {"algos": "td3,top-td3,ctop", "envs": "Hopper-v5,Walker2d-v5,HalfCheetah-v5",
                "seeds": "0-4", "total_steps": 1_000_000, "out": "results/table1"},
+    # The DeepMind Control Suite (the dmc extra): the six state-based tasks of PlaNet
+    # (Hafner et al. 2019), on which SAC-AE, CURL and DrQ report state-based SAC too, and
+    # the most reported DMC set since; 1M env steps each (action repeat 1), as table1.
+    "dmc": {"algos": "td3,top-td3,ctop",
+            "envs": ",".join(f"dm_control/{t}-v0" for t in (
+                "cartpole-swingup", "reacher-easy", "cheetah-run", "finger-spin",
+                "walker-walk", "ball_in_cup-catch")),
+            "seeds": "0-4", "total_steps": 1_000_000, "out": "results/dmc"},
 }
 
 
