@@ -223,3 +223,17 @@ def test_a_dmc_sweep_and_its_report(runs, tmp_path):
     rows = {r["algo"]: r for r in table if r["task"] == TASK}
     assert set(rows) == {"td3"}
     assert (out / "curves_dm_control_cartpole-swingup-v0.png").stat().st_size > 0
+
+
+def test_without_the_dmc_extra_a_dmc_id_is_one_line_and_exit_2(tmp_path):
+    out = tmp_path / "run"
+    code = ("import sys; sys.modules['shimmy'] = None; from ctoprl.cli import main; "
+            f"sys.exit(main(['train', '--algo', 'td3', '--env', {TASK!r}, '--out', "
+            f"{str(out)!r}, '--total-steps', '300', '--no-progress']))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=_env(), timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"ctoprl: error: {TASK!r} needs shimmy")
+    assert lines[0].endswith("pip install 'ctoprl[dmc]'")
+    assert not out.exists()
