@@ -228,6 +228,10 @@ def test_aggregate_reference_fallbacks_and_override(tmp_path):
     table = report.build_table(report.collect_runs(tmp_path))
     assert report.task_reference(table, "Pendulum-v1") == (800.0, "TD3 mean here")
     assert report.task_reference(table, "Pendulum-v1", {"Pendulum": 5.0}) == (5.0, "given")
+    # a DMC task's scores are divided by its maximum return, 1,000, before any TD3 mean
+    assert report.task_reference(table, "dm_control/walker-walk-v0") == (1000.0, "DMC maximum")
+    assert report.task_reference(table, "dm_control/walker-walk-v0", {"walker-walk": 9.0}) == (
+        9.0, "given")
     # too few runs (1 per algorithm): skipped with a note, files still written
     result = report.write_report([tmp_path], plots=False)
     assert "skipped" in result.aggregate_md and "fewer than 3" in result.aggregate_md

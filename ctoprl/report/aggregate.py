@@ -8,7 +8,9 @@ Normalisation for the aggregates: a run's score is divided by ``|reference|`` of
 task, where the reference is, in order of precedence, (1) a user value
 (``references``, keyed by env id or by task name without version, e.g. ``Hopper``);
 (2) the paper's TD3 score for the paper's tasks (so 1.0 = the paper's TD3);
-(3) this grid's TD3 mean; (4) the best mean of the task. Dividing by the absolute
+(3) 1000 for a DeepMind Control Suite task (``dm_control/...``: rewards in [0, 1] over
+1,000 steps, the normaliser of the DMC literature's aggregates);
+(4) this grid's TD3 mean; (5) the best mean of the task. Dividing by the absolute
 value keeps "higher is better" on tasks with negative returns. The aggregates use
 only the tasks on which every algorithm has a score, and are skipped (with a note)
 for an algorithm with fewer than ``MIN_AGGREGATE_RUNS`` runs there.
@@ -26,6 +28,7 @@ from .formatting import text_of
 from .table import PAPER_TABLE, ResultsTable, algo_label, task_name
 
 MIN_AGGREGATE_RUNS = 3
+DMC_MAX_RETURN = 1000.0  # a DMC episode: 1,000 steps, each rewarded in [0, 1]
 AGGREGATE_COLUMNS = ("metric", "algo", "other", "estimate", "ci_low", "ci_high", "runs", "tasks")
 
 
@@ -57,6 +60,8 @@ def task_reference(
     paper = PAPER_TABLE.get((task_name(task), "td3"))
     if paper:
         return float(paper[0]), "paper TD3"
+    if task.startswith("dm_control/"):
+        return DMC_MAX_RETURN, "DMC maximum"
     if "td3" in table.algos and table.cell(task, "td3").seeds:
         return table.cell(task, "td3").mean, "TD3 mean here"
     best = max(c.mean for c in table.row(task) if c.seeds)
