@@ -22,11 +22,13 @@ Nothing is printed: :class:`ReportResult` carries the paths written and the text
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..storage.files import write_bytes_atomic
 from ..storage.tracking import Tracking, require_wandb
 from .aggregate import (
     AGGREGATE_COLUMNS,
@@ -162,16 +164,16 @@ def _write_compare_files(
 
 
 def _write_text(path: Path, text: str) -> Path:
-    path.write_text(text, encoding="utf-8")
+    write_bytes_atomic(path, text.encode("utf-8"), "report")
     return path
 
 
 def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> Path:
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(columns))
-        writer.writeheader()
-        writer.writerows(rows)
-    return path
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(columns))
+    writer.writeheader()
+    writer.writerows(rows)
+    return _write_text(path, text.getvalue())
 
 
 def _csv_columns(rows: Sequence[Mapping[str, Any]], first: Sequence[str]) -> list[str]:

@@ -29,7 +29,7 @@ def write_manifest(out: Path, jobs: list[StackJob], processes: int) -> None:
         configs += [replace(c, threads=job.threads).to_dict() for c in job.configs]
     data = {"format": MANIFEST_FORMAT, "agents": agents, "configs": configs, "jobs": stacks,
             "processes": processes, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    write_json_atomic(out / MANIFEST, data)
+    write_json_atomic(out / MANIFEST, data, "manifest")
 
 
 def read_manifest(out: Path) -> dict | None:

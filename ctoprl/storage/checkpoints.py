@@ -24,8 +24,6 @@ runs code) is refused with an error naming it, and never loaded in full.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import pickle
 import re
 import sys
@@ -36,7 +34,7 @@ from typing import Any
 import torch
 
 from ..config import ConfigError
-from .files import fsync_dir
+from .files import write_atomic
 
 MODEL_FORMAT = "ctoprl-model-1"
 
@@ -161,28 +159,16 @@ def _dump(payload: dict, file) -> None:
         torch.save(payload, file)
 
 
-def write_checkpoint(path: str | Path, payload: dict) -> None:
-    """Write atomically: a temporary file, flushed and fsynced, then renamed over ``path``.
-
-    On an error (a full disk) the temporary file is removed and the error propagates;
-    any earlier checkpoint is untouched. TypeError, before anything is written, if the
-    payload holds what a weights-only load would refuse.
+def write_checkpoint(path: str | Path, payload: dict, point: str = "checkpoint") -> None:
+    """Write atomically (:func:`write_atomic`: a temporary file, fsynced, renamed over
+    ``path``, the folder fsynced). On an error (a full disk) the temporary file is removed
+    and the error propagates; any earlier checkpoint is untouched. TypeError, before
+    anything is written, if the payload holds what a weights-only load would refuse.
     """
     path = Path(path)
     check_loadable(payload, f"checkpoint payload for {path.name}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            _dump(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except Exception:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    fsync_dir(path.parent)
+    write_atomic(path, lambda f: _dump(payload, f), point)
 
 
 def reason(exc: BaseException) -> str:
@@ -311,12 +297,9 @@ def group_checkpoints(run_dirs: list[Path], warn=_warn) -> tuple[int, list[dict[
 
 
 def write_model_file(path: Path, data: dict[str, Any]) -> None:
-    """Write a model's data (tensors and plain data only) under a temporary name, then
-    rename it over ``path``."""
+    """Write a model's data (tensors and plain data only) atomically (:func:`write_atomic`)."""
     check_loadable(data, "model")
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(data, tmp)
-    tmp.replace(path)
+    write_atomic(Path(path), lambda f: torch.save(data, f), "model")
 
 
 def read_model_file(path: str | Path) -> dict[str, Any]:

@@ -18,9 +18,7 @@ are :func:`check_export_target`'s.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +29,7 @@ from safetensors.torch import save
 from ..algo.networks import MLPLayout
 from ..config import ConfigError
 from .checkpoints import CheckpointError
-from .files import fsync_dir, write_json_atomic
+from .files import fsync_dir, write_bytes_atomic, write_json_atomic
 
 EXPORT_FORMAT = "ctoprl-export-1"
 MODEL_FILE, CONFIG_FILE, CARD_FILE = "model.safetensors", "config.json", "README.md"
@@ -109,24 +107,11 @@ def write_export(out: str | Path, tensors: dict[str, torch.Tensor], metadata: di
     """Write the three files of an export into ``out`` (made if needed)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / MODEL_FILE, save(tensors, metadata={"format": EXPORT_FORMAT,
-                                                            **metadata}))
-    write_json_atomic(out / CONFIG_FILE, {"format": EXPORT_FORMAT, **config})
-    _write_atomic(out / CARD_FILE, card.encode())
+    write_bytes_atomic(out / MODEL_FILE, save(tensors, metadata={"format": EXPORT_FORMAT,
+                                                            **metadata}), "export")
+    write_json_atomic(out / CONFIG_FILE, {"format": EXPORT_FORMAT, **config}, "export")
+    write_bytes_atomic(out / CARD_FILE, card.encode(), "export")
     fsync_dir(out)
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
 
 
 def read_export(folder: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, str],

@@ -1,5 +1,5 @@
-"""Small file helpers shared by every layer: atomic JSON, tolerant JSON and CSV reads,
-fsync."""
+"""Small file helpers shared by every layer: the one atomic write, atomic JSON, tolerant
+JSON and CSV reads, fsync."""
 
 from __future__ import annotations
 
@@ -8,20 +8,66 @@ import csv
 import json
 import math
 import os
+import signal
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
+# Tests only: CTOPRL_KILL_AT=<point>:<n>[:after] makes this process SIGKILL itself at the
+# n-th atomic write of that point (1-based), with the temporary file complete but not yet
+# renamed, or with ":after" just after the rename; a kill at a named moment of a write.
+KILL_AT_ENV = "CTOPRL_KILL_AT"
+WRITE_POINTS = ("checkpoint", "replay", "model", "status", "config", "manifest", "json",
+                "export", "report")
+_write_counts: dict[str, int] = {}
 
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write ``data`` under a temporary name, fsync, rename: a reader sees old or new."""
+
+def _kill_point(point: str, phase: str) -> None:
+    spec = os.environ.get(KILL_AT_ENV)
+    if not spec:
+        return
+    name, _, rest = spec.partition(":")
+    count, _, when = rest.partition(":")
+    if name != point or (when or "before") != phase:
+        return
+    if phase == "before":
+        _write_counts[point] = _write_counts.get(point, 0) + 1
+    if _write_counts.get(point, 0) == int(count or 1):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def write_atomic(path: Path, write: Callable[[IO[bytes]], None], point: str = "json") -> None:
+    """The one atomic write: ``write`` fills a temporary file beside ``path``, which is
+    flushed, fsynced and renamed over ``path``, and the rename is made durable (fsync of
+    the folder). A reader sees the old file or the new one, never a part; on an error the
+    temporary file is removed and the error propagates. ``point`` names the write for the
+    tests' kill points (:data:`KILL_AT_ENV`)."""
+    path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=False)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        _kill_point(point, "before")
+        os.replace(tmp, path)
+    except Exception:  # an error (a full disk), not a kill: that leaves the file behind
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    fsync_dir(path.parent)
+    _kill_point(point, "after")
+
+
+def write_bytes_atomic(path: Path, data: bytes, point: str = "json") -> None:
+    write_atomic(path, lambda f: f.write(data), point)
+
+
+def write_json_atomic(path: Path, data: dict, point: str = "json") -> None:
+    """``data`` as indented JSON, written atomically (:func:`write_atomic`)."""
+    write_bytes_atomic(path, json.dumps(data, indent=2, sort_keys=False).encode(), point)
 
 
 def read_json(path: Path) -> dict[str, Any] | None:

@@ -129,7 +129,7 @@ class RunLogger:
         data = {"config": config, "versions": versions(), "git_revision": git_revision(),
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": list(sys.argv)}
         data.update(extra or {})
-        write_json_atomic(self.run_dir / "config.json", data)
+        write_json_atomic(self.run_dir / "config.json", data, "config")
 
     def note_resume(self, config: dict[str, Any], env_step: int) -> None:
         """Record a resume in config.json (with the config, whose total_steps may be larger)."""
@@ -153,7 +153,7 @@ class RunLogger:
         # Strict JSON has no NaN: a score not yet measured is null.
         data.update({k: None if isinstance(v, float) and not math.isfinite(v) else v
                      for k, v in extra.items()})
-        write_json_atomic(self.run_dir / "status.json", data)
+        write_json_atomic(self.run_dir / "status.json", data, "status")
 
     def _scalars(self, prefix: str, row: dict[str, Any], step: int) -> None:
         values = {k: v for k, v in row.items()
