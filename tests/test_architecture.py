@@ -164,6 +164,8 @@ def test_functions_stay_short() -> None:
 
 
 @pytest.mark.parametrize("layer, forbidden", [
+    ("ctoprl.hardware", ("ctoprl.config", "ctoprl.algo", "ctoprl.storage", "ctoprl.training",
+                         "ctoprl.runs", "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
     ("ctoprl.algo", ("ctoprl.config", "ctoprl.storage", "ctoprl.training", "ctoprl.runs",
                      "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
     ("ctoprl.storage", ("ctoprl.training", "ctoprl.runs", "ctoprl.sweep", "ctoprl.report",
