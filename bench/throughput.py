@@ -35,9 +35,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ctoprl.algo.networks import MLPLayout  # noqa: E402
-from ctoprl.config import TrainConfig, parse_sizes  # noqa: E402
+from ctoprl.config import ConfigError, TrainConfig, parse_sizes  # noqa: E402
 from ctoprl.runs.packing import StackJob  # noqa: E402
 from ctoprl.runs.workers import run_jobs  # noqa: E402
+from ctoprl.training.device import check_precision  # noqa: E402
 from ctoprl.training.envs import env_dims, make_env  # noqa: E402
 
 WARMUP = 1000  # random steps == learning_starts: updates from step 1000 on
@@ -227,6 +228,9 @@ def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short budgets (< 5 minutes)")
     parser.add_argument("--precision", default="bf16", choices=("f32", "bf16"))
+    parser.add_argument("--allow-slow-bf16", action="store_true",
+                        help="measure bf16 where it is emulated (no AMX or AVX512-BF16: "
+                             "~45x slower than f32); else such a run is refused")
     parser.add_argument("--steps", type=int, default=None, help="measured steps per case")
     parser.add_argument("--cases", default="td3,top-td3,ctop,group",
                         help="which cases: td3 (Hopper-v5), top-td3, ctop (HalfCheetah-v5), "
@@ -276,7 +280,7 @@ def bench_config(args: argparse.Namespace, algo: str, env: str, seed: int = 0,
     return TrainConfig(algo=algo, env=env, seed=seed, total_steps=WARMUP + steps,
                        random_steps=WARMUP, learning_starts=WARMUP, eval_every=10**9,
                        eval_episodes=1, log_every=1000, precision=args.precision,
-                       compile=True)
+                       compile=True, allow_slow_bf16=args.allow_slow_bf16)
 
 
 def print_table(results: list[dict], sbx: float | None, precision: str, cores: int,
@@ -323,6 +327,10 @@ def print_goals(results: list[dict], sbx: float | None) -> None:
 
 def main() -> None:
     args = parse_args()
+    try:  # bf16 where it is emulated: one line, as `ctoprl train` says it
+        check_precision([bench_config(args, "td3", "Hopper-v5")])
+    except ConfigError as exc:
+        sys.exit(f"throughput.py: error: {exc}")
     cores = os.cpu_count() or 1
     results = run_cases(args, cores)
     sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", measured_steps(args))

@@ -81,7 +81,8 @@ SCHEDULE = "schedule"      # warm-up, exploration, replay size, evaluations, log
 CONTROLLER = "controller"  # the optimism controller's options: per agent
 EXECUTION = "execution"    # how the update runs (compile, device, checkpoints): shared; not
                            # part of what a run computes, so a sweep may rerun with others
-PROCESS = "process"        # set per worker process (threads): a resume may change it
+PROCESS = "process"        # how this process runs on this machine (threads, the bf16
+                           # override): not part of a run; a resume may change it
 HOOKS = "hooks"            # what is done after an agent's evaluations (keep the best model,
                            # stop at a score): per agent, part of what the run is; a resume
                            # keeps them (the best score so far is in the checkpoint)
@@ -215,6 +216,10 @@ class TrainConfig:
     precision: str = _text("f32", "f32 or bf16 hidden-layer matmuls", LEARNER, cost=True)
     threads: int | None = _opt(None, "torch threads (0 or unset: all cores of this process)",
                                NON_NEGATIVE, PROCESS)
+    allow_slow_bf16: bool = _text(
+        False, "run --precision bf16 where bf16 matmuls are emulated (a CPU without AMX or "
+               "AVX512-BF16: ~45x slower than f32 on an AVX2 EPYC; a GPU below compute "
+               "capability 8.0), with a warning; else such a run is refused", PROCESS)
     flush_denormal: bool = _text(
         True, "flush subnormal floats to zero on the CPU (FTZ/DAZ, as JAX and TensorFlow do "
               "on CPUs): Adam moments of dead units decay into subnormals, whose slow "

@@ -42,11 +42,21 @@ def test_every_field_has_a_known_role() -> None:
 
 
 def test_derived_sets() -> None:
-    assert cfg.RESUME_MUTABLE == ("total_steps", *TRACKING, "threads")
+    assert cfg.RESUME_MUTABLE == ("total_steps", *TRACKING, "threads", "allow_slow_bf16")
     assert set(cfg.field_names(cfg.EXECUTION)) == {"compile", "device", "checkpoint_every"}
+    assert cfg.field_names(cfg.PROCESS) == ("threads", "allow_slow_bf16")
     assert "seed" in cfg.IDENTITY_FIELDS and "bandit_decay" in cfg.IDENTITY_FIELDS
     assert not set(cfg.IDENTITY_FIELDS) & {"total_steps", "threads", "compile", "device",
-                                           *TRACKING}
+                                           "allow_slow_bf16", *TRACKING}
+
+
+def test_the_bf16_override_may_change_on_a_resume():
+    """--allow-slow-bf16 is about the machine that trains, not what the run computes."""
+    allowed = replace(BASE, precision="bf16", allow_slow_bf16=True)
+    refused = replace(allowed, allow_slow_bf16=False)
+    cfg.check_resume_config(allowed.to_dict(), refused, "run")  # no error
+    cfg.check_resume_config(refused.to_dict(), allowed, "run")
+    assert cfg.differences(allowed.to_dict(), refused, cfg.IDENTITY_FIELDS) == []
 
 
 @pytest.mark.parametrize("name", cfg.field_names(*cfg.STACK_ROLES))

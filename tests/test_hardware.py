@@ -1,18 +1,27 @@
-"""Precision that fits the hardware: what the CPU and GPU offer (ctoprl.hardware)."""
+"""Precision that fits the hardware: what the CPU and GPU offer (ctoprl.hardware), the
+refusal of ``--precision bf16`` where bf16 is emulated, and its override."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import pytest
 import torch
 
+from ctoprl.cli import main
+from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.hardware import (
     FLAGS_ENV,
+    CpuInfo,
     bf16_native,
     cpu_info,
     cuda_bf16_native,
     describe,
     parse_cpuinfo,
 )
+from ctoprl.training.api import train
+from ctoprl.training.device import WARNED_ENV, check_precision
 
 # The first processor of /proc/cpuinfo texts, trimmed to what is read.
 XEON_AMX = """processor\t: 0
@@ -37,10 +46,33 @@ flags\t\t: fpu sse2 avx fma avx2 avx512f avx512dq avx512bw avx512vl
 """
 AVX2_ONLY = "avx2 fma"  # CTOPRL_CPU_FLAGS: a CPU without native bf16, whatever this one is
 
+# A tiny, fast run on Pendulum: 60 env steps, 30 updates, one eval episode.
+TINY = ["--env", "Pendulum-v1", "--algo", "td3", "--total-steps", "60", "--random-steps", "30",
+        "--learning-starts", "30", "--batch-size", "8", "--actor-hidden", "8",
+        "--critic-hidden", "8", "--eval-every", "60", "--eval-episodes", "1", "--no-compile",
+        "--threads", "1", "--no-progress", "--checkpoint-every", "60"]
+
+
 @pytest.fixture(autouse=True)
-def own_flags(monkeypatch):
-    """The CPU's own flags, whatever the environment says."""
+def fresh_process(monkeypatch):
+    """Each test as a fresh process: no warning printed yet, the CPU's own flags; torch's
+    threads as they were."""
+    monkeypatch.delenv(WARNED_ENV, raising=False)
     monkeypatch.delenv(FLAGS_ENV, raising=False)
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+def run_main(capsys, argv: list[str]) -> tuple[int, list[str]]:
+    capsys.readouterr()
+    rc = main(argv)
+    return rc, capsys.readouterr().err.strip().splitlines()
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 # --------------------------------------------------------------------------- detection
@@ -97,3 +129,108 @@ def test_this_cpu_as_torch_sees_it():
     ((8, 9), True), ((9, 0), True), ((10, 0), True)])
 def test_cuda_bf16_from_compute_capability_8_0(capability, native):
     assert cuda_bf16_native(capability) is native
+
+
+# --------------------------------------------------------------------------- the check
+NATIVE = CpuInfo("Intel(R) Xeon(R) Platinum 8480+", "AVX512", ("amx_bf16", "avx512_bf16"))
+EMULATED = CpuInfo("AMD EPYC", "AVX2", ("avx2", "fma"))
+BF16 = TrainConfig(env="Pendulum-v1", precision="bf16")
+ERROR = ("--precision bf16 is emulated on this CPU (AMD EPYC, torch ISA AVX2: no AMX or "
+         "AVX512-BF16), about 45x slower than f32 (measured on an AVX2 EPYC); use "
+         "--precision f32, or --allow-slow-bf16 to run bf16 anyway")
+
+
+def test_bf16_where_native_and_f32_anywhere_pass_silently(capsys):
+    check_precision([BF16], cpu=NATIVE)
+    check_precision([TrainConfig(precision="f32")], cpu=EMULATED)
+    assert capsys.readouterr().err == ""
+
+
+def test_bf16_where_emulated_is_refused_unless_every_agent_allows_it(capsys):
+    with pytest.raises(ConfigError) as info:
+        check_precision([BF16], cpu=EMULATED)
+    assert str(info.value) == ERROR
+    allowed = TrainConfig(env="Pendulum-v1", precision="bf16", allow_slow_bf16=True)
+    with pytest.raises(ConfigError):  # one agent of the stack without the override
+        check_precision([allowed, BF16], cpu=EMULATED)
+    with pytest.raises(ConfigError, match="resume it with --allow-slow-bf16 .a run keeps its "
+                                          "--precision"):
+        check_precision([BF16], cpu=EMULATED, resume=True)
+    assert capsys.readouterr().err == ""
+    check_precision([allowed, allowed], cpu=EMULATED)
+    check_precision([allowed], cpu=EMULATED)  # once per process (and its workers)
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"ctoprl: warning: {ERROR.split('; use')[0]}; going on as "
+                   "--allow-slow-bf16 asks"]
+
+
+# --------------------------------------------------------------------------- the commands
+def test_train_refuses_bf16_where_emulated_in_one_line_writing_nothing(tmp_path, capsys,
+                                                                      monkeypatch):
+    monkeypatch.setenv(FLAGS_ENV, AVX2_ONLY)
+    out = tmp_path / "run"
+    rc, err = run_main(capsys, ["train", "--out", str(out), *TINY, "--precision", "bf16"])
+    assert rc == 2 and len(err) == 1, err
+    cpu = cpu_info()
+    assert err[0].startswith(f"ctoprl: error: --precision bf16 is emulated on this CPU "
+                             f"({cpu.model}, torch ISA {cpu.capability}: ")
+    for words in ("about 45x slower than f32 (measured on an AVX2 EPYC)", "--precision f32",
+                  "--allow-slow-bf16"):
+        assert words in err[0]
+    assert list(tmp_path.iterdir()) == []
+    # several agents (a stack and a pool) are refused the same way, before any work
+    rc, err = run_main(capsys, ["train", "--out", str(out), *TINY, "--algo", "td3,ctop",
+                                "--seeds", "0-1", "--precision", "bf16"])
+    assert rc == 2 and len(err) == 1 and "--allow-slow-bf16" in err[0], err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_python_api_refuses_bf16_where_emulated(tmp_path, monkeypatch):
+    monkeypatch.setenv(FLAGS_ENV, AVX2_ONLY)
+    config = TrainConfig(env="Pendulum-v1", algo="td3", total_steps=60, precision="bf16")
+    with pytest.raises(ConfigError, match="--allow-slow-bf16"):
+        train(config, tmp_path / "run", progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sweep_refuses_bf16_where_emulated(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv(FLAGS_ENV, AVX2_ONLY)
+    out = tmp_path / "sweep"
+    argv = ["sweep", "--algos", "td3", "--envs", "Pendulum-v1", "--seeds", "0-1",
+            "--total-steps", "60", "--precision", "bf16", "--out", str(out), "--dry-run",
+            "--no-calibrate"]
+    rc, err = run_main(capsys, argv)
+    assert rc == 2 and len(err) == 1 and err[0].startswith("ctoprl: error: --precision bf16 "
+                                                           "is emulated on this CPU"), err
+    assert "--precision f32" in err[0] and "--allow-slow-bf16" in err[0]
+    rc, err = run_main(capsys, [*argv, "--allow-slow-bf16"])
+    assert rc == 0 and len(err) == 1 and err[0].startswith("ctoprl: warning: "), err
+    assert not out.exists()
+
+
+def test_the_override_warns_trains_records_and_a_resume_asks_again(tmp_path, capsys,
+                                                                   monkeypatch):
+    monkeypatch.setenv(FLAGS_ENV, AVX2_ONLY)
+    out = tmp_path / "run"
+    rc, err = run_main(capsys, ["train", "--out", str(out), *TINY, "--precision", "bf16",
+                                "--allow-slow-bf16"])
+    assert rc == 0, err
+    assert len(err) == 1 and err[0].startswith("ctoprl: warning: --precision bf16 is "
+                                               "emulated on this CPU"), err
+    assert "going on as --allow-slow-bf16 asks" in err[0]
+    data = json.loads((out / "config.json").read_text())
+    assert data["config"]["precision"] == "bf16" and data["config"]["allow_slow_bf16"] is True
+    # a resume is refused without the override (it is the resuming command's, not the run's)
+    before = snapshot(out)
+    monkeypatch.delenv(WARNED_ENV)
+    rc, err = run_main(capsys, ["train", "--resume", str(out), "--total-steps", "90",
+                                "--no-progress"])
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith("ctoprl: error: --precision bf16 is emulated on this CPU")
+    assert "resume it with --allow-slow-bf16" in err[0]
+    assert snapshot(out) == before
+    rc, err = run_main(capsys, ["train", "--resume", str(out), "--total-steps", "90",
+                                "--no-progress", "--allow-slow-bf16"])
+    assert rc == 0 and len(err) == 1 and err[0].startswith("ctoprl: warning: "), err
+    data = json.loads((out / "config.json").read_text())
+    assert data["config"]["total_steps"] == 90

@@ -10,10 +10,11 @@ from pathlib import Path
 from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, TrainConfig
 from ..runs.manifest import run_configs, write_manifest
 from ..runs.packing import agent_dir, check_jobs_memory, make_jobs, parse_seeds, plan_text
-from ..runs.resume import resume_jobs
+from ..runs.resume import resume_changes, resume_jobs
 from ..runs.workers import run_jobs
 from ..storage.runfolder import DONE_STATES, check_new_run_dir
 from ..storage.tracking import require_tracking
+from ..training.device import check_precision
 from ..training.envs import config_env
 from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV, default_every_s
 from .options import add_config_options, config_from_args, explicit_options
@@ -68,6 +69,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
     configs = [replace(base, algo=a, seed=s).resolved() for a in algos for s in seeds]
     require_tracking(configs)  # --wandb without wandb installed: one line, exit 2
+    check_precision(configs)  # bf16 where it is emulated: one line, unless allowed
     config_env(configs[0]).close()  # an unknown id, bad kwargs or an unfit env: one line
     out = Path(args.out)
     solo = len(configs) == 1
@@ -99,7 +101,9 @@ def cmd_resume(args: argparse.Namespace) -> int:
     changes = explicit_options(args)
     saved = run_configs(run)[1]
     _check_same_agents(run, saved, changes, args.seeds)
-    require_tracking([replace(c, **changes) for c in saved])  # before run.json changes
+    resumed = [replace(c, **resume_changes(changes)) for c in saved]
+    require_tracking(resumed)  # before run.json changes
+    check_precision(resumed, resume=True)
     jobs, processes = resume_jobs(run, changes, args.processes)
     check_jobs_memory(jobs)
     if len(saved) > 1 or args.verbose:

@@ -35,6 +35,16 @@ from ..storage.runfolder import is_run_dir, read_status, running_elsewhere
 from .manifest import run_configs, write_manifest
 from .packing import StackJob, make_jobs
 
+# Options a resume takes from the command that resumes, never from the run: the override
+# of the bf16 refusal is about the machine that goes on (ctoprl.training.device).
+RESUMING_COMMANDS_OWN = {"allow_slow_bf16": False}
+
+
+def resume_changes(changes: dict) -> dict:
+    """``changes`` (options given again) with the resuming command's own options at their
+    defaults where not given."""
+    return {**RESUMING_COMMANDS_OWN, **changes}
+
 
 @dataclass
 class RunDecision:
@@ -126,12 +136,13 @@ def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
     applied, each with its action (:func:`stack_action`).
 
     The agents keep their stacks and threads (from run.json); ``changes`` may only raise
-    ``total_steps`` (or set ``threads``); anything else that differs is a ConfigError."""
-    run_dir = Path(run_dir)
+    ``total_steps`` (or set ``threads``); anything else that differs is a ConfigError.
+    ``allow_slow_bf16`` is the resuming command's (default off), not the run's."""
+    run_dir, changes = Path(run_dir), resume_changes(changes)
     dirs, saved, manifest = run_configs(run_dir)
     configs = []
     for d, old in zip(dirs, saved):
-        new = replace(old, **changes).resolved() if changes else old
+        new = replace(old, **changes).resolved()
         check_resume_config(old.to_dict(), new, d)
         configs.append(new)
     if manifest is not None:

@@ -17,9 +17,9 @@ from ..config import TrainConfig, cost_key, parse_env_kwargs
 from ..runs.packing import StackJob
 from ..runs.workers import one_line
 from ..training.builder import learner_spec
+from ..training.device import resolve_device
 from ..training.envs import env_dims, make_env
 from ..training.stack import Stack
-from ..training.trainer import resolve_device
 from .plan import Plan, order_jobs
 
 STARTUP_S = 5.0  # per stack: a fresh interpreter, imports, envs (measured: 3-6 s)

@@ -10,6 +10,7 @@ from typing import Any
 from ..config import ALGOS, NON_NEGATIVE, ConfigError, TrainConfig
 from ..runs.packing import agent_dir, parse_seeds
 from ..storage.tracking import require_tracking
+from ..training.device import check_precision
 from ..training.envs import config_env
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -91,6 +92,7 @@ def build_grid(spec: GridSpec) -> Grid:
     configs = [replace(base, algo=a, env=e, seed=s).resolved()
                for e in envs for a in algos for s in seeds]
     require_tracking(configs)  # --wandb without wandb installed
+    check_precision(configs)  # bf16 where it is emulated (on this machine), unless allowed
     for c in {c.env: c for c in configs}.values():
         config_env(c).close()  # unknown ids, bad kwargs, non-Box or unbounded actions
     out_text = spec.out or preset.get("out")

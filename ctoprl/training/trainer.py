@@ -43,6 +43,7 @@ from ..storage.runfolder import (
 from ..storage.tracking import require_tracking, start_agent_run
 from .agent import Agent, build_agent
 from .builder import learner_spec
+from .device import check_precision, resolve_device
 from .envs import config_env, env_dims
 from .evaluation import evaluate_policies
 from .hooks import BEST_MODEL, Callback, Evaluation, check_callbacks, stop_reason
@@ -69,14 +70,6 @@ DIVERGED_LOSS = 1e12
 
 class OutputError(RuntimeError):
     """The run's files cannot be written (a full or read-only disk): the run stops, failed."""
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("--device cuda was asked for but no CUDA device is available")
-    return torch.device(name)
 
 
 class Trainer:
@@ -149,6 +142,7 @@ class Trainer:
         anything but a larger ``total_steps``), to go on from there."""
         for d in map(Path, run_dirs):
             _check_not_running(d)
+        check_precision(configs, resume=True)  # in a resume's words (it keeps its precision)
         trainer = cls(configs, run_dirs, **options)
         step, snapshots = group_checkpoints(trainer.run_dirs)
         trainer.restore(step, snapshots)
@@ -464,6 +458,7 @@ def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
     if len({stack_key(c) for c in configs}) != 1:
         raise ConfigError("agents of one stack must share env, shapes and schedule")
     require_tracking(configs)  # --wandb without wandb: one line, before any work
+    check_precision(configs)  # bf16 where it is emulated: one line, unless allowed
     run_dirs = [Path(d) for d in run_dirs]
     if len(set(run_dirs)) != len(run_dirs):
         raise ConfigError("two agents of the stack would write the same folder")
