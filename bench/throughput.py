@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ctoprl.algo.networks import MLPLayout  # noqa: E402
 from ctoprl.config import ConfigError, TrainConfig, parse_sizes  # noqa: E402
+from ctoprl.hardware import describe  # noqa: E402
 from ctoprl.runs.packing import StackJob  # noqa: E402
 from ctoprl.runs.workers import run_jobs  # noqa: E402
 from ctoprl.training.device import check_precision  # noqa: E402
@@ -288,7 +289,7 @@ def print_table(results: list[dict], sbx: float | None, precision: str, cores: i
     ceiling, bandwidth = matmul_ceiling(precision, cores), bandwidth_ceiling(cores)
     print(f"\nctoprl throughput, precision {precision}, {cores} cores "
           f"(solo agents: {threads} thread(s)), torch {torch.__version__}; ceilings: matmul "
-          f"{ceiling:.0f} GFLOP/s, memory {bandwidth:.1f} GB/s")
+          f"{ceiling:.0f} GFLOP/s, memory {bandwidth:.1f} GB/s; {describe('cpu')}")
     print(f"{'case':48s} {'agent-steps/s':>13s} {'GFLOP/s':>8s} {'% ceil':>7s} "
           f"{'opt GB/s':>8s} {'% ceil':>7s} {'vs SBX':>7s}")
     for r in results:
@@ -330,7 +331,8 @@ def main() -> None:
     try:  # bf16 where it is emulated: one line, as `ctoprl train` says it
         check_precision([bench_config(args, "td3", "Hopper-v5")])
     except ConfigError as exc:
-        sys.exit(f"throughput.py: error: {exc}")
+        print(f"throughput.py: error: {exc}", file=sys.stderr)
+        sys.exit(2)
     cores = os.cpu_count() or 1
     results = run_cases(args, cores)
     sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", measured_steps(args))

@@ -1,5 +1,6 @@
 """Precision that fits the hardware: what the CPU and GPU offer (ctoprl.hardware), the
-refusal of ``--precision bf16`` where bf16 is emulated, and its override."""
+refusal of ``--precision bf16`` where bf16 is emulated, its override, and the record of the
+machine in config.json."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from ctoprl.hardware import (
     describe,
     parse_cpuinfo,
 )
+from ctoprl.report.load import load_run
 from ctoprl.training.api import train
 from ctoprl.training.device import WARNED_ENV, check_precision
 
@@ -220,6 +222,11 @@ def test_the_override_warns_trains_records_and_a_resume_asks_again(tmp_path, cap
     assert "going on as --allow-slow-bf16 asks" in err[0]
     data = json.loads((out / "config.json").read_text())
     assert data["config"]["precision"] == "bf16" and data["config"]["allow_slow_bf16"] is True
+    cpu = cpu_info()
+    assert data["hardware"] == {"cpu": cpu.model, "cpu_capability": cpu.capability,
+                                "cpu_flags": ["avx2", "fma"], "cpu_flags_from": FLAGS_ENV,
+                                "bf16_native": False}
+    assert load_run(out) is not None  # the report reads a config.json with "hardware"
     # a resume is refused without the override (it is the resuming command's, not the run's)
     before = snapshot(out)
     monkeypatch.delenv(WARNED_ENV)
@@ -234,3 +241,15 @@ def test_the_override_warns_trains_records_and_a_resume_asks_again(tmp_path, cap
     assert rc == 0 and len(err) == 1 and err[0].startswith("ctoprl: warning: "), err
     data = json.loads((out / "config.json").read_text())
     assert data["config"]["total_steps"] == 90
+    assert data["resumed"][0]["hardware"]["bf16_native"] is False
+
+
+def test_config_json_records_the_machine(tmp_path):
+    out = tmp_path / "run"
+    assert main(["train", "--out", str(out), *TINY]) == 0
+    data = json.loads((out / "config.json").read_text())
+    cpu = cpu_info()
+    assert data["hardware"] == {"cpu": cpu.model, "cpu_capability": cpu.capability,
+                                "cpu_flags": list(cpu.flags), "bf16_native": cpu.bf16_native}
+    assert data["config"]["allow_slow_bf16"] is False
+    assert load_run(out) is not None

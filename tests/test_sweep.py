@@ -29,6 +29,7 @@ from ctoprl import sweep as sweep_mod
 from ctoprl.cli import main
 from ctoprl.cli.sweep import add_sweep_parser, grid_spec
 from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.hardware import describe
 from ctoprl.runs import locks, resume
 from ctoprl.storage import checkpoints as ckpt
 
@@ -172,6 +173,7 @@ def test_dry_run_prints_plan_and_calibrated_estimate_and_writes_nothing(tmp_path
     assert "2 stack(s) at once, 1 thread(s) each" in text
     assert "stacks: 4 to run" in text
     assert "calibration (this machine): " in text and "ms/update (eager, 1 thread(s))" in text
+    assert f"  calibrated on: {describe('cpu')}\n" in text  # which CPU the estimate is from
     assert "estimate: " in text and "wall time" in text
     assert not out.exists()
 

@@ -16,6 +16,9 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from ..hardware import hardware_record
 from ..version import __version__
 from .files import write_json_atomic
 from .runfolder import process_start
@@ -123,16 +126,22 @@ class RunLogger:
         return {"evals": self.evals.sync(), "episodes": self.episodes.sync(),
                 "train": self.train.sync()}
 
-    def write_config(self, config: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
-        """config.json: the resolved config, the versions, the git revision, the time and
-        ``command``, the command line of the process that trains the run (``sys.argv``)."""
+    def write_config(self, config: dict[str, Any], extra: dict[str, Any] | None = None,
+                     device: str | torch.device = "cpu") -> None:
+        """config.json: the resolved config, the versions, the git revision, the time,
+        ``command``, the command line of the process that trains the run (``sys.argv``),
+        and ``hardware``, the machine that trains it on ``device``
+        (:func:`ctoprl.hardware.hardware_record`)."""
         data = {"config": config, "versions": versions(), "git_revision": git_revision(),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": list(sys.argv)}
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": list(sys.argv),
+                "hardware": hardware_record(device)}
         data.update(extra or {})
         write_json_atomic(self.run_dir / "config.json", data)
 
-    def note_resume(self, config: dict[str, Any], env_step: int) -> None:
-        """Record a resume in config.json (with the config, whose total_steps may be larger)."""
+    def note_resume(self, config: dict[str, Any], env_step: int,
+                    device: str | torch.device = "cpu") -> None:
+        """Record a resume in config.json (with the config, whose total_steps may be larger,
+        and the machine it goes on on)."""
         path = self.run_dir / "config.json"
         try:
             data = json.loads(path.read_text())
@@ -141,7 +150,8 @@ class RunLogger:
         data["config"] = config
         data.setdefault("resumed", []).append(
             {"env_step": env_step, "at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-             "versions": versions(), "git_revision": git_revision(), "command": list(sys.argv)})
+             "versions": versions(), "git_revision": git_revision(), "command": list(sys.argv),
+             "hardware": hardware_record(device)})
         write_json_atomic(path, data)
 
     def status(self, state: str, env_step: int, total_steps: int, message: str = "",

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from ..config import TrainConfig, cost_key, parse_env_kwargs
+from ..hardware import describe
 from ..runs.packing import StackJob
 from ..runs.workers import one_line
 from ..training.builder import learner_spec
@@ -99,7 +100,8 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
             "device": str(device), "update_s": update_s, "warm_s": warm_s, "add_s": add_s,
             "act_s": _act_seconds(stack, (n, obs_dim), rng),
             "eval_act_s": _act_seconds(stack, (n, config.eval_episodes, obs_dim), rng),
-            "env": env_cost, "kind": "top" if config.is_top else "td3"}
+            "env": env_cost, "kind": "top" if config.is_top else "td3",
+            "hardware": describe(device)}
 
 
 def _env_dims(env_id: str, kwargs: dict) -> tuple[int, int]:

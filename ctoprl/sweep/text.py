@@ -49,6 +49,8 @@ def plan_text(plan: Plan, memory: tuple[int, int | None] | None = None) -> str:
         parts.append("env step " + ", ".join(f"{e} {s * 1e6:.0f} us" for e, s in envs.items()))
         where = "this machine" if res.backend == "local" else "the driver's machine"
         lines.append(f"  calibration ({where}): " + "; ".join(parts))
+        machines = dict.fromkeys(r.get("hardware") for r in plan.calibration.values())
+        lines.append("  calibrated on: " + "; ".join(str(m) for m in machines))
         total = sum(j.estimate_s or 0.0 for j in plan.jobs)
         lines.append(f"  estimate: {fmt_duration(plan.estimate_s)} wall time "
                      f"({total / 3600:.1f} stack-hours over {plan.workers} worker(s); "

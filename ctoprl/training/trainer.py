@@ -222,7 +222,7 @@ class Trainer:
         for agent in self.agents:
             agent.logger = RunLogger(agent.run_dir, agent.controller.columns, self.tensorboard)
             dims = {"obs_dim": self.obs_dim, "act_dim": self.act_dim}
-            agent.logger.write_config(agent.config.to_dict(), dims)
+            agent.logger.write_config(agent.config.to_dict(), dims, self.device)
             agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, dims, False)
             agent.logger.status("running", 0, agent.config.total_steps)
             agent.begin()
@@ -237,7 +237,7 @@ class Trainer:
                                          self.tensorboard, positions=at, purge_step=step + 1)
             except LogPositionError as exc:
                 raise ConfigError(f"cannot resume {str(agent.run_dir)!r}: {exc}") from None
-            agent.logger.note_resume(agent.config.to_dict(), step)
+            agent.logger.note_resume(agent.config.to_dict(), step, self.device)
             dims = {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "resumed_at": step}
             agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, dims, True)
             agent.report_running(agent.env_step, checkpoint_step=step)
