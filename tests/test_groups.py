@@ -12,6 +12,7 @@ import torch
 from ctoprl import TrainConfig
 from ctoprl.algo.learner import init_agent_state, make_update_fn
 from ctoprl.config import stack_key as group_key
+from ctoprl.hardware import bf16_native, cpu_info
 from ctoprl.runs.packing import StackJob as Job
 from ctoprl.runs.packing import make_jobs, parse_seeds
 from ctoprl.training.api import train, train_group
@@ -72,6 +73,8 @@ def test_parse_seeds():
     assert parse_seeds("0-2,9") == [0, 1, 2, 9]
 
 
+@pytest.mark.skipif(not bf16_native("cpu"), reason="bf16 matmuls are emulated on this CPU "
+                    f"({cpu_info().lacks()}): 200 bf16 updates took ~90 s on an AVX2 EPYC")
 @pytest.mark.parametrize("algo", ["ctop", "td3"])
 def test_bf16_updates_stay_close_to_f32(algo):
     """bf16 hidden matmuls with f32 masters: Q-values after 200 identical updates.

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from ctoprl.config import TrainConfig
+from ctoprl.hardware import bf16_native, cpu_info
 from ctoprl.training.api import train, train_group
 from ctoprl.training.evaluation import evaluate_run
 from ctoprl.training.models import load_model
@@ -21,6 +22,8 @@ from ctoprl.training.seeding import agent_seeds
 from ctoprl.training.trainer import Trainer
 
 EPISODE_LEN = 5
+BF16_EMULATED = (f"bf16 matmuls are emulated on this CPU ({cpu_info().lacks()}): ~45x "
+                 "slower than f32, and training in bf16 is refused here")
 
 
 class CountingEnv(gym.Env):
@@ -343,6 +346,7 @@ def test_learns_pendulum(tmp_path, algo):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not bf16_native("cpu"), reason=BF16_EMULATED)
 def test_bf16_learns_like_f32(tmp_path):
     """Three cTOP seeds, trained as one stack, in f32 and in bf16 reach the same band."""
     finals = {}
