@@ -14,12 +14,13 @@ import numpy as np
 import torch
 
 from ..config import TrainConfig, cost_key, parse_env_kwargs
+from ..hardware import describe
 from ..runs.packing import StackJob
 from ..runs.workers import one_line
 from ..training.builder import learner_spec
+from ..training.device import resolve_device
 from ..training.envs import env_dims, make_env
 from ..training.stack import Stack
-from ..training.trainer import resolve_device
 from .plan import Plan, order_jobs
 
 STARTUP_S = 5.0  # per stack: a fresh interpreter, imports, envs (measured: 3-6 s)
@@ -99,7 +100,8 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
             "device": str(device), "update_s": update_s, "warm_s": warm_s, "add_s": add_s,
             "act_s": _act_seconds(stack, (n, obs_dim), rng),
             "eval_act_s": _act_seconds(stack, (n, config.eval_episodes, obs_dim), rng),
-            "env": env_cost, "kind": "top" if config.is_top else "td3"}
+            "env": env_cost, "kind": "top" if config.is_top else "td3",
+            "hardware": describe(device)}
 
 
 def _env_dims(env_id: str, kwargs: dict) -> tuple[int, int]:
