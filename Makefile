@@ -62,10 +62,13 @@ lock: test-latest
 lint: setup
 	$(VENV)/bin/ruff check ctoprl tests bench tools
 
-# The throughput benchmark with SBX measured in the same invocation, in both precisions.
+# The throughput benchmark with SBX measured in the same invocation, in both precisions
+# (bf16 only where it is native: AMX or AVX512-BF16; elsewhere it is emulated, ~45x slower).
 bench: bench-setup
 	$(PY) bench/throughput.py --quick --precision f32
-	$(PY) bench/throughput.py --quick --precision bf16
+	@if $(PY) -c "import sys, ctoprl.hardware as h; sys.exit(not h.bf16_native('cpu'))"; then \
+		$(PY) bench/throughput.py --quick --precision bf16; \
+	else echo "bench: bf16 skipped, emulated here: $$($(PY) -c "import ctoprl.hardware as h; print(h.describe())")"; fi
 
 bench-setup: setup
 	$(PY) -m pip install -q -c $(LOCK) -c $(BENCH_LOCK) --no-build-isolation -e ".[bench]"
