@@ -30,11 +30,11 @@ def _kill_point(point: str, phase: str) -> None:
         return
     name, _, rest = spec.partition(":")
     count, _, when = rest.partition(":")
-    if name != point or (when or "before") != phase:
+    if name != point:
         return
-    if phase == "before":
+    if phase == "before":  # the n-th write of the point starts its rename
         _write_counts[point] = _write_counts.get(point, 0) + 1
-    if _write_counts.get(point, 0) == int(count or 1):
+    if (when or "before") == phase and _write_counts[point] == int(count or 1):
         os.kill(os.getpid(), signal.SIGKILL)
 
 
