@@ -18,11 +18,9 @@ from typing import Any
 
 import yaml
 
+from .errors import ConfigError, first_line  # ConfigError: re-exported here
+
 ALGOS = ("td3", "top-td3", "ctop")
-
-
-class ConfigError(ValueError):
-    """A user-facing configuration problem: reported as one line, exit code 2."""
 
 
 @dataclass(frozen=True)
@@ -490,7 +488,7 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
         else:
             data = yaml.safe_load(text)
     except Exception as exc:  # noqa: BLE001 - any parse error becomes one line
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        first = first_line(exc) or type(exc).__name__
         raise ConfigError(f"cannot parse config file {str(path)!r}: {first}") from None
     if data is None:
         return {}

@@ -164,6 +164,9 @@ def test_functions_stay_short() -> None:
 
 
 @pytest.mark.parametrize("layer, forbidden", [
+    ("ctoprl.errors", ("ctoprl.config", "ctoprl.hardware", "ctoprl.algo", "ctoprl.storage",
+                       "ctoprl.training", "ctoprl.runs", "ctoprl.sweep", "ctoprl.report",
+                       "ctoprl.cli")),
     ("ctoprl.hardware", ("ctoprl.config", "ctoprl.algo", "ctoprl.storage", "ctoprl.training",
                          "ctoprl.runs", "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
     ("ctoprl.algo", ("ctoprl.config", "ctoprl.storage", "ctoprl.training", "ctoprl.runs",

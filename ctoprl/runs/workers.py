@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import ConfigError, TrainConfig
+from ..errors import describe, first_line
 from ..storage.runfolder import read_status
 from ..training import stopping
 from ..training.api import train_group
@@ -37,10 +38,7 @@ POLL_S = 0.5  # how often the pool's parent reads its workers' progress
 
 def one_line(exc: BaseException) -> str:
     """An error as one line: a ConfigError's own text, else its type and first line."""
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    if isinstance(exc, ConfigError):
-        return text
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return first_line(exc) if isinstance(exc, ConfigError) else describe(exc)
 
 
 def die_with_parent(sig: int = signal.SIGKILL) -> None:

@@ -34,6 +34,7 @@ from typing import Any
 import torch
 
 from ..config import ConfigError
+from ..errors import first_line
 from .files import write_atomic
 
 MODEL_FORMAT = "ctoprl-model-1"
@@ -172,8 +173,8 @@ def write_checkpoint(path: str | Path, payload: dict, point: str = "checkpoint")
 
 
 def reason(exc: BaseException) -> str:
-    text = str(exc).splitlines()[0].strip() if str(exc).strip() else ""
-    text = text.split(". ")[0][:120]
+    """``Type: first sentence`` of an exception (cut to 120 characters)."""
+    text = first_line(exc).split(". ")[0][:120]
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 

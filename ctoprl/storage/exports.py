@@ -28,6 +28,7 @@ from safetensors.torch import save
 
 from ..algo.networks import MLPLayout
 from ..config import ConfigError
+from ..errors import first_line
 from .checkpoints import CheckpointError
 from .files import fsync_dir, write_bytes_atomic, write_json_atomic
 
@@ -134,7 +135,7 @@ def read_export(folder: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, 
             metadata = dict(f.metadata() or {})
             tensors = {name: f.get_tensor(name) for name in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        first = first_line(exc) or type(exc).__name__
         raise CheckpointError(f"model {str(model)!r} is corrupt or no safetensors file "
                               f"({first})") from None
     if metadata.get("format") != EXPORT_FORMAT:

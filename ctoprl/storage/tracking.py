@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import ConfigError, TrainConfig, parse_tags
+from ..errors import describe
 from .files import read_json, write_json_atomic
 from .runfolder import WANDB_ID_FILE, env_folder
 
@@ -108,8 +109,7 @@ def quiet() -> bool:
 
 
 def warn(what: str, exc: BaseException) -> None:
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    print(f"ctoprl: W&B {what} failed ({type(exc).__name__}{': ' + text if text else ''}); "
+    print(f"ctoprl: W&B {what} failed ({describe(exc)}); "
           "going on without W&B (the CSV and TensorBoard logs are complete)",
           file=sys.stderr, flush=True)
 

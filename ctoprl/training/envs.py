@@ -17,6 +17,7 @@ except (ImportError, RuntimeError):  # RuntimeError: a MUJOCO_GL that MuJoCo ref
     mujoco = None  # (building a MuJoCo env then fails with that message, as a ConfigError)
 
 from ..config import ConfigError, TrainConfig, parse_env_kwargs
+from ..errors import first_line
 
 
 def _quiet_mujoco_deprecations() -> None:
@@ -121,7 +122,7 @@ def make_env(env_id: str, kwargs: dict[str, Any] | None = None,
     try:
         env = gym.make(env_id, **options)
     except Exception as exc:  # noqa: BLE001 - e.g. a missing optional dependency
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        first = first_line(exc) or type(exc).__name__
         given = f" with --env-kwargs {json.dumps(kwargs)}" if kwargs else ""
         raise ConfigError(f"cannot create env {env_id!r}{given}: {first}") from None
     space = env.action_space

@@ -34,6 +34,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from ..config import ConfigError
+from ..errors import describe, first_line
 from .envs import make_env
 
 DEFAULT_BACKEND = "egl"
@@ -77,8 +78,7 @@ def _probe(module: str) -> str | None:
                 context.free()
         return None
     except Exception as exc:  # noqa: BLE001 - whatever stops the backend is the reason
-        text = str(exc).splitlines()[0].strip() if str(exc).strip() else ""
-        return f"{type(exc).__name__}: {text[:160]}" if text else type(exc).__name__
+        return describe(exc, 160)
     finally:
         gc.collect()
         sys.unraisablehook = hook
@@ -100,7 +100,7 @@ def check_video_support() -> str:
         imageio_ffmpeg_plugin.get_exe()
     except (ImportError, RuntimeError) as exc:
         raise ConfigError(f"--video needs imageio and imageio-ffmpeg ({_EXTRA}): "
-                          f"{str(exc).splitlines()[0] if str(exc) else exc!r}") from None
+                          f"{first_line(exc) or repr(exc)}") from None
     backend = os.environ.setdefault("MUJOCO_GL", DEFAULT_BACKEND)
     if backend not in BACKENDS:
         raise ConfigError(f"--video: MUJOCO_GL={backend!r} is no backend of MuJoCo's "

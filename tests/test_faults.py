@@ -1,0 +1,190 @@
+"""Resume proven under faults: a compiled cTOP + TOP-TD3 stack and a 2-stack sweep are
+SIGKILLed at moments drawn from a seeded generator over the whole run, some while a
+checkpoint, a replay chunk, status.json or the final model is being written (the test-only
+``CTOPRL_KILL_AT`` makes the process kill itself at that write: its temporary file
+complete and not yet renamed, or just renamed), the rest at random times while it trains.
+After each kill the same command goes on; at the end every log and model equals an
+uninterrupted run's bit for bit, and no kill ever left a folder that the command refused.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ctoprl.storage.files import KILL_AT_ENV
+from ctoprl.storage.runfolder import read_status
+from ctoprl.training.models import load_model
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parent.parent
+TOTAL, EVERY = 2000, 250
+OPTIONS = ["--env", "Hopper-v5", "--seeds", "4", "--total-steps", str(TOTAL),
+           "--random-steps", "200", "--learning-starts", "200", "--actor-hidden", "32,32",
+           "--critic-hidden", "32,32", "--n-quantiles", "8", "--batch-size", "32",
+           "--eval-every", "500", "--eval-episodes", "2", "--log-every", "250",
+           "--checkpoint-every", str(EVERY), "--threads", "1", "--no-progress"]
+TRAIN = ["train", "--algo", "ctop,top-td3", "--processes", "1", "--compile", *OPTIONS]
+AGENTS = ("Hopper-v5/ctop/seed_4", "Hopper-v5/top-td3/seed_4")
+SWEEP = ["sweep", "--algos", "td3,ctop", "--envs", "Hopper-v5", "--seeds", "0",
+         "--total-steps", "1200", "--random-steps", "200", "--learning-starts", "200",
+         "--actor-hidden", "32,32", "--critic-hidden", "32,32", "--n-quantiles", "8",
+         "--batch-size", "32", "--no-compile", "--eval-every", "400", "--eval-episodes", "2",
+         "--checkpoint-every", "300", "--processes", "2", "--threads", "1", "--no-calibrate",
+         "--no-progress"]
+SWEEP_RUNS = ("Hopper-v5/td3/seed_0", "Hopper-v5/ctop/seed_0")
+# What the stack's writes are, per process (two agents: two files per checkpoint step).
+WRITE_COUNTS = {"checkpoint": 4, "replay": 4, "status": 6}
+FINAL_KILLS = ("model:1", "model:2:after")  # the final models are written at the end only
+
+
+def _env(kill_at: str | None = None) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != KILL_AT_ENV}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    if kill_at:
+        env[KILL_AT_ENV] = kill_at
+    return env
+
+
+def start(args: list[str], kill_at: str | None = None) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "ctoprl", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env(kill_at),
+                            start_new_session=True)
+
+
+def finish(proc: subprocess.Popen, timeout: float = 600) -> tuple[int, str]:
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out + err
+
+
+def kill_schedule(seed: int) -> list[str]:
+    """20 kills: 18 shuffled (named writes with their count in the process and phase, and
+    random times: "time:<seconds after the process first trains>"), then the final models."""
+    rng = np.random.default_rng(seed)
+    kills = []
+    for _ in range(20 - len(FINAL_KILLS)):
+        kind = rng.choice(["checkpoint", "replay", "status", "time", "time"])
+        if kind == "time":
+            kills.append(f"time:{rng.uniform(0.0, 4.0):.2f}")
+        else:
+            n = int(rng.integers(1, WRITE_COUNTS[kind] + 1))
+            kills.append(f"{kind}:{n}" + (":after" if rng.random() < 0.5 else ""))
+    return kills + list(FINAL_KILLS)
+
+
+def trained_since(run: Path, agents: tuple[str, ...], before: dict[str, int]) -> bool:
+    """Some agent's status moved past where it was (the process trains)."""
+    return any(int((read_status(run / a) or {}).get("env_step", 0) or 0) > before.get(a, 0)
+               for a in agents) or any(
+        _rows(run / a / "episodes.csv") > before.get(a + "/rows", 0) for a in agents)
+
+
+def _rows(path: Path) -> int:
+    try:
+        return sum(1 for _ in open(path)) - 1
+    except OSError:
+        return 0
+
+
+def _where(run: Path, agents: tuple[str, ...]) -> dict[str, int]:
+    out = {}
+    for a in agents:
+        out[a] = int((read_status(run / a) or {}).get("env_step", 0) or 0)
+        out[a + "/rows"] = _rows(run / a / "episodes.csv")
+    return out
+
+
+def run_with_kill(args: list[str], kill: str, run: Path, agents: tuple[str, ...]) -> int:
+    """One launch of ``args`` ended by ``kill``; its exit code (-9 when the kill came)."""
+    if not kill.startswith("time:"):
+        code, text = finish(start(args, kill))
+        assert code in (0, -signal.SIGKILL), f"{kill}: exit {code}\n{text}"
+        return code
+    before, proc = _where(run, agents), start(args)
+    deadline = time.monotonic() + 300
+    while not trained_since(run, agents, before):
+        if proc.poll() is not None:
+            code, text = finish(proc)
+            assert code == 0, f"{kill}: exit {code}\n{text}"
+            return code
+        assert time.monotonic() < deadline, "the run made no progress"
+        time.sleep(0.05)
+    time.sleep(float(kill.split(":")[1]))
+    os.killpg(proc.pid, signal.SIGKILL)
+    code, text = finish(proc)
+    assert code in (0, -signal.SIGKILL), f"{kill}: exit {code}\n{text}"
+    return code
+
+
+def without_wall(path: Path) -> list[list[str]]:
+    rows = list(csv.reader(open(path)))
+    k = rows[0].index("wall_s")
+    return [r[:k] + r[k + 1:] for r in rows]
+
+
+def assert_same_results(run: Path, ref: Path, agents: tuple[str, ...]) -> None:
+    for a in agents:
+        assert (run / a / "episodes.csv").read_bytes() == (ref / a / "episodes.csv").read_bytes()
+        assert without_wall(run / a / "evals.csv") == without_wall(ref / a / "evals.csv")
+        spec, data = load_model(run / a / "final_model.pt")
+        ref_spec, ref_data = load_model(ref / a / "final_model.pt")
+        assert spec == ref_spec
+        for key in ("actor", "critic", "actor_target", "critic_target"):
+            assert all(torch.equal(x, y) for x, y in zip(data[key], ref_data[key],
+                                                         strict=True)), (a, key)
+        assert read_status(run / a)["state"] == "finished"
+
+
+def test_a_compiled_stack_resumes_identically_after_20_kills(tmp_path):
+    ref, run = tmp_path / "ref", tmp_path / "run"
+    reference = start([*TRAIN, "--out", str(ref)])
+    outcomes = []
+    for k, kill in enumerate(kill_schedule(2026)):
+        args = [*TRAIN, "--out", str(run)] if k == 0 else ["train", "--resume", str(run),
+                                                             "--no-progress"]
+        if k == 0:
+            kill = kill if kill.startswith("time:") else "time:1.0"  # after the run exists
+        code = run_with_kill(args, kill, run, AGENTS)
+        outcomes.append((kill, code, _where(run, AGENTS)[AGENTS[0]]))
+    code, text = finish(start(["train", "--resume", str(run), "--no-progress"]))
+    assert code == 0, text
+    code, text = finish(reference)
+    assert code == 0, text
+    print("\n".join(f"kill {i + 1:2d} at {k:<20} exit {c:3d}, status step {s}"
+                    for i, (k, c, s) in enumerate(outcomes)))
+    killed = sum(c == -signal.SIGKILL for _, c, _ in outcomes)
+    assert killed == 20, outcomes  # every kill came before the run could finish
+    assert_same_results(run, ref, AGENTS)
+
+
+def test_a_sweep_whose_parent_is_killed_finishes_identically(tmp_path):
+    ref, out = tmp_path / "ref", tmp_path / "sweep"
+    code, text = finish(start([*SWEEP, "--out", str(ref)]))
+    assert code == 0, text
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        proc = start([*SWEEP, "--out", str(out)])
+        before, deadline = _where(out, SWEEP_RUNS), time.monotonic() + 300
+        while not trained_since(out, SWEEP_RUNS, before) and proc.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(rng.uniform(0.0, 2.0))
+        os.kill(proc.pid, signal.SIGKILL)  # the parent only: its workers must stop too
+        code, text = finish(proc)
+        assert code in (0, -signal.SIGKILL), text
+    code, text = finish(start([*SWEEP, "--out", str(out)]))
+    assert code == 0, text
+    for a in SWEEP_RUNS:
+        assert (out / a / "episodes.csv").read_bytes() == (ref / a / "episodes.csv").read_bytes()
+        assert without_wall(out / a / "evals.csv") == without_wall(ref / a / "evals.csv")
+        assert read_status(out / a)["state"] == "finished"
