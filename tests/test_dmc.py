@@ -28,7 +28,6 @@ from ctoprl.config import ConfigError  # noqa: E402
 from ctoprl.storage import checkpoints as ckpt  # noqa: E402
 from ctoprl.storage.runfolder import read_status  # noqa: E402
 from ctoprl.training.envs import check_env_id, make_env  # noqa: E402
-from ctoprl.training.evaluation import evaluate_run  # noqa: E402
 from ctoprl.training.models import load_model  # noqa: E402
 from ctoprl.training.seeding import (  # noqa: E402
     agent_seeds,
@@ -37,6 +36,7 @@ from ctoprl.training.seeding import (  # noqa: E402
     seed32,
     set_env_rng_state,
 )
+from tests.helpers import evaluate_saved  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TASK = "dm_control/cartpole-swingup-v0"
@@ -193,7 +193,7 @@ def test_evaluate_with_video_export_and_the_export_evaluates_the_same(runs, tmp_
     proc = ctoprl("evaluate", str(run), "--episodes", "1", "--seed", "2", "--video",
                   str(videos))
     assert proc.returncode == 0, proc.stderr
-    mean, std, _ = evaluate_run(run, episodes=1, seed=2)
+    mean, std, _ = evaluate_saved(run, episodes=1, seed=2)
     assert proc.stdout.strip().splitlines()[-1] == (
         f"{run}: return {mean:.2f} ± {std:.2f} over 1 episode(s)")
     import imageio_ffmpeg  # the video extra: to read the frames back
@@ -207,7 +207,7 @@ def test_evaluate_with_video_export_and_the_export_evaluates_the_same(runs, tmp_
     export = tmp_path / "export"
     proc = ctoprl("export", str(run), "--out", str(export))
     assert proc.returncode == 0, proc.stderr
-    assert evaluate_run(export, episodes=1, seed=2) == (mean, std, _)
+    assert evaluate_saved(export, episodes=1, seed=2) == (mean, std, _)
 
 
 def test_a_dmc_sweep_and_its_report(runs, tmp_path):

@@ -162,9 +162,9 @@ def test_a_compiled_stack_resumes_identically_after_20_kills(tmp_path):
     assert code == 0, text
     print("\n".join(f"kill {i + 1:2d} at {k:<20} exit {c:3d}, status step {s}"
                     for i, (k, c, s) in enumerate(outcomes)))
+    assert_same_results(run, ref, AGENTS)
     killed = sum(c == -signal.SIGKILL for _, c, _ in outcomes)
     assert killed == 20, outcomes  # every kill came before the run could finish
-    assert_same_results(run, ref, AGENTS)
 
 
 def test_a_sweep_whose_parent_is_killed_finishes_identically(tmp_path):

@@ -30,11 +30,12 @@ import ctoprl
 from ctoprl.algo.learner import make_act_fn
 from ctoprl.cli import main
 from ctoprl.storage import checkpoints as ckpt
-from ctoprl.training import evaluation
+from ctoprl.trained import evaluate as evaluation
 from ctoprl.training.envs import make_env
-from ctoprl.training.evaluation import evaluate_policies, evaluate_run
+from ctoprl.training.evaluation import evaluate_policies
 from ctoprl.training.models import load_model
 from ctoprl.training.seeding import eval_seed
+from tests.helpers import evaluate_saved
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # for any pytest import mode
 from test_loading import one_error_line  # noqa: E402
@@ -162,7 +163,7 @@ def test_policy_of_a_final_model_acts_as_evaluate_does(hopper_run, monkeypatch, 
     assert np.all(actions >= low) and np.all(actions <= high)
     # and evaluating with the policy itself gives evaluate's returns, bit for bit
     returns, lengths = play_side_by_side(policy, 3, seed=5)
-    mean, std, expected = evaluate_run(hopper_run, episodes=3, seed=5)
+    mean, std, expected = evaluate_saved(hopper_run, episodes=3, seed=5)
     assert returns == expected and all(n > 1 for n in lengths)
     assert line == f"{hopper_run}: return {mean:.2f} ± {std:.2f} over 3 episode(s)"
 
@@ -174,7 +175,7 @@ def test_one_observation_is_one_episode_of_evaluate(hopper_run):
     assert single.shape == (3,)
     assert np.array_equal(single, policy(obs.astype(np.float64).tolist()))  # any float input
     returns, _ = play_side_by_side(policy, 1, seed=2)
-    assert returns == evaluate_run(hopper_run, episodes=1, seed=2)[2]
+    assert returns == evaluate_saved(hopper_run, episodes=1, seed=2)[2]
     with pytest.raises(ValueError, match=r"expected an observation \[11\]"):
         policy(np.zeros(5))
 
@@ -199,7 +200,7 @@ def test_policy_of_a_checkpoint_scores_what_the_training_logged(hopper_run, caps
     assert not torch.equal(early.actor, ctoprl.load_policy(hopper_run).actor)
     capsys.readouterr()
     assert main(["evaluate", str(hopper_run), "--step", "150", "--episodes", "2"]) == 0
-    mean, std, _ = evaluate_run(hopper_run, episodes=2, step=150)
+    mean, std, _ = evaluate_saved(hopper_run, episodes=2, step=150)
     assert capsys.readouterr().out.strip() == (
         f"{hopper_run}: return {mean:.2f} ± {std:.2f} over 2 episode(s)")
 
@@ -226,7 +227,7 @@ def test_a_killed_run_evaluates_its_newest_checkpoint(tmp_path):
     assert proc.stderr.strip() == (f"ctoprl: note: {str(out)!r} holds no final_model.pt "
                                    "(run state: interrupted); using its newest checkpoint, "
                                    f"step {newest}")
-    mean, std, _ = evaluate_run(out, episodes=2, step=newest)
+    mean, std, _ = evaluate_saved(out, episodes=2, step=newest)
     assert proc.stdout.strip() == f"{out}: return {mean:.2f} ± {std:.2f} over 2 episode(s)"
     policy = ctoprl.load_policy(out, warn=lambda message: None)
     assert policy.env_step == newest and policy.kind == "checkpoint"
@@ -349,7 +350,7 @@ def test_an_export_plays_as_its_run_without_any_pickle(hopper_run, tmp_path, mon
     out = tmp_path / "export"
     assert main(["export", str(hopper_run), "--out", str(out)]) == 0
     from_run = ctoprl.load_policy(hopper_run)
-    expected = evaluate_run(hopper_run, episodes=3, seed=1)
+    expected = evaluate_saved(hopper_run, episodes=3, seed=1)
 
     def no_pickle(*args, **kwargs):
         raise AssertionError("an export was unpickled")
@@ -363,7 +364,7 @@ def test_an_export_plays_as_its_run_without_any_pickle(hopper_run, tmp_path, mon
     assert torch.equal(policy.actor, from_run.actor)
     obs = np.random.default_rng(0).normal(size=(4, 11))
     np.testing.assert_array_equal(policy(obs), from_run(obs))
-    assert evaluate_run(out, episodes=3, seed=1) == expected
+    assert evaluate_saved(out, episodes=3, seed=1) == expected
     assert play_side_by_side(policy, 3, seed=1)[0] == expected[2]
 
 
@@ -380,7 +381,7 @@ def test_export_of_a_checkpoint_step(hopper_run, tmp_path, capsys):
     assert torch.equal(policy.actor, ctoprl.load_policy(hopper_run, step=150).actor)
     capsys.readouterr()
     assert main(["evaluate", str(out), "--episodes", "2"]) == 0
-    mean, std, _ = evaluate_run(hopper_run, step=150, episodes=2)
+    mean, std, _ = evaluate_saved(hopper_run, step=150, episodes=2)
     assert capsys.readouterr().out.strip() == (
         f"{out}: return {mean:.2f} ± {std:.2f} over 2 episode(s)")
     # --overwrite replaces an export (and keeps what else the folder holds)
@@ -467,7 +468,7 @@ def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypa
     proc = ctoprl_cli("evaluate", str(hopper_run), "--episodes", "2", "--seed", "4",
                       "--video", str(videos), env=env)
     assert proc.returncode == 0, proc.stderr
-    mean, std, _ = evaluate_run(hopper_run, episodes=2, seed=4)
+    mean, std, _ = evaluate_saved(hopper_run, episodes=2, seed=4)
     assert proc.stdout.strip().splitlines() == [
         f"videos: {videos / 'episode_0.mp4'} .. episode_1.mp4",
         f"{hopper_run}: return {mean:.2f} ± {std:.2f} over 2 episode(s)"]  # as without
@@ -486,8 +487,8 @@ def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypa
         assert len({f.tobytes() for f in frames}) > 1
         assert 20 < float(np.mean(frames[0])) < 235  # a picture, not a blank frame
     # the library call: the same returns, bit for bit, as an evaluation without videos
-    assert evaluate_run(hopper_run, episodes=2, seed=4, video_dir=tmp_path / "again") == (
-        evaluate_run(hopper_run, episodes=2, seed=4))
+    assert evaluate_saved(hopper_run, episodes=2, seed=4, video_dir=tmp_path / "again") == (
+        evaluate_saved(hopper_run, episodes=2, seed=4))
     assert len(_frames(tmp_path / "again" / "episode_1.mp4")[1]) == lengths[1] + 1
 
 

@@ -16,10 +16,10 @@ import torch
 from ctoprl.config import TrainConfig
 from ctoprl.hardware import bf16_native, cpu_info
 from ctoprl.training.api import train, train_group
-from ctoprl.training.evaluation import evaluate_run
 from ctoprl.training.models import load_model
 from ctoprl.training.seeding import agent_seeds
 from ctoprl.training.trainer import Trainer
+from tests.helpers import evaluate_saved
 
 EPISODE_LEN = 5
 BF16_EMULATED = (f"bf16 matmuls are emulated on this CPU ({cpu_info().lacks()}): ~45x "
@@ -282,7 +282,7 @@ def test_run_folder_contents(tmp_path, algo):
     assert spec.kind == ("td3" if algo == "td3" else "top")
     assert spec.actor_hidden == (16, 16) and spec.obs_dim == 3 and spec.act_dim == 1
     assert data["actor"][0].shape == (1, 3, 16) and data["critic"][0].shape == (2, 4, 16)
-    mean, std, returns = evaluate_run(out, episodes=2, seed=0)
+    mean, std, returns = evaluate_saved(out, episodes=2, seed=0)
     # Pendulum rewards lie in [-16.27, 0]: 200 steps score in [-3255, 0]
     assert math.isfinite(mean) and len(returns) == 2 and -3300 < mean <= 0
     assert json.loads((out / "status.json").read_text())["state"] == "finished"

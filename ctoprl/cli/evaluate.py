@@ -8,9 +8,9 @@ import argparse
 from pathlib import Path
 
 from ..config import AT_LEAST_ONE, NON_NEGATIVE
-from ..training.evaluation import evaluate_policy
-from ..training.policy import load_policy
-from ..training.video import check_video_dir, check_video_support
+from ..trained.evaluate import evaluate_policy
+from ..trained.policy import load_policy
+from ..trained.video import check_video_dir, check_video_support
 
 SOURCE_HELP = ("a run folder (its final_model.pt; without one, its newest checkpoint), a "
                "checkpoint file (<run>/checkpoints/step_<n>.pt)")

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from ..config import NON_NEGATIVE, ConfigError
-from ..training.export import export_model
+from ..trained.export import export_model
 from .evaluate import SOURCE_HELP
 
 

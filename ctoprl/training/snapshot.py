@@ -111,7 +111,8 @@ def write_replay_chunk(agent: Agent, replay: StackedReplay, i: int, t: int) -> N
         data = {k: v[i].index_select(0, slots.to(v.device)).cpu()
                 for k, v in replay.data.items()}
         write_checkpoint(chunk_path(agent.run_dir, start, t),
-                         {"format": REPLAY_FORMAT, "start": start, "end": t, "data": data})
+                         {"format": REPLAY_FORMAT, "start": start, "end": t, "data": data},
+                         point="replay")
         chunks.append((start, t))
     agent.replay_chunks = chunks
 

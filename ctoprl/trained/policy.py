@@ -40,8 +40,8 @@ from ..storage.checkpoints import (
 )
 from ..storage.exports import MODEL_FILE, STACK_ROWS, flat_stacks, is_export_dir, read_export
 from ..storage.runfolder import effective_state, read_status
-from .envs import ActionScaler, make_env
-from .models import load_model, spec_from_dict
+from ..training.envs import ActionScaler, make_env
+from ..training.models import load_model, spec_from_dict
 
 FINAL_MODEL = "final_model.pt"
 _STEP_FILE = re.compile(r"^step_(\d+)\.pt$")

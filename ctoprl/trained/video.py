@@ -35,7 +35,7 @@ import gymnasium as gym
 
 from ..config import ConfigError
 from ..errors import describe, first_line
-from .envs import make_env
+from ..training.envs import make_env
 
 DEFAULT_BACKEND = "egl"
 # MUJOCO_GL value -> (the module of its GL context, what it needs on the system)

@@ -1,0 +1,1 @@
+"""ctoprl's test suite (a package, so that its modules share tests.helpers by import)."""
