@@ -2,7 +2,8 @@
 SIGKILLed at moments drawn from a seeded generator over the whole run, some while a
 checkpoint, a replay chunk, status.json or the final model is being written (the test-only
 ``CTOPRL_KILL_AT`` makes the process kill itself at that write: its temporary file
-complete and not yet renamed, or just renamed), the rest at random times while it trains.
+complete and not yet renamed, or just renamed), the rest at random env steps while it
+trains.
 After each kill the same command goes on; at the end every log and model equals an
 uninterrupted run's bit for bit, and no kill ever left a folder that the command refused.
 """
@@ -28,7 +29,7 @@ from ctoprl.training.models import load_model
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parent.parent
-TOTAL, EVERY = 2000, 250
+TOTAL, EVERY = 3000, 250
 OPTIONS = ["--env", "Hopper-v5", "--seeds", "4", "--total-steps", str(TOTAL),
            "--random-steps", "200", "--learning-starts", "200", "--actor-hidden", "32,32",
            "--critic-hidden", "32,32", "--n-quantiles", "8", "--batch-size", "32",
@@ -36,8 +37,10 @@ OPTIONS = ["--env", "Hopper-v5", "--seeds", "4", "--total-steps", str(TOTAL),
            "--checkpoint-every", str(EVERY), "--threads", "1", "--no-progress"]
 TRAIN = ["train", "--algo", "ctop,top-td3", "--processes", "1", "--compile", *OPTIONS]
 AGENTS = ("Hopper-v5/ctop/seed_4", "Hopper-v5/top-td3/seed_4")
+SWEEP_TOTAL = 1200
 SWEEP = ["sweep", "--algos", "td3,ctop", "--envs", "Hopper-v5", "--seeds", "0",
-         "--total-steps", "1200", "--random-steps", "200", "--learning-starts", "200",
+         "--total-steps", str(SWEEP_TOTAL), "--random-steps", "200",
+         "--learning-starts", "200",
          "--actor-hidden", "32,32", "--critic-hidden", "32,32", "--n-quantiles", "8",
          "--batch-size", "32", "--no-compile", "--eval-every", "400", "--eval-episodes", "2",
          "--checkpoint-every", "300", "--processes", "2", "--threads", "1", "--no-calibrate",
@@ -68,58 +71,65 @@ def finish(proc: subprocess.Popen, timeout: float = 600) -> tuple[int, str]:
 
 
 def kill_schedule(seed: int) -> list[str]:
-    """20 kills: 18 shuffled (named writes with their count in the process and phase, and
-    random times: "time:<seconds after the process first trains>"), then the final models."""
+    """20 kills: 18 shuffled, named writes ("<point>:<n>[:after]": the n-th write of that
+    point in the process, before or after its rename) and random moments ("step:<s>": once
+    the process trains past env step s, drawn uniformly over the run), then the final
+    models (written at the end only)."""
     rng = np.random.default_rng(seed)
     kills = []
     for _ in range(20 - len(FINAL_KILLS)):
-        kind = rng.choice(["checkpoint", "replay", "status", "time", "time"])
-        if kind == "time":
-            kills.append(f"time:{rng.uniform(0.0, 4.0):.2f}")
+        kind = rng.choice(["checkpoint", "replay", "status", "step", "step"])
+        if kind == "step":
+            kills.append(f"step:{int(rng.integers(1, TOTAL))}")
         else:
             n = int(rng.integers(1, WRITE_COUNTS[kind] + 1))
             kills.append(f"{kind}:{n}" + (":after" if rng.random() < 0.5 else ""))
     return kills + list(FINAL_KILLS)
 
 
-def trained_since(run: Path, agents: tuple[str, ...], before: dict[str, int]) -> bool:
-    """Some agent's status moved past where it was (the process trains)."""
-    return any(int((read_status(run / a) or {}).get("env_step", 0) or 0) > before.get(a, 0)
-               for a in agents) or any(
-        _rows(run / a / "episodes.csv") > before.get(a + "/rows", 0) for a in agents)
-
-
-def _rows(path: Path) -> int:
+def _last_step(path: Path) -> int:
+    """The env step of the last complete row of an episodes.csv (0 if none)."""
     try:
-        return sum(1 for _ in open(path)) - 1
+        lines = path.read_text().splitlines()
     except OSError:
         return 0
+    for line in reversed(lines[1:]):
+        fields = line.split(",")
+        if len(fields) >= 2 and fields[1].isdigit():
+            return int(fields[1])
+    return 0
 
 
-def _where(run: Path, agents: tuple[str, ...]) -> dict[str, int]:
-    out = {}
+def trains_past(pids: set[int], run: Path, agents: tuple[str, ...], step: int) -> bool:
+    """A process of ``pids`` trains an agent (it writes its status) that has logged an
+    episode ended past ``step`` (an earlier process's rows are cut back when it opens)."""
     for a in agents:
-        out[a] = int((read_status(run / a) or {}).get("env_step", 0) or 0)
-        out[a + "/rows"] = _rows(run / a / "episodes.csv")
-    return out
+        status = read_status(run / a) or {}
+        if (status.get("pid") in pids and status.get("state") == "running"
+                and _last_step(run / a / "episodes.csv") > step):
+            return True
+    return False
+
+
+def status_step(run: Path, agent: str) -> int:
+    return int((read_status(run / agent) or {}).get("env_step", 0) or 0)
 
 
 def run_with_kill(args: list[str], kill: str, run: Path, agents: tuple[str, ...]) -> int:
     """One launch of ``args`` ended by ``kill``; its exit code (-9 when the kill came)."""
-    if not kill.startswith("time:"):
+    if not kill.startswith("step:"):
         code, text = finish(start(args, kill))
         assert code in (0, -signal.SIGKILL), f"{kill}: exit {code}\n{text}"
         return code
-    before, proc = _where(run, agents), start(args)
+    proc, target = start(args), int(kill.split(":")[1])
     deadline = time.monotonic() + 300
-    while not trained_since(run, agents, before):
+    while not trains_past({proc.pid}, run, agents, target):
         if proc.poll() is not None:
             code, text = finish(proc)
             assert code == 0, f"{kill}: exit {code}\n{text}"
             return code
         assert time.monotonic() < deadline, "the run made no progress"
-        time.sleep(0.05)
-    time.sleep(float(kill.split(":")[1]))
+        time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)
     code, text = finish(proc)
     assert code in (0, -signal.SIGKILL), f"{kill}: exit {code}\n{text}"
@@ -152,10 +162,10 @@ def test_a_compiled_stack_resumes_identically_after_20_kills(tmp_path):
     for k, kill in enumerate(kill_schedule(2026)):
         args = [*TRAIN, "--out", str(run)] if k == 0 else ["train", "--resume", str(run),
                                                              "--no-progress"]
-        if k == 0:
-            kill = kill if kill.startswith("time:") else "time:1.0"  # after the run exists
+        if k == 0 and not kill.startswith("step:"):
+            kill = "step:1"  # the first kill once the run folder exists
         code = run_with_kill(args, kill, run, AGENTS)
-        outcomes.append((kill, code, _where(run, AGENTS)[AGENTS[0]]))
+        outcomes.append((kill, code, status_step(run, AGENTS[0])))
     code, text = finish(start(["train", "--resume", str(run), "--no-progress"]))
     assert code == 0, text
     code, text = finish(reference)
@@ -172,13 +182,18 @@ def test_a_sweep_whose_parent_is_killed_finishes_identically(tmp_path):
     code, text = finish(start([*SWEEP, "--out", str(ref)]))
     assert code == 0, text
     rng = np.random.default_rng(7)
-    for _ in range(5):
+    seen: set[int] = set()
+    for target in sorted(int(t) for t in rng.integers(1, SWEEP_TOTAL, size=3)):
         proc = start([*SWEEP, "--out", str(out)])
-        before, deadline = _where(out, SWEEP_RUNS), time.monotonic() + 300
-        while not trained_since(out, SWEEP_RUNS, before) and proc.poll() is None:
+        deadline = time.monotonic() + 300
+        while proc.poll() is None:
+            workers = {s.get("pid") for a in SWEEP_RUNS
+                       if (s := read_status(out / a) or {}).get("pid")} - seen
+            if trains_past(workers, out, SWEEP_RUNS, target):
+                break
             assert time.monotonic() < deadline
-            time.sleep(0.05)
-        time.sleep(rng.uniform(0.0, 2.0))
+            time.sleep(0.02)
+        seen |= {s.get("pid") for a in SWEEP_RUNS if (s := read_status(out / a) or {})}
         os.kill(proc.pid, signal.SIGKILL)  # the parent only: its workers must stop too
         code, text = finish(proc)
         assert code in (0, -signal.SIGKILL), text

@@ -120,7 +120,12 @@ def critic_params(spec: LearnerSpec, state: AgentState, key: str = "critic") -> 
 
 
 def select_agents(state: AgentState, indices: list[int]) -> AgentState:
-    """The sub-stack of some agents (a copy)."""
+    """The sub-stack of some agents (a copy): the one way to cut agents out of a stack
+    (a checkpoint's slice, a saved model, a test's solo twin). An agent owns row ``i`` of
+    the actor stacks and rows ``2i, 2i + 1`` (its two critics) of the critic stacks; the
+    0-dim Adam step counts are the stack's."""
+    if set(state) != {*STATE_PARAM_KEYS, "actor_t", "critic_t"}:
+        raise ValueError(f"not an agent state: keys {sorted(state)}")
     out: AgentState = {}
     for key in STATE_PARAM_KEYS:
         if key.startswith("critic"):

@@ -95,22 +95,27 @@ def on_this_host(status: dict[str, Any]) -> bool:
 DONE_STATES = ("finished", "stopped")
 
 
+def _writer_alive(status: dict[str, Any]) -> bool:
+    """The one liveness check: whether the process that wrote a status on this host lives
+    (a status from another host cannot be checked from here: its writer counts as alive)."""
+    if not on_this_host(status):
+        return True
+    pid = status.get("pid")
+    return isinstance(pid, int) and pid > 0 and pid_alive(pid, status.get("pid_start"))
+
+
 def effective_state(status: dict[str, Any] | None) -> str:
     """The state of a run: a "running" status whose process is gone reads "interrupted"."""
     if not status:
         return "unknown"
     state = str(status.get("state", "unknown"))
-    if state == "running" and on_this_host(status):
-        if not pid_alive(status.get("pid"), status.get("pid_start")):
-            return "interrupted"
-    return state
+    return "interrupted" if state == "running" and not _writer_alive(status) else state
 
 
 def running_elsewhere(status: dict[str, Any] | None) -> bool:
-    """A "running" status whose process is alive on this host and is not this process."""
+    """A "running" status whose process is alive on this host and is not this process
+    (the check that keeps a resume or a sweep off a live run; a run on another host is
+    kept off by the run locks on the shared folder, :mod:`ctoprl.runs.locks`)."""
     if not status or status.get("state") != "running" or not on_this_host(status):
         return False
-    pid = status.get("pid")
-    if not isinstance(pid, int) or pid <= 0 or pid == os.getpid():
-        return False
-    return pid_alive(pid, status.get("pid_start"))
+    return status.get("pid") != os.getpid() and _writer_alive(status)

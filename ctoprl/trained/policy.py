@@ -40,6 +40,7 @@ from ..storage.checkpoints import (
 )
 from ..storage.exports import MODEL_FILE, STACK_ROWS, flat_stacks, is_export_dir, read_export
 from ..storage.runfolder import effective_state, read_status
+from ..training.device import resolve_device
 from ..training.envs import ActionScaler, make_env
 from ..training.models import load_model, spec_from_dict
 
@@ -235,16 +236,6 @@ def action_space_of(saved: SavedAgent) -> gym.spaces.Box:
         env.close()
 
 
-def _device(name: str) -> torch.device:
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise ConfigError(f"--device {name!r} is no torch device (cpu or cuda)") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"--device {name}: no CUDA device is available")
-    return device
-
-
 class Policy:
     """A trained agent's deterministic policy: ``policy(obs)`` -> action in the env's
     bounds. ``obs`` is one flat observation ``[obs_dim]`` or a batch ``[B, obs_dim]``
@@ -295,6 +286,6 @@ def load_policy(path: str | Path, step: int | None = None, device: str = "cpu",
     read weights-only or from safetensors. ConfigError, one line, for a path or step that
     names nothing usable (CheckpointError, a ConfigError, names a damaged or refused
     file)."""
-    torch_device = _device(device)
+    torch_device = resolve_device(device)
     saved = load_saved_agent(path, step, warn)
     return Policy(saved, action_space_of(saved), torch_device)

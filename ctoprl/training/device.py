@@ -20,11 +20,18 @@ WARNED_ENV = "CTOPRL_SLOW_BF16_WARNED"
 
 
 def resolve_device(name: str) -> torch.device:
+    """The one device parser: ``auto`` (CUDA where there is one, else the CPU), or a torch
+    device name; ConfigError (one line) for a name torch does not know or a CUDA device
+    this machine lacks."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("--device cuda was asked for but no CUDA device is available")
-    return torch.device(name)
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"--device {name!r} is no torch device (cpu or cuda)") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"--device {name} was asked for but no CUDA device is available")
+    return device
 
 
 def bf16_emulated(device: torch.device, cpu: CpuInfo | None = None) -> str | None:

@@ -7,7 +7,13 @@ from pathlib import Path
 
 import torch
 
-from ..algo.learner import AgentState, LearnerSpec, actor_params, critic_params
+from ..algo.learner import (
+    AgentState,
+    LearnerSpec,
+    actor_params,
+    critic_params,
+    select_agents,
+)
 from ..config import TrainConfig
 from ..storage.checkpoints import (
     MODEL_FORMAT,
@@ -18,8 +24,8 @@ from ..storage.checkpoints import (
 )
 
 
-def _agent_slice(params: list[torch.Tensor], rows: list[int]) -> list[torch.Tensor]:
-    return [p[rows].detach().cpu().clone() for p in params]
+def _cpu_copies(params: list[torch.Tensor]) -> list[torch.Tensor]:
+    return [p.detach().cpu().clone() for p in params]
 
 
 def save_model(path: Path, spec: LearnerSpec, state: AgentState, index: int,
@@ -29,16 +35,15 @@ def save_model(path: Path, spec: LearnerSpec, state: AgentState, index: int,
 
     The file holds only tensors and plain data, so :func:`load_model` reads it back with
     ``weights_only=True`` (as does ``torch.load(path, weights_only=True)``)."""
-    critic_rows = [2 * index, 2 * index + 1]
+    agent = select_agents(state, [index])
     data = {
         "format": MODEL_FORMAT,
         "spec": asdict(spec),
         "config": config.to_dict(),
-        "actor": _agent_slice(actor_params(spec, state), [index]),
-        "critic": _agent_slice(critic_params(spec, state), critic_rows),
-        "actor_target": _agent_slice(actor_params(spec, state, "actor_target"), [index]),
-        "critic_target": _agent_slice(critic_params(spec, state, "critic_target"),
-                                      critic_rows),
+        "actor": _cpu_copies(actor_params(spec, agent)),
+        "critic": _cpu_copies(critic_params(spec, agent)),
+        "actor_target": _cpu_copies(actor_params(spec, agent, "actor_target")),
+        "critic_target": _cpu_copies(critic_params(spec, agent, "critic_target")),
     }
     write_model_file(path, data)
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..algo.learner import AgentState, LearnerSpec
+from ..algo.learner import AgentState, LearnerSpec, select_agents
 from ..config import TrainConfig, check_resume_config
 from ..storage.checkpoints import (
     CHECKPOINT_FORMAT,
@@ -41,23 +41,6 @@ from .stack import Stack
 # Every non-scalar tensor of the stack's AgentState has a leading agent axis with the
 # same number k of rows per agent (k = 1 for the actor, 2 for the critics: both critics
 # of an agent are consecutive); 0-dim tensors (Adam step counts) are shared by the stack.
-
-
-def _slice_rows(value: torch.Tensor, i: int, n: int) -> torch.Tensor:
-    rows, rem = divmod(value.shape[0], n)
-    if rem:
-        raise ValueError(f"state tensor of shape {tuple(value.shape)} has no agent axis")
-    return value[i * rows:(i + 1) * rows].detach().cpu().clone()
-
-
-def _slice_state(value: Any, i: int, n: int) -> Any:
-    if isinstance(value, torch.Tensor):
-        return value.detach().cpu().clone() if value.dim() == 0 else _slice_rows(value, i, n)
-    if isinstance(value, (list, tuple)):
-        return [_slice_state(v, i, n) for v in value]
-    if isinstance(value, dict):
-        return {k: _slice_state(v, i, n) for k, v in value.items()}
-    raise TypeError(f"cannot checkpoint a state entry of type {type(value).__name__}")
 
 
 def _join_state(parts: list[Any], like: Any, where: str) -> Any:
@@ -135,7 +118,7 @@ def agent_snapshot(agent: Agent, i: int, stack: Stack, loop: LoopCounters,
         "loop": {"env_step": loop.env_step, "n_updates": stack.n_updates,
                  "eval_index": loop.eval_index, "wall_s": float(loop.wall_s),
                  "group_size": n, "index": i},
-        "state": {k: _slice_state(v, i, n) for k, v in stack.state.items()},
+        "state": {k: v.detach().cpu() for k, v in select_agents(stack.state, [i]).items()},
         "replay": {"ptr": replay.ptr, "size": replay.size, "capacity": replay.capacity,
                    "fields": sorted(replay.data),
                    "chunks": [[a, b] for a, b in agent.replay_chunks]},

@@ -16,7 +16,6 @@ snapshot and :meth:`Trainer.restore` takes them back.
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -36,9 +35,9 @@ from ..storage.logs import LogPositionError, RunLogger
 from ..storage.runfolder import (
     check_new_run_dir,
     clear_run_dir,
-    effective_state,
     is_run_dir,
     read_status,
+    running_elsewhere,
 )
 from ..storage.tracking import require_tracking, start_agent_run
 from .agent import Agent, build_agent
@@ -467,7 +466,6 @@ def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
 
 def _check_not_running(run_dir: Path) -> None:
     status = read_status(run_dir)
-    if (effective_state(status) == "running" and status
-            and int(status.get("pid", 0)) != os.getpid()):
+    if running_elsewhere(status):
         raise ConfigError(f"run {str(run_dir)!r} is still running (pid {status['pid']}); "
                           "stop it before resuming")
