@@ -16,6 +16,7 @@ snapshot and :meth:`Trainer.restore` takes them back.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -35,9 +36,9 @@ from ..storage.logs import LogPositionError, RunLogger
 from ..storage.runfolder import (
     check_new_run_dir,
     clear_run_dir,
+    effective_state,
     is_run_dir,
     read_status,
-    running_elsewhere,
 )
 from ..storage.tracking import require_tracking, start_agent_run
 from .agent import Agent, build_agent
@@ -465,7 +466,9 @@ def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
 
 
 def _check_not_running(run_dir: Path) -> None:
+    # A status from another host counts as live (a shared folder): refused, unlike the
+    # sweep's plan, which holds the runs' locks (runfolder.running_elsewhere).
     status = read_status(run_dir)
-    if running_elsewhere(status):
+    if effective_state(status) == "running" and status.get("pid") != os.getpid():
         raise ConfigError(f"run {str(run_dir)!r} is still running (pid {status['pid']}); "
                           "stop it before resuming")
