@@ -140,7 +140,7 @@ def test_stop_at_return_cli_status_and_resume(reference, tmp_path, capsys):
     assert read_status(out)["state"] == "stopped"
     decision = classify_run(
         config(save_best=True, stop_at_return=10.0, total_steps=900).resolved(), out)
-    assert (decision.action, decision.step) == ("skip", 300)
+    assert (decision.disposition, decision.step) == ("skip", 300)
 
 
 def test_one_agent_stopping_leaves_the_others_unchanged(tmp_path):

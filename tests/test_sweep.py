@@ -243,8 +243,8 @@ def test_plan_groups_resumes_by_checkpoint_step(tmp_path, monkeypatch):
                         lambda d: (steps[int(d.name[5:])], d) if int(d.name[5:]) in steps
                         else None)
     plan = sweep_mod.make_plan(grid, sweep_mod.Resources("local", 2), processes=1)
-    assert [r.action for r in plan.runs] == ["resume", "resume", "resume", "skip"]
-    jobs = sorted(([c.seed for c in j.configs], j.action, j.step) for j in plan.jobs)
+    assert [r.disposition for r in plan.runs] == ["resume", "resume", "resume", "skip"]
+    jobs = sorted(([c.seed for c in j.configs], j.disposition, j.step) for j in plan.jobs)
     assert jobs == [([0, 1], "resume", 200), ([2], "resume", 400)]
     # A run with other hyperparameters is refused, naming the option.
     other = sweep_mod.build_grid(grid_spec(parse([*TINY, "--algos", "ctop", "--seeds", "0-3",

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..config import ConfigError
 from ..runs.manifest import run_agent_dirs
 from ..storage.checkpoints import list_checkpoints
-from ..storage.runfolder import effective_state, read_status
+from ..storage.runfolder import RunState, effective_state, read_status
 
 
 def add_status_parser(sub) -> argparse.ArgumentParser:
@@ -28,7 +28,7 @@ def _row(run: Path, d: Path) -> tuple[str, ...]:
     ckpt = f"step {found[0][0]}" if found else "-"
     label = "." if d == run else str(d.relative_to(run)) if d.is_relative_to(run) else str(d)
     message = str(status.get("message") or "")
-    if state == "interrupted" and status.get("state") == "running":
+    if state == RunState.INTERRUPTED and status.get("state") == RunState.RUNNING:
         message = message or f"process {status.get('pid')} is gone"
     return label, state, steps, score, ckpt, message
 

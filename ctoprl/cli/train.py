@@ -9,10 +9,17 @@ from pathlib import Path
 
 from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, TrainConfig
 from ..runs.manifest import run_configs, write_manifest
-from ..runs.packing import agent_dir, check_jobs_memory, make_jobs, parse_seeds, plan_text
+from ..runs.packing import (
+    Disposition,
+    agent_dir,
+    check_jobs_memory,
+    make_jobs,
+    parse_seeds,
+    plan_text,
+)
 from ..runs.resume import resume_changes, resume_jobs
 from ..runs.workers import run_jobs
-from ..storage.runfolder import DONE_STATES, check_new_run_dir
+from ..storage.runfolder import DONE_STATES, RunState, check_new_run_dir
 from ..storage.tracking import require_tracking
 from ..training.device import check_precision
 from ..training.envs import config_env
@@ -49,7 +56,7 @@ def print_results(results: list[dict]) -> int:
     """One line per agent; 0 when every agent is done (finished, or stopped by an
     evaluation hook such as --stop-at-return), else 1."""
     for r in results:
-        why = f" ({r['message']})" if r["state"] == "stopped" and r.get("message") else ""
+        why = f" ({r['message']})" if r["state"] == RunState.STOPPED and r.get("message") else ""
         print(f"{r['state']}: {r['algo']} seed {r['seed']} on {r['env']}: "
               f"final evaluation {r['final_eval']:.1f}{why}  ->  {r['run_dir']}")
     return 0 if all(r["state"] in DONE_STATES for r in results) else 1
@@ -109,7 +116,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
     if len(saved) > 1 or args.verbose:
         print(plan_text(jobs, processes), flush=True)
     for job in jobs:
-        if job.action == "new":
+        if job.disposition == Disposition.NEW:
             print(f"ctoprl: no checkpoint yet for {job.label}: starting it from the "
                   "beginning", flush=True)
     results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=True,

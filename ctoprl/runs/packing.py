@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 
 from ..config import ConfigError, TrainConfig, stack_key
@@ -17,7 +18,21 @@ from ..storage.runfolder import env_folder
 from ..training.envs import config_env, env_dims
 from ..training.replay import StackedReplay
 
-ACTIONS = ("new", "redo", "resume", "skip")
+
+class Disposition(str, Enum):
+    """What a plan does with a run, or with a stack of them: train it from scratch (``new``:
+    nothing there; ``redo``: a failed or checkpointless run), ``resume`` it from a
+    checkpoint, or ``skip`` it (done). A str, so that it prints and compares as its word."""
+
+    NEW = "new"
+    REDO = "redo"
+    RESUME = "resume"
+    SKIP = "skip"
+
+    def __str__(self) -> str:
+        return self.value
+
+    __format__ = str.__format__
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -54,13 +69,13 @@ def agent_dir(out: Path, config: TrainConfig) -> Path:
 @dataclass
 class StackJob:
     """Agents that one worker process trains as one stack, and what to do with them:
-    ``action`` "new" or "redo" (from scratch), "resume" (from the checkpoint of ``step``)
-    or "skip" (finished); decided when the job is planned (:mod:`ctoprl.runs.resume`)."""
+    its ``disposition`` (:class:`Disposition`: from scratch, from the checkpoint of
+    ``step``, or skipped), decided when the job is planned (:mod:`ctoprl.runs.resume`)."""
 
     configs: list[TrainConfig]
     run_dirs: list[Path]
     threads: int
-    action: str = "new"
+    disposition: Disposition = Disposition.NEW
     step: int = 0
     estimate_s: float | None = None
 

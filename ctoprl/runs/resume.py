@@ -9,7 +9,7 @@ stopped by an evaluation hook: done, never trained further, even with a larger
 with a valid checkpoint; it keeps the execution options its checkpoints were written
 with), *redo* (failed, or no checkpoint: from scratch) or *new* (no run there). A folder
 holding a run with other options (the config's identity fields) is refused, as is one
-still trained by a live process. Per stack of ``train --resume`` (:func:`stack_action`):
+still trained by a live process. Per stack of ``train --resume`` (:func:`stack_disposition`):
 the stack as it was laid out resumes from the newest checkpoint all its members hold (a
 failed member comes back failed), unless every member is finished or stopped ("skip") or
 none got past its first checkpoint ("new": killed before or while writing it).
@@ -31,9 +31,9 @@ from ..config import (
 )
 from ..storage.checkpoints import latest_checkpoint, list_checkpoints
 from ..storage.files import read_json
-from ..storage.runfolder import is_run_dir, read_status, running_elsewhere
+from ..storage.runfolder import RunState, is_run_dir, read_status, running_elsewhere
 from .manifest import run_configs, write_manifest
-from .packing import StackJob, make_jobs
+from .packing import Disposition, StackJob, make_jobs
 
 # Options a resume takes from the command that resumes, never from the run: the override
 # of the bf16 refusal is about the machine that goes on (ctoprl.training.device).
@@ -52,7 +52,7 @@ class RunDecision:
 
     config: TrainConfig  # what the run will be trained with
     run_dir: Path
-    action: str  # "new", "skip", "resume", "redo"
+    disposition: Disposition
     reason: str = ""
     step: int = 0  # env steps already done: total (skip) or the checkpoint's step (resume)
 
@@ -62,39 +62,41 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"output path {str(run_dir)!r} exists and is not a folder")
     if not run_dir.is_dir() or not is_run_dir(run_dir):
-        return RunDecision(config, run_dir, "new")
+        return RunDecision(config, run_dir, Disposition.NEW)
     if overwrite:
-        return RunDecision(config, run_dir, "redo", "--overwrite")
+        return RunDecision(config, run_dir, Disposition.REDO, "--overwrite")
     saved = (read_json(run_dir / "config.json") or {}).get("config")
     if not isinstance(saved, dict):
-        return RunDecision(config, run_dir, "redo", "no readable config.json")
+        return RunDecision(config, run_dir, Disposition.REDO, "no readable config.json")
     _check_same_run(saved, config, run_dir)
     status = read_status(run_dir) or {}
-    state = str(status.get("state", "unknown"))
+    state = str(status.get("state", RunState.UNKNOWN))
     if finished(status, config):
-        return RunDecision(config, run_dir, "skip", "finished", config.total_steps)
-    if state == "stopped":
-        return RunDecision(config, run_dir, "skip", f"stopped: {status.get('message') or '?'}",
+        return RunDecision(config, run_dir, Disposition.SKIP, "finished", config.total_steps)
+    if state == RunState.STOPPED:
+        return RunDecision(config, run_dir, Disposition.SKIP,
+                           f"stopped: {status.get('message') or '?'}",
                            int(status.get("env_step", 0) or 0))
-    if state == "failed":
-        return RunDecision(config, run_dir, "redo", f"failed: {status.get('message') or '?'}")
+    if state == RunState.FAILED:
+        return RunDecision(config, run_dir, Disposition.REDO,
+                           f"failed: {status.get('message') or '?'}")
     if running_elsewhere(status):
         raise ConfigError(f"run {str(run_dir)!r} is being trained by process "
                           f"{status.get('pid')}; stop it before sweeping into {run_dir.parent}")
     found = latest_checkpoint(run_dir)
     if found is None:
-        why = "finished" if state == "finished" else "running" if state == "running" else state
-        return RunDecision(config, run_dir, "redo", f"{why}, no checkpoint")
+        return RunDecision(config, run_dir, Disposition.REDO, f"{state}, no checkpoint")
     # A resumed run keeps the execution options its checkpoints were written with.
     kept = {k: saved[k] for k in field_names(EXECUTION) if k in saved}
-    why = "extend" if state == "finished" else "killed" if state == "running" else state
-    return RunDecision(replace(config, **kept).resolved(), run_dir, "resume", why, found[0])
+    why = {RunState.FINISHED: "extend", RunState.RUNNING: "killed"}.get(state, state)
+    return RunDecision(replace(config, **kept).resolved(), run_dir, Disposition.RESUME, why,
+                       found[0])
 
 
 def finished(status: dict | None, config: TrainConfig) -> bool:
     """A run whose status says it finished ``config``'s total_steps."""
     status = status or {}
-    return (status.get("state") == "finished"
+    return (status.get("state") == RunState.FINISHED
             and int(status.get("env_step", 0) or 0) >= config.total_steps)
 
 
@@ -112,10 +114,10 @@ def _check_same_run(saved: dict, config: TrainConfig, run_dir: Path) -> None:
 
 def stopped(status: dict | None) -> bool:
     """A run stopped by an evaluation hook (a target reached, a callback): done."""
-    return (status or {}).get("state") == "stopped"
+    return (status or {}).get("state") == RunState.STOPPED
 
 
-def stack_action(job: StackJob) -> str:
+def stack_disposition(job: StackJob) -> Disposition:
     """How ``train --resume`` goes on with a stack: "resume" from its checkpoints, "skip"
     (every agent finished at its total_steps or stopped by an evaluation hook), or "new"
     (no checkpoint written yet: a stack not started, or killed before or during its first
@@ -124,16 +126,16 @@ def stack_action(job: StackJob) -> str:
     statuses = [read_status(d) for d in job.run_dirs]
     if all(stopped(s) or (finished(s, c) and f and f[0][0] == c.total_steps)
            for c, s, f in zip(job.configs, statuses, found)):
-        return "skip"
+        return Disposition.SKIP
     if any(not f for f in found) and all(len(f) <= 1 for f in found):
-        return "new"
-    return "resume"
+        return Disposition.NEW
+    return Disposition.RESUME
 
 
 def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
                 ) -> tuple[list[StackJob], int]:
     """The stacks of a run folder to resume, with ``changes`` (options given again)
-    applied, each with its action (:func:`stack_action`).
+    applied, each with its disposition (:func:`stack_disposition`).
 
     The agents keep their stacks and threads (from run.json); ``changes`` may only raise
     ``total_steps`` (or set ``threads``); anything else that differs is a ConfigError.
@@ -156,5 +158,5 @@ def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
         jobs = make_jobs(configs, dirs, processes)
         procs = processes or len(jobs)
     for job in jobs:
-        job.action = stack_action(job)
+        job.disposition = stack_disposition(job)
     return jobs, procs

@@ -23,12 +23,12 @@ from typing import Any
 
 from ..config import ConfigError, TrainConfig
 from ..errors import describe, first_line
-from ..storage.runfolder import read_status
+from ..storage.runfolder import RunState, read_status
 from ..training import stopping
 from ..training.api import train_group
 from ..training.progress import ProgressDisplay
 from .locks import lock_runs, release
-from .packing import StackJob
+from .packing import Disposition, StackJob
 
 # What a scheduler stops a job with (SLURM: SIGUSR1 first when asked, then SIGTERM).
 SCHEDULER_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGUSR1")
@@ -65,23 +65,23 @@ def run_job(job: StackJob, progress: bool = False, overwrite: bool = False,
     if signum is not None:  # stopped before this stack began: it is left as it is
         raise _stopped(signum, hint)
     configs = [replace(c, threads=job.threads) for c in job.configs]
-    if job.action == "skip":
+    if job.disposition == Disposition.SKIP:
         return [_finished_result(c, d) for c, d in zip(configs, job.run_dirs)]
     options = {"progress": progress, "write_plots": True, "resume_hint": hint,
                "progress_every": progress_every, "report": report}
-    if job.action == "resume":
+    if job.disposition == Disposition.RESUME:
         return train_group(configs, job.run_dirs, resume=True, **options)
-    return train_group(configs, job.run_dirs, overwrite=job.action == "redo" or overwrite,
-                       **options)
+    redo = job.disposition == Disposition.REDO or overwrite
+    return train_group(configs, job.run_dirs, overwrite=redo, **options)
 
 
 def _finished_result(config: TrainConfig, run_dir: Path) -> dict:
     status = read_status(run_dir) or {}
     last = status.get("last_eval")
-    stopped = status.get("state") == "stopped"  # by an evaluation hook: done as well
+    stopped = status.get("state") == RunState.STOPPED  # by an evaluation hook: done too
     return {"run_dir": str(run_dir), "algo": config.algo, "seed": config.seed,
             "env": config.env, "final_eval": float("nan") if last is None else float(last),
-            "state": "stopped" if stopped else "finished",
+            "state": RunState.STOPPED if stopped else RunState.FINISHED,
             "message": str(status.get("message") or "") if stopped else ""}
 
 
@@ -151,9 +151,9 @@ def pool_display(jobs: list[StackJob], progress: bool,
 
 
 def _start_step(job: StackJob) -> int:
-    if job.action == "skip":
+    if job.disposition == Disposition.SKIP:
         return min(c.total_steps for c in job.configs)
-    return job.step if job.action == "resume" else 0
+    return job.step if job.disposition == Disposition.RESUME else 0
 
 
 def _show_pool(display: ProgressDisplay, jobs: list[StackJob], array) -> None:

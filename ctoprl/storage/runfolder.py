@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import shutil
 import socket
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -90,9 +91,27 @@ def on_this_host(status: dict[str, Any]) -> bool:
     return status.get("host", socket.gethostname()) == socket.gethostname()
 
 
+class RunState(str, Enum):
+    """A run's state, as status.json's ``state`` holds it (a str: JSON and comparisons with
+    the plain strings are unchanged). ``interrupted`` and ``unknown`` are read, never
+    written: a "running" status whose process is gone, and a folder without a status."""
+
+    RUNNING = "running"
+    FINISHED = "finished"
+    STOPPED = "stopped"  # early, by an evaluation hook: done
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+    UNKNOWN = "unknown"
+
+    def __str__(self) -> str:
+        return self.value
+
+    __format__ = str.__format__
+
+
 # The terminal states of a run that is done: trained to its total_steps, or stopped early by
 # an evaluation hook (ctoprl.training.hooks: a target score reached, a callback).
-DONE_STATES = ("finished", "stopped")
+DONE_STATES = (RunState.FINISHED, RunState.STOPPED)
 
 
 def _writer_alive(status: dict[str, Any]) -> bool:
@@ -107,15 +126,17 @@ def _writer_alive(status: dict[str, Any]) -> bool:
 def effective_state(status: dict[str, Any] | None) -> str:
     """The state of a run: a "running" status whose process is gone reads "interrupted"."""
     if not status:
-        return "unknown"
-    state = str(status.get("state", "unknown"))
-    return "interrupted" if state == "running" and not _writer_alive(status) else state
+        return RunState.UNKNOWN
+    state = str(status.get("state", RunState.UNKNOWN))
+    if state == RunState.RUNNING and not _writer_alive(status):
+        return RunState.INTERRUPTED
+    return state
 
 
 def running_elsewhere(status: dict[str, Any] | None) -> bool:
     """A "running" status whose process is alive on this host and is not this process
     (the check that keeps a resume or a sweep off a live run; a run on another host is
     kept off by the run locks on the shared folder, :mod:`ctoprl.runs.locks`)."""
-    if not status or status.get("state") != "running" or not on_this_host(status):
+    if not status or status.get("state") != RunState.RUNNING or not on_this_host(status):
         return False
     return status.get("pid") != os.getpid() and _writer_alive(status)

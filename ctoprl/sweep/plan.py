@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 
 from ..config import ConfigError, TrainConfig, stack_key
-from ..runs.packing import StackJob, available_memory, make_jobs, replay_bytes
+from ..runs.packing import Disposition, StackJob, available_memory, make_jobs, replay_bytes
 from ..runs.resume import RunDecision, classify_run
 from .grid import Grid
 
@@ -41,7 +41,7 @@ class Plan:
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
         for r in self.runs:
-            out[r.action] = out.get(r.action, 0) + 1
+            out[str(r.disposition)] = out.get(str(r.disposition), 0) + 1
         return out
 
 
@@ -87,15 +87,16 @@ def make_plan(grid: Grid, resources: Resources, processes: int | None = None,
         parts: dict[tuple, list[RunDecision]] = {}
         for d in cj.run_dirs:
             r = runs[d]
-            if r.action == "skip":
+            if r.disposition == Disposition.SKIP:
                 continue
-            key = ("resume", r.step) if r.action == "resume" else ("fresh", 0)
+            key = ("resume", r.step) if r.disposition == Disposition.RESUME else ("fresh", 0)
             parts.setdefault(key + (stack_key(r.config),), []).append(r)
         for (kind, step, _), members in parts.items():
-            action = "resume" if kind == "resume" else (
-                "redo" if any(r.action == "redo" for r in members) else "new")
+            disposition = Disposition.RESUME if kind == "resume" else (
+                Disposition.REDO if any(r.disposition == Disposition.REDO for r in members)
+                else Disposition.NEW)
             jobs.append(StackJob([r.config for r in members], [r.run_dir for r in members],
-                                 threads, action, step))
+                                 threads, disposition, step))
     workers = max(1, min(workers, len(jobs))) if jobs else max(1, workers)
     return Plan(grid, resources, [runs[d] for d in grid.run_dirs], jobs, workers, threads,
                 processes or len(canonical), gpus_per_job or (1.0 if cuda else 0.0))

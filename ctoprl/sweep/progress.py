@@ -9,7 +9,8 @@ import math
 import time
 from typing import Any
 
-from ..storage.runfolder import DONE_STATES, read_status
+from ..runs.packing import Disposition
+from ..storage.runfolder import DONE_STATES, RunState, read_status
 from ..training.progress import ProgressDisplay
 from .plan import Plan
 from .text import fmt_duration
@@ -39,7 +40,8 @@ class Progress:
         sj = self.plan.jobs[i]
         self.started_at[i] = time.monotonic()
         self.running.add(i)
-        what = f"resume at step {sj.step}" if sj.action == "resume" else sj.action
+        what = (f"resume at step {sj.step}" if sj.disposition == Disposition.RESUME
+                else str(sj.disposition))
         est = f", ~{fmt_duration(sj.estimate_s)}" if sj.estimate_s is not None else ""
         self.say(f"sweep: [{i + 1}/{self.n}] start {sj.label} ({len(sj.configs)} "
                  f"agent(s), {sj.threads} thread(s), {what}{est})")
@@ -51,7 +53,7 @@ class Progress:
         took = fmt_duration(time.monotonic() - self.started_at.get(i, self.t0))
         if kind == "done":
             scores = ", ".join(f"{r['algo']} seed {r['seed']} {r['final_eval']:.1f}"
-                               + ("" if r["state"] == "finished" else f" ({r['state']})")
+                               + ("" if r["state"] == RunState.FINISHED else f" ({r['state']})")
                                for r in payload)
             state = "done" if all(r["state"] in DONE_STATES for r in payload) else "failed"
             self.say(f"sweep: [{i + 1}/{self.n}] {state} {sj.label} in {took}: {scores}")
@@ -69,9 +71,10 @@ class Progress:
         done, evals = 0, []
         for r in self.plan.runs:
             step = self.base[r.run_dir]
-            if r.action != "skip":
+            if r.disposition != Disposition.SKIP:
                 status = read_status(r.run_dir) or {}
-                if status.get("state") in ("running", "interrupted", "failed", *DONE_STATES):
+                if status.get("state") in (RunState.RUNNING, RunState.INTERRUPTED, RunState.FAILED,
+                                           *DONE_STATES):
                     step = max(step, int(status.get("env_step", 0) or 0))
                     last = status.get("last_eval")
                     if isinstance(last, (int, float)) and math.isfinite(last):

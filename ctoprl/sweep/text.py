@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..runs.packing import Disposition
 from ..training.progress import fmt_duration
 from .plan import Plan
 
@@ -19,9 +20,9 @@ def plan_text(plan: Plan, memory: tuple[int, int | None] | None = None) -> str:
              "new": "new"}
     lines.append("  runs: " + ", ".join(f"{counts[k]} {words[k]}" for k in words if k in counts))
     for r in plan.runs:
-        if r.action in ("resume", "redo"):
-            at = f" at step {r.step}" if r.action == "resume" else ""
-            lines.append(f"    {r.action}{at}: {r.run_dir.relative_to(g.out)} ({r.reason})")
+        if r.disposition in (Disposition.RESUME, Disposition.REDO):
+            at = f" at step {r.step}" if r.disposition == Disposition.RESUME else ""
+            lines.append(f"    {r.disposition}{at}: {r.run_dir.relative_to(g.out)} ({r.reason})")
     where = (f"{res.slots} core(s)" if res.backend == "local"
              else f"Ray cluster, {res.slots} CPU(s), {res.gpus:g} GPU(s)")
     gpu = f", {plan.gpus_per_job:g} GPU(s) per stack" if plan.gpus_per_job else ""
@@ -29,7 +30,8 @@ def plan_text(plan: Plan, memory: tuple[int, int | None] | None = None) -> str:
                  f"once, {plan.threads} thread(s) each{gpu}")
     lines.append(f"  stacks: {len(plan.jobs)} to run")
     for i, sj in enumerate(plan.jobs, 1):
-        what = f"resume at {sj.step}" if sj.action == "resume" else sj.action
+        what = (f"resume at {sj.step}" if sj.disposition == Disposition.RESUME
+                else str(sj.disposition))
         est = f"  ~{fmt_duration(sj.estimate_s)}" if sj.estimate_s is not None else ""
         lines.append(f"    [{i:>2}] {sj.label}: {len(sj.configs)} agent(s), {what}{est}")
     if memory is not None:

@@ -18,6 +18,7 @@ import torch
 from ..algo.controllers import OptimismController
 from ..config import TrainConfig
 from ..storage.logs import RunLogger
+from ..storage.runfolder import RunState
 from .builder import make_controller
 from .envs import ActionScaler, config_env
 from .seeding import agent_seeds, env_rng_state, reset_seeded
@@ -101,19 +102,19 @@ class Agent:
 
     # -- status --
     def fail(self, message: str, env_step: int) -> None:
-        self.active, self.outcome, self.message = False, "failed", message
-        self.logger.status("failed", env_step, self.config.total_steps, message)
+        self.active, self.outcome, self.message = False, RunState.FAILED, message
+        self.logger.status(RunState.FAILED, env_step, self.config.total_steps, message)
         print(f"ctoprl: run {self.run_dir} failed: {message}", flush=True)
 
     def stop(self, message: str, env_step: int) -> None:
         """Stopped by an evaluation hook (:mod:`ctoprl.training.hooks`): done, not failed."""
-        self.active, self.outcome, self.message = False, "stopped", message
-        self.logger.status("stopped", env_step, self.config.total_steps, message,
+        self.active, self.outcome, self.message = False, RunState.STOPPED, message
+        self.logger.status(RunState.STOPPED, env_step, self.config.total_steps, message,
                            last_eval=self.last_eval)
 
     def report_running(self, env_step: int, **extra: Any) -> None:
         if self.active:
-            self.logger.status("running", env_step, self.config.total_steps,
+            self.logger.status(RunState.RUNNING, env_step, self.config.total_steps,
                                last_eval=self.last_eval, **extra)
 
     def finish(self, state: str, message: str) -> None:
@@ -124,7 +125,7 @@ class Agent:
                 self.logger.status(state, self.env_step, self.config.total_steps, message,
                                    last_eval=self.last_eval)
         except OSError as exc:
-            if state == "finished":
+            if state == RunState.FINISHED:
                 raise
             print(f"ctoprl: cannot write the status of {self.run_dir}: {exc}",
                   file=sys.stderr, flush=True)
@@ -132,7 +133,7 @@ class Agent:
             self.logger.close(state if self.active else self.outcome or state,
                               message if self.active else self.message)
         except OSError:
-            if state == "finished":
+            if state == RunState.FINISHED:
                 raise
         self.close_envs()
 
@@ -145,7 +146,7 @@ class Agent:
         return {"run_dir": str(self.run_dir), "algo": self.config.algo,
                 "seed": self.config.seed, "env": self.config.env,
                 "final_eval": self.last_eval,
-                "state": "finished" if self.active else self.outcome or "failed",
+                "state": RunState.FINISHED if self.active else self.outcome or RunState.FAILED,
                 "message": self.message}
 
 

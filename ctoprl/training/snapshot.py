@@ -30,6 +30,7 @@ from ..storage.checkpoints import (
     reason,
     write_checkpoint,
 )
+from ..storage.runfolder import RunState
 from .agent import Agent
 from .replay import StackedReplay
 from .seeding import set_env_rng_state
@@ -134,7 +135,7 @@ def agent_snapshot(agent: Agent, i: int, stack: Stack, loop: LoopCounters,
                   "episode_return": agent.episode_return,
                   "episode_length": agent.episode_length, "last_eval": agent.last_eval,
                   "best_eval": agent.best_eval, "active": agent.active,
-                  "outcome": agent.outcome, "env_step": agent.env_step},
+                  "outcome": str(agent.outcome), "env_step": agent.env_step},
         "metrics": {"sums": sums[:, i].clone(), "counts": [int(c) for c in counts]},
         "logs": dict(positions),
     }
@@ -173,7 +174,7 @@ def restore_agent(agent: Agent, p: dict[str, Any], where: str) -> None:
     agent.last_eval, agent.active = float(saved["last_eval"]), bool(saved["active"])
     # checkpoints from before the evaluation hooks: no best yet, inactive meant failed
     agent.best_eval = float(saved.get("best_eval", -np.inf))
-    agent.outcome = str(saved.get("outcome", "" if agent.active else "failed"))
+    agent.outcome = str(saved.get("outcome", "" if agent.active else RunState.FAILED))
     agent.env_step = int(saved["env_step"])
     actions = p["env"]["actions"].numpy()
     agent.env_reset = dict(p["env"]["reset"])

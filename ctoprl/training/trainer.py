@@ -34,6 +34,7 @@ from ..storage.checkpoints import (
 )
 from ..storage.logs import LogPositionError, RunLogger
 from ..storage.runfolder import (
+    RunState,
     check_new_run_dir,
     clear_run_dir,
     effective_state,
@@ -198,19 +199,19 @@ class Trainer:
             self._open_logs()
             self._loop()
         except Stopped as exc:
-            self._finish_all("interrupted", str(exc))
+            self._finish_all(RunState.INTERRUPTED, str(exc))
             raise
         except KeyboardInterrupt:
-            self._finish_all("interrupted", "stopped by the user")
+            self._finish_all(RunState.INTERRUPTED, "stopped by the user")
             raise
         except OSError as exc:  # a full or unwritable output disk
-            self._finish_all("failed", f"cannot write the run's files: {exc}")
+            self._finish_all(RunState.FAILED, f"cannot write the run's files: {exc}")
             raise OutputError(f"cannot write the run's files: {exc}") from exc
         except Exception as exc:
-            self._finish_all("failed", f"{type(exc).__name__}: {exc}")
+            self._finish_all(RunState.FAILED, f"{type(exc).__name__}: {exc}")
             raise
         try:
-            self._finish_all("finished", "")
+            self._finish_all(RunState.FINISHED, "")
         except OSError as exc:  # the final checkpoint is written: a resume finishes it
             raise OutputError(f"cannot write the run's final files: {exc}") from exc
         return [a.result() for a in self.agents]
@@ -224,7 +225,7 @@ class Trainer:
             dims = {"obs_dim": self.obs_dim, "act_dim": self.act_dim}
             agent.logger.write_config(agent.config.to_dict(), dims, self.device)
             agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, dims, False)
-            agent.logger.status("running", 0, agent.config.total_steps)
+            agent.logger.status(RunState.RUNNING, 0, agent.config.total_steps)
             agent.begin()
 
     def _reopen(self, step: int, positions: list[dict[str, int]]) -> None:
@@ -436,7 +437,7 @@ class Trainer:
         for i, agent in enumerate(self.agents):
             if agent.logger is None:
                 continue
-            if agent.active and state == "finished":
+            if agent.active and state == RunState.FINISHED:
                 self._write_final(i)
             agent.finish(state, message)
 
@@ -469,6 +470,6 @@ def _check_not_running(run_dir: Path) -> None:
     # A status from another host counts as live (a shared folder): refused, unlike the
     # sweep's plan, which holds the runs' locks (runfolder.running_elsewhere).
     status = read_status(run_dir)
-    if effective_state(status) == "running" and status.get("pid") != os.getpid():
+    if effective_state(status) == RunState.RUNNING and status.get("pid") != os.getpid():
         raise ConfigError(f"run {str(run_dir)!r} is still running (pid {status['pid']}); "
                           "stop it before resuming")
