@@ -46,8 +46,6 @@ SWEEP = ["sweep", "--algos", "td3,ctop", "--envs", "Hopper-v5", "--seeds", "0",
          "--checkpoint-every", "300", "--processes", "2", "--threads", "1", "--no-calibrate",
          "--no-progress"]
 SWEEP_RUNS = ("Hopper-v5/td3/seed_0", "Hopper-v5/ctop/seed_0")
-# What the stack's writes are, per process (two agents: two files per checkpoint step).
-WRITE_COUNTS = {"checkpoint": 4, "replay": 4, "status": 6}
 FINAL_KILLS = ("model:1", "model:2:after")  # the final models are written at the end only
 
 
@@ -71,20 +69,23 @@ def finish(proc: subprocess.Popen, timeout: float = 600) -> tuple[int, str]:
 
 
 def kill_schedule(seed: int) -> list[str]:
-    """20 kills: 18 shuffled, named writes ("<point>:<n>[:after]": the n-th write of that
-    point in the process, before or after its rename) and random moments ("step:<s>": once
-    the process trains past env step s, drawn uniformly over the run), then the final
-    models (written at the end only)."""
+    """20 kills: 18 at moments drawn uniformly over the run's env steps, in the order of
+    their moments, then the final models (written at the end only). A moment is a random
+    env step ("step:<s>": killed once the process trains past it) or, drawn as often, the
+    named write that comes next after the resume ("<point>:<n>[:after]": the n-th write of
+    that point in the process, n <= 2 so that it comes within the next checkpoint, before
+    or after its rename)."""
     rng = np.random.default_rng(seed)
-    kills = []
+    moments = []
     for _ in range(20 - len(FINAL_KILLS)):
-        kind = rng.choice(["checkpoint", "replay", "status", "step", "step"])
+        step = int(rng.integers(1, TOTAL - EVERY))
+        kind = str(rng.choice(["checkpoint", "replay", "status", "step", "step", "step"]))
         if kind == "step":
-            kills.append(f"step:{int(rng.integers(1, TOTAL))}")
+            moments.append((step, f"step:{step}"))
         else:
-            n = int(rng.integers(1, WRITE_COUNTS[kind] + 1))
-            kills.append(f"{kind}:{n}" + (":after" if rng.random() < 0.5 else ""))
-    return kills + list(FINAL_KILLS)
+            n = int(rng.integers(1, 3))
+            moments.append((step, f"{kind}:{n}" + (":after" if rng.random() < 0.5 else "")))
+    return [kill for _, kill in sorted(moments)] + list(FINAL_KILLS)
 
 
 def _last_step(path: Path) -> int:
@@ -162,8 +163,6 @@ def test_a_compiled_stack_resumes_identically_after_20_kills(tmp_path):
     for k, kill in enumerate(kill_schedule(2026)):
         args = [*TRAIN, "--out", str(run)] if k == 0 else ["train", "--resume", str(run),
                                                              "--no-progress"]
-        if k == 0 and not kill.startswith("step:"):
-            kill = "step:1"  # the first kill once the run folder exists
         code = run_with_kill(args, kill, run, AGENTS)
         outcomes.append((kill, code, status_step(run, AGENTS[0])))
     code, text = finish(start(["train", "--resume", str(run), "--no-progress"]))
