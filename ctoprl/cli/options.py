@@ -15,10 +15,6 @@ from typing import Any
 
 from ..config import ALGO_DEFAULTS, ALGOS, TrainConfig, kebab, load_config_file
 
-# Options with a list form on the command line (several agents in one run).
-LIST_OPTIONS = {"algo": "comma-separated list: several learners in one run",
-                "seed": "one seed; use --seeds for several"}
-
 
 def _field_type(annotation: str):
     text = str(annotation)

@@ -34,7 +34,6 @@ from .files import fsync_dir, write_bytes_atomic, write_json_atomic
 
 EXPORT_FORMAT = "ctoprl-export-1"
 MODEL_FILE, CONFIG_FILE, CARD_FILE = "model.safetensors", "config.json", "README.md"
-EXPORT_FILES = (MODEL_FILE, CONFIG_FILE, CARD_FILE)
 # Each network of an export: (the state key of its flat stack, its row in that stack).
 NETWORKS = {"actor": ("actor", 0), "critic1": ("critic", 0), "critic2": ("critic", 1),
             "actor_target": ("actor_target", 0), "critic1_target": ("critic_target", 0),

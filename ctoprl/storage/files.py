@@ -30,6 +30,9 @@ def _kill_point(point: str, phase: str) -> None:
         return
     name, _, rest = spec.partition(":")
     count, _, when = rest.partition(":")
+    if name not in WRITE_POINTS or when not in ("", "after"):
+        raise ValueError(f"{KILL_AT_ENV}={spec!r}: a point of {WRITE_POINTS}, then :<n>, "
+                         "then :after or nothing")
     if name != point:
         return
     if phase == "before":  # the n-th write of the point starts its rename

@@ -11,8 +11,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-FIELDS = ("obs", "action", "reward", "next_obs", "terminated")
-
 
 class StackedReplay:
     def __init__(self, n_agents: int, capacity: int, obs_dim: int, act_dim: int,
