@@ -20,21 +20,23 @@ done, not failed: ``train --resume`` and a sweep skip it), its env is no longer 
 and its logs end there; the other agents of the stack go on exactly as without it (each
 has its own random streams).
 
-Two built-ins follow from each agent's config (role ``hooks``, see
-:mod:`ctoprl.config`), before the callbacks:
+Two built-in callbacks follow from each agent's config (role ``hooks``, see
+:mod:`ctoprl.config`) and run before the user's (:func:`builtin_callbacks`), as
+Stable-Baselines3's ``EvalCallback`` and ``StopTrainingOnRewardThreshold`` do:
 
-* ``save_best``: ``best_model.pt`` (the format of :func:`~ctoprl.training.models.save_model`)
-  is written when an evaluation's mean return beats every earlier one of the run. The
-  best mean so far (``Agent.best_eval``, tracked whether or not the file is kept) is in
-  every checkpoint, so a resumed run does not replace a better best with a worse one.
-* ``stop_at_return``: an evaluation whose mean return reaches the target stops the agent
-  ("reached return R >= target T at env step N").
+* ``save_best`` (:class:`SaveBest`): ``best_model.pt`` (the format of
+  :func:`~ctoprl.training.models.save_model`) is written when an evaluation's mean return
+  beats every earlier one of the run. The best mean so far (``Agent.best_eval``, tracked
+  whether or not the file is kept) is in every checkpoint, so a resumed run does not
+  replace a better best with a worse one.
+* ``stop_at_return`` (:class:`StopAtReturn`): an evaluation whose mean return reaches the
+  target stops the agent ("reached return R >= target T at env step N").
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import TrainConfig
@@ -54,20 +56,50 @@ class Evaluation:
     std: float                    # their standard deviation
     returns: tuple[float, ...]    # each episode's return
     best: float                   # the best mean of the run so far, this one included
+    new_best: bool = False        # this evaluation's mean beat every earlier one
+    # writes the agent's networks as they are now to a path (save_model's format)
+    save_model: Callable[[Path], None] | None = field(default=None, repr=False)
 
 
 Callback = Callable[[Evaluation], bool | str | None]
 
 
+class SaveBest:
+    """``--save-best``: ``best_model.pt`` of each new best evaluation; never stops."""
+
+    def __call__(self, event: Evaluation) -> None:
+        if event.new_best and event.save_model is not None:
+            event.save_model(event.run_dir / BEST_MODEL)
+
+
+class StopAtReturn:
+    """``--stop-at-return T``: stops the agent once an evaluation's mean reaches T."""
+
+    def __init__(self, target: float):
+        self.target = float(target)
+
+    def __call__(self, event: Evaluation) -> str | None:
+        if event.mean >= self.target:
+            return (f"reached return {event.mean:.6g} >= target {self.target:.6g} at env "
+                    f"step {event.env_step}")
+        return None
+
+
+def builtin_callbacks(config: TrainConfig) -> list[Callback]:
+    """The callbacks an agent's config asks for, in their order: the best model first."""
+    callbacks: list[Callback] = []
+    if config.save_best:
+        callbacks.append(SaveBest())
+    if config.stop_at_return is not None:
+        callbacks.append(StopAtReturn(config.stop_at_return))
+    return callbacks
+
+
 def stop_reason(event: Evaluation, callbacks: Sequence[Callback]) -> str | None:
-    """Why the agent of ``event`` stops (the built-in target first, then the callbacks
-    in order; all of them are called), or None when it goes on."""
+    """Why the agent of ``event`` stops (the callbacks in order, the config's built-ins
+    first; all of them are called), or None when it goes on."""
     reasons = []
-    target = event.config.stop_at_return
-    if target is not None and event.mean >= target:
-        reasons.append(f"reached return {event.mean:.6g} >= target {target:.6g} at env "
-                       f"step {event.env_step}")
-    for callback in callbacks:
+    for callback in [*builtin_callbacks(event.config), *callbacks]:
         answer = callback(event)
         if isinstance(answer, str):
             if answer:

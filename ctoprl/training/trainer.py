@@ -26,31 +26,23 @@ import numpy as np
 import torch
 
 from ..config import ConfigError, TrainConfig, stack_key
-from ..storage.checkpoints import (
-    checkpoint_path,
-    group_checkpoints,
-    prune_checkpoints,
-    write_checkpoint,
-)
-from ..storage.logs import LogPositionError, RunLogger
+from ..storage.checkpoints import checkpoint_path
 from ..storage.runfolder import (
     RunState,
     check_new_run_dir,
-    clear_run_dir,
     effective_state,
-    is_run_dir,
     read_status,
 )
-from ..storage.tracking import require_tracking, start_agent_run
+from ..storage.tracking import require_tracking
 from .agent import Agent, build_agent
 from .builder import learner_spec
+from .checkpointer import Checkpointer
 from .device import check_precision, resolve_device
 from .envs import config_env, env_dims
 from .evaluation import evaluate_policies
-from .hooks import BEST_MODEL, Callback, Evaluation, check_callbacks, stop_reason
+from .hooks import Callback, Evaluation, check_callbacks, stop_reason
 from .metrics import TrainMetrics
-from .models import save_model
-from .plots import plot_run
+from .outputs import RunOutputs
 from .progress import ProgressDisplay, default_every_s
 from .snapshot import (
     LoopCounters,
@@ -61,7 +53,6 @@ from .snapshot import (
     restore_state,
     saved_metrics,
     saved_next_action,
-    write_replay_chunk,
 )
 from .stack import Stack
 from .stopping import Stopped, requested, signal_name, stop_on_signals
@@ -122,8 +113,11 @@ class Trainer:
         # The deterministic actions for the agents' current observations, when the last
         # update computed them (see make_update_fn's act_obs); None: the actor is called.
         self.next_action: np.ndarray | None = None
-        self.checkpoint_step = -1  # the env step of the newest checkpoint written or restored
-        self._open_logs: Callable[[], None] = self._start_fresh
+        self.checkpoints = Checkpointer(self.agents, self.stack.replay)
+        self.outputs = RunOutputs(self.agents, self.spec,
+                                  {"obs_dim": self.obs_dim, "act_dim": self.act_dim},
+                                  self.device, tensorboard, write_plots)
+        self._open_logs: Callable[[], None] = self.outputs.start_fresh
 
     # -- the two ways to begin --
     @classmethod
@@ -145,8 +139,7 @@ class Trainer:
             _check_not_running(d)
         check_precision(configs, resume=True)  # in a resume's words (it keeps its precision)
         trainer = cls(configs, run_dirs, **options)
-        step, snapshots = group_checkpoints(trainer.run_dirs)
-        trainer.restore(step, snapshots)
+        trainer.restore(*Checkpointer.read(trainer.run_dirs))
         return trainer
 
     @property
@@ -181,7 +174,7 @@ class Trainer:
         self.stack.n_updates = self.loop.n_updates
         self.next_action = saved_next_action(snapshots)
         self.metrics.restore(*saved_metrics(snapshots))
-        self.checkpoint_step = step
+        self.checkpoints.step = step
         positions = [dict(p["logs"]) for p in snapshots]
         self._open_logs = lambda: self._reopen(step, positions)
 
@@ -214,34 +207,12 @@ class Trainer:
             self._finish_all(RunState.FINISHED, "")
         except OSError as exc:  # the final checkpoint is written: a resume finishes it
             raise OutputError(f"cannot write the run's final files: {exc}") from exc
-        return [a.result() for a in self.agents]
-
-    def _start_fresh(self) -> None:
-        for d in self.run_dirs:
-            if d.is_dir() and is_run_dir(d):
-                clear_run_dir(d)
-        for agent in self.agents:
-            agent.logger = RunLogger(agent.run_dir, agent.controller.columns, self.tensorboard)
-            dims = {"obs_dim": self.obs_dim, "act_dim": self.act_dim}
-            agent.logger.write_config(agent.config.to_dict(), dims, self.device)
-            agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, dims, False)
-            agent.logger.status(RunState.RUNNING, 0, agent.config.total_steps)
-            agent.begin()
+        return self.outputs.results()
 
     def _reopen(self, step: int, positions: list[dict[str, int]]) -> None:
-        """A resume: cut the logs back to the checkpoint and go on writing them."""
-        for agent, at in zip(self.agents, positions):
-            prune_checkpoints(agent.run_dir, newer_than=step,
-                              capacity=self.stack.replay.capacity)
-            try:
-                agent.logger = RunLogger(agent.run_dir, agent.controller.columns,
-                                         self.tensorboard, positions=at, purge_step=step + 1)
-            except LogPositionError as exc:
-                raise ConfigError(f"cannot resume {str(agent.run_dir)!r}: {exc}") from None
-            agent.logger.note_resume(agent.config.to_dict(), step, self.device)
-            dims = {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "resumed_at": step}
-            agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, dims, True)
-            agent.report_running(agent.env_step, checkpoint_step=step)
+        """A resume: the checkpoints past ``step`` dropped, the logs cut back to it."""
+        self.checkpoints.drop_newer(step)
+        self.outputs.reopen(step, positions)
 
     def _loop(self) -> None:
         total = self.c0.total_steps
@@ -375,35 +346,25 @@ class Trainer:
     def _after_evaluation(self, i: int, returns) -> None:
         """The evaluation hooks of agent ``i``: its best model, then whether it stops."""
         agent = self.agents[i]
-        if agent.last_eval > agent.best_eval:
-            agent.best_eval = agent.last_eval
-            if agent.config.save_best:
-                save_model(agent.run_dir / BEST_MODEL, self.spec, self.stack.state, i,
-                           agent.config)
+        new_best = agent.last_eval > agent.best_eval
+        agent.best_eval = max(agent.best_eval, agent.last_eval)
         event = Evaluation(i, agent.config, agent.run_dir, self.env_step, agent.last_eval,
                            float(np.std(returns)), tuple(float(r) for r in returns),
-                           agent.best_eval)
+                           agent.best_eval, new_best,
+                           lambda path: self.outputs.save_model(i, path, self.stack.state))
         reason = stop_reason(event, self.callbacks)
         if reason is not None:
-            self._write_final(i)
+            self.outputs.write_final(i, self.stack.state)
             agent.stop(reason, self.env_step)
 
     def _checkpoint(self) -> None:
-        """Write every agent's checkpoint of this env step, then drop the old ones."""
-        t = self.env_step
-        for i, agent in enumerate(self.agents):
-            write_replay_chunk(agent, self.stack.replay, i, t)
-        for agent, snapshot in zip(self.agents, self.save()):
-            write_checkpoint(checkpoint_path(agent.run_dir, t), snapshot)
-        self.checkpoint_step = t
-        for agent in self.agents:  # only once all members hold the new step
-            prune_checkpoints(agent.run_dir, capacity=self.stack.replay.capacity)
-            agent.report_running(t, checkpoint_step=t)
+        """Every agent's checkpoint of this env step, then the old ones dropped."""
+        self.checkpoints.write(self.env_step, self.save)
 
     def _stop(self) -> None:
         """Checkpoint the current env step (unless just done) and raise Stopped."""
         signum = requested()
-        if self.env_step > 0 and self.checkpoint_step != self.env_step:
+        if self.env_step > 0 and self.checkpoints.step != self.env_step:
             self._checkpoint()  # at step 0 there is nothing to keep
         raise Stopped(signum, f"stopped by {signal_name(signum)} at env step "
                               f"{self.env_step}; {self.resume_hint}")
@@ -434,20 +395,7 @@ class Trainer:
         return post
 
     def _finish_all(self, state: str, message: str) -> None:
-        for i, agent in enumerate(self.agents):
-            if agent.logger is None:
-                continue
-            if agent.active and state == RunState.FINISHED:
-                self._write_final(i)
-            agent.finish(state, message)
-
-    def _write_final(self, i: int) -> None:
-        """Agent ``i``'s final model (and plots) from the stack as it is now."""
-        agent = self.agents[i]
-        save_model(agent.run_dir / "final_model.pt", self.spec, self.stack.state, i,
-                   agent.config)
-        if self.write_plots:
-            plot_run(agent.run_dir)
+        self.outputs.finish_all(state, message, self.stack.state)
 
 
 def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]

@@ -1,0 +1,51 @@
+"""A stack's checkpoints on disk: written at an env step, read back at the newest step all
+members hold, and those a resume goes past dropped (the format: storage.checkpoints; one
+agent's snapshot: training.snapshot)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ..storage.checkpoints import (
+    checkpoint_path,
+    group_checkpoints,
+    prune_checkpoints,
+    write_checkpoint,
+)
+from .agent import Agent
+from .replay import StackedReplay
+from .snapshot import write_replay_chunk
+
+
+class Checkpointer:
+    """The checkpoints of the agents of one stack (``step``: the newest written or
+    restored, -1 before any)."""
+
+    def __init__(self, agents: list[Agent], replay: StackedReplay):
+        self.agents, self.replay = agents, replay
+        self.step = -1
+
+    def write(self, t: int, snapshots: Callable[[], list[dict[str, Any]]]) -> None:
+        """Env step ``t``: each agent's replay chunk of the transitions since its last,
+        then every agent's snapshot (``snapshots()``, taken after the chunks are listed),
+        then, only once every member holds the new step, the old ones pruned."""
+        for i, agent in enumerate(self.agents):
+            write_replay_chunk(agent, self.replay, i, t)
+        for agent, snapshot in zip(self.agents, snapshots()):
+            write_checkpoint(checkpoint_path(agent.run_dir, t), snapshot)
+        self.step = t
+        for agent in self.agents:
+            prune_checkpoints(agent.run_dir, capacity=self.replay.capacity)
+            agent.report_running(t, checkpoint_step=t)
+
+    @staticmethod
+    def read(run_dirs: list[Path]) -> tuple[int, list[dict[str, Any]]]:
+        """The newest step every member holds and reads, with its snapshots."""
+        return group_checkpoints(run_dirs)
+
+    def drop_newer(self, step: int) -> None:
+        """A resume from ``step``: the checkpoints past it are of a future that is redone."""
+        for agent in self.agents:
+            prune_checkpoints(agent.run_dir, newer_than=step, capacity=self.replay.capacity)
