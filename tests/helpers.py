@@ -1,11 +1,152 @@
-"""Helpers shared by the test modules (fixtures are in conftest.py)."""
+"""Helpers shared by the test modules: plain functions and the tiny configs the tests
+run (fixtures are in conftest.py). A test's numbers live here under the config's name; two
+configs that differ stay two configs."""
 
 from __future__ import annotations
 
+import csv
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
+import numpy as np
+
 import ctoprl
+from ctoprl.cli import main
+from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.evaluate import evaluate_policy
+
+ROOT = Path(__file__).resolve().parent.parent  # the checkout whose ctoprl the tests run
+
+
+# --------------------------------------------------------------------------- tiny configs
+# ``ctoprl train`` options. PENDULUM_TD3: a tiny, fast run on Pendulum (200-step episodes):
+# 60 env steps, 30 updates, one eval episode (tests/test_cli.py, test_hardware.py).
+PENDULUM_TD3 = ["--env", "Pendulum-v1", "--algo", "td3", "--total-steps", "60",
+                "--random-steps", "30", "--learning-starts", "30", "--batch-size", "8",
+                "--actor-hidden", "8", "--critic-hidden", "8", "--eval-every", "60",
+                "--eval-episodes", "1", "--no-compile", "--threads", "1", "--no-progress"]
+# The same with a checkpoint at its end (tests/test_hardware.py).
+PENDULUM_TD3_CHECKPOINTED = [*PENDULUM_TD3, "--checkpoint-every", "60"]
+# TOP-TD3 on Pendulum, 60 env steps, a checkpoint every 30; bandit_lr 0.2 with decay
+# 0.8 = 1 - lr: what a run made before bandit_decay existed did (tests/test_loading.py).
+PENDULUM_TOP_TD3 = [
+    "--env", "Pendulum-v1", "--algo", "top-td3", "--total-steps", "60",
+    "--random-steps", "30", "--learning-starts", "30", "--batch-size", "8",
+    "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
+    "--eval-every", "60", "--eval-episodes", "1", "--checkpoint-every", "30",
+    "--bandit-lr", "0.2", "--bandit-decay", "0.8", "--no-compile", "--threads", "1",
+    "--no-progress"]
+# Pendulum cut to 25-step episodes: 8 episodes per 200 steps; no --algo, no
+# --total-steps (tests/test_wandb.py).
+PENDULUM_SHORT_EPISODES = [
+    "--env", "Pendulum-v1", "--env-kwargs", '{"max_episode_steps": 25}',
+    "--random-steps", "50", "--learning-starts", "50", "--batch-size", "8",
+    "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
+    "--eval-every", "100", "--eval-episodes", "1", "--log-every", "50",
+    "--checkpoint-every", "100", "--no-compile", "--threads", "1", "--no-progress"]
+# One tiny cTOP run on Hopper-v5 (300 env steps, a checkpoint and an evaluation every
+# 150), the ``hopper_run`` fixture's (tests/test_policy.py, test_video.py).
+HOPPER_CTOP_300 = [
+    "train", "--env", "Hopper-v5", "--algo", "ctop", "--seed", "3", "--total-steps",
+    "300", "--random-steps", "150", "--learning-starts", "150", "--batch-size", "8",
+    "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
+    "--eval-every", "150", "--eval-episodes", "2", "--checkpoint-every", "150",
+    "--no-compile", "--threads", "1", "--no-progress"]
+
+# TrainConfig options. HOPPER_RESUME: Hopper-v5, 600 steps, 32-unit networks, eager
+# updates, one thread, a checkpoint every 200 (tests/test_checkpoint*.py).
+RESUME_TOTAL, RESUME_EVERY, RESUME_EVAL = 600, 200, 100
+HOPPER_RESUME = {
+    "env": "Hopper-v5", "seed": 3, "total_steps": RESUME_TOTAL, "random_steps": 100,
+    "learning_starts": 100, "batch_size": 32, "actor_hidden": "32,32",
+    "critic_hidden": "32,32", "n_quantiles": 8, "compile": False, "eval_every": RESUME_EVAL,
+    "eval_episodes": 2, "log_every": 100, "checkpoint_every": RESUME_EVERY, "threads": 1,
+}
+
+
+# --------------------------------------------------------------------------- processes
+def pythonpath_env(base: dict[str, str] | None = None) -> dict[str, str]:
+    """``base`` (default: this process's environment) with this checkout first on
+    PYTHONPATH, so that a ``python -m ctoprl`` subprocess runs this checkout's package."""
+    env = dict(os.environ if base is None else base)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    return env
+
+
+def ctoprl_cli(*args: str, env: dict | None = None, timeout: float = 300,
+               cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    """``python -m ctoprl ARGS`` in a fresh process (this checkout's package)."""
+    return subprocess.run([sys.executable, "-m", "ctoprl", *args], capture_output=True,
+                          text=True, env=pythonpath_env(env), timeout=timeout, cwd=cwd)
+
+
+def cli_args(options: dict, **changes) -> list[str]:
+    """``options`` (TrainConfig fields, with ``changes``) as ``ctoprl train`` options,
+    plus ``--no-progress``."""
+    opts = {**options, **changes}
+    args = []
+    for key, value in opts.items():
+        flag = "--" + key.replace("_", "-")
+        if isinstance(value, bool):
+            args.append(flag if value else "--no-" + flag[2:])
+        else:
+            args += [flag, str(value)]
+    return args + ["--no-progress"]
+
+
+# --------------------------------------------------------------------------- errors
+def one_error_line(err: str, *fragments: str) -> str:
+    """``err`` is one line ``ctoprl: error: ...`` holding every fragment; returns it."""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("ctoprl: error: "), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+def expect_user_error(capsys, argv: list[str], *fragments: str) -> str:
+    """Exit code 2 and one line ``ctoprl: error: ...`` on stderr containing ``fragments``."""
+    capsys.readouterr()
+    rc = main(argv)
+    captured = capsys.readouterr()
+    assert rc == 2, (rc, captured.err)
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("ctoprl: error: "), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+# --------------------------------------------------------------------------- run folders
+def snapshot(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder``: relative path -> bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def without_wall(path: Path) -> list[list[str]]:
+    """evals.csv without its wall-clock column (the one value a rerun cannot repeat)."""
+    rows = list(csv.reader(open(path)))
+    k = rows[0].index("wall_s")
+    return [r[:k] + r[k + 1:] for r in rows]
+
+
+def assert_same_run(ref: Path, other: Path) -> None:
+    """Same evaluations and training episodes byte for byte; same train.csv rows."""
+    assert (other / "episodes.csv").read_bytes() == (ref / "episodes.csv").read_bytes()
+    assert without_wall(other / "evals.csv") == without_wall(ref / "evals.csv")
+    a = list(csv.DictReader(open(ref / "train.csv")))
+    b = list(csv.DictReader(open(other / "train.csv")))
+    assert [r["env_step"] for r in a] == [r["env_step"] for r in b]
+    for key in ("critic_loss", "actor_loss", "q_mean"):  # the loss's own sum rounds freely
+        np.testing.assert_allclose([float(r[key]) for r in b], [float(r[key]) for r in a],
+                                   rtol=1e-6)
+    assert read_status(other)["state"] == "finished"
 
 
 def evaluate_saved(source: str | Path, episodes: int = 10, seed: int = 0,
@@ -15,3 +156,74 @@ def evaluate_saved(source: str | Path, episodes: int = 10, seed: int = 0,
     that :func:`ctoprl.load_policy` loads from ``source`` (a run, a checkpoint, an export)."""
     policy = ctoprl.load_policy(source, step=step)
     return evaluate_policy(policy, episodes, seed, video_dir)
+
+
+# --------------------------------------------------------------------------- results folders
+# Synthetic results for ctoprl.report (tests/test_report.py, test_cli_report.py, test_wandb.py)
+PAPER_ENVS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
+REPORT_ALGOS = ("ctop", "top-td3", "td3")
+
+
+def make_run(
+    root: Path,
+    env: str,
+    algo: str,
+    seed: int,
+    returns: list[float],
+    *,
+    every: int = 1000,
+    total_steps: int | None = None,
+    state: str = "finished",
+    episodes: bool = False,
+) -> Path:
+    """A run folder as the training loop writes it: evaluations every ``every`` steps."""
+    folder = root / env / algo / f"seed_{seed}"
+    folder.mkdir(parents=True)
+    steps = [every * (i + 1) for i in range(len(returns))]
+    total = total_steps if total_steps is not None else steps[-1]
+    cfg = {"algo": algo, "env": env, "seed": seed, "total_steps": total, "bandit_arms": "-1,0"}
+    (folder / "config.json").write_text(json.dumps({"config": cfg, "versions": {},
+                                                    "git_revision": "x"}))
+    (folder / "status.json").write_text(json.dumps(
+        {"state": state, "env_step": steps[-1], "total_steps": total, "message": ""}))
+    with (folder / "evals.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_step", "return_mean", "return_std", "episodes", "wall_s"])
+        for i, (s, r) in enumerate(zip(steps, returns, strict=True)):
+            w.writerow([s, r, 1.0, 10, 0.5 * i])
+    if episodes:
+        _write_episodes(folder, algo, seed, steps[-1])
+    return folder
+
+
+def _write_episodes(folder: Path, algo: str, seed: int, last_step: int) -> None:
+    """Episodes of uneven length per seed, so seeds do not share env_step values."""
+    rng = np.random.default_rng(seed)
+    ends = np.cumsum(rng.integers(50, 150, size=last_step // 100 + 2))
+    ends = ends[ends <= last_step]
+    cols = ["episode", "env_step", "return", "length", "beta"]
+    cols += {"top-td3": ["arm", "p_0", "p_1"],
+             "ctop": ["beta_bar", "delta", "feedback_norm", "grad"]}.get(algo, [])
+    with (folder / "episodes.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for i, end in enumerate(ends):
+            p0 = 0.5 + 0.4 * np.tanh(i / 10)
+            extra = {"top-td3": [int(rng.random() > p0), p0, 1 - p0],
+                     "ctop": [-0.5 + 0.01 * i, 0.1, 0.2, 0.02]}.get(algo, [])
+            w.writerow([i, int(end), 10.0 * i, 100, -0.5] + extra)
+
+
+def make_grid(root: Path, envs=PAPER_ENVS, seeds=3, episodes=False) -> dict:
+    """envs x 3 algorithms x seeds; final score = base + 10 * seed, so means/stds are known."""
+    finals = {}
+    for t, env in enumerate(envs):
+        for a, algo in enumerate(REPORT_ALGOS):
+            base = 1000.0 * (t + 1) - 100.0 * a
+            for seed in range(seeds):
+                final = base + 10.0 * seed
+                finals[(env, algo, seed)] = final
+                make_run(root, env, algo, seed, [0.0, final / 2, final], episodes=episodes)
+    return finals
+
+

@@ -1,16 +1,11 @@
-"""``ctoprl report`` on synthetic results folders (the helpers of tests/test_report.py)."""
+"""``ctoprl report`` on synthetic results folders (tests/helpers.py's make_grid, make_run)."""
 
 from __future__ import annotations
-
-import sys
-from pathlib import Path
 
 import pytest
 
 from ctoprl.cli import main
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # for any pytest import mode
-from test_report import PAPER_ENVS, make_grid, make_run  # noqa: E402
+from tests.helpers import PAPER_ENVS, make_grid, make_run
 
 
 def report(capsys, *argv: str) -> tuple[int, str, str]:

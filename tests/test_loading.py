@@ -13,8 +13,6 @@ import os
 import re
 import shlex
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,15 +25,7 @@ from ctoprl.runs.manifest import load_run_config
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.training.models import load_model
 from ctoprl.training.trainer import Trainer
-
-ROOT = Path(__file__).resolve().parent.parent
-# bandit_lr 0.2 with decay 0.8 = 1 - lr: what a run made before bandit_decay existed did
-TINY = ["--env", "Pendulum-v1", "--algo", "top-td3", "--total-steps", "60",
-        "--random-steps", "30", "--learning-starts", "30", "--batch-size", "8",
-        "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
-        "--eval-every", "60", "--eval-episodes", "1", "--checkpoint-every", "30",
-        "--bandit-lr", "0.2", "--bandit-decay", "0.8", "--no-compile", "--threads", "1",
-        "--no-progress"]
+from tests.helpers import PENDULUM_TOP_TD3, ctoprl_cli, one_error_line, snapshot
 
 
 class RunsCode:
@@ -51,18 +41,13 @@ class RunsCode:
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("tiny") / "run"
-    assert main(["train", "--out", str(out), *TINY]) == 0
+    assert main(["train", "--out", str(out), *PENDULUM_TOP_TD3]) == 0
     return out
 
 
 @pytest.fixture
 def run(tiny_run, tmp_path) -> Path:
     return Path(shutil.copytree(tiny_run, tmp_path / "run"))
-
-
-def snapshot(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def plant(path: Path, marker: Path) -> None:
@@ -74,15 +59,6 @@ def plant(path: Path, marker: Path) -> None:
     torch.load(path, weights_only=False)
     assert marker.exists(), "the planted file does not run code: the test proves nothing"
     marker.unlink()
-
-
-def one_error_line(err: str, *fragments: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("ctoprl: error: "), lines[0]
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
 
 
 # --------------------------------------------------------------------------- real files
@@ -116,9 +92,7 @@ def test_evaluate_refuses_a_planted_model_without_running_it(run, tmp_path):
     marker = tmp_path / "pwned"
     model = run / "final_model.pt"
     plant(model, marker)
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run([sys.executable, "-m", "ctoprl", "evaluate", str(run)],
-                          capture_output=True, text=True, env=env, timeout=120, cwd=ROOT)
+    proc = ctoprl_cli("evaluate", str(run), timeout=120)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     one_error_line(proc.stderr, f"model {str(model)!r}", "could run code", "refused")
     assert proc.stdout == ""
@@ -152,7 +126,7 @@ def test_sweep_refuses_a_planted_checkpoint(tiny_run, tmp_path, capsys):
     marker = tmp_path / "pwned"
     plant(agent / "checkpoints" / "step_60.pt", marker)
     before = snapshot(out)
-    argv = ["sweep", *TINY, "--total-steps", "90", "--seeds", "0", "--out", str(out),
+    argv = ["sweep", *PENDULUM_TOP_TD3, "--total-steps", "90", "--seeds", "0", "--out", str(out),
             "--dry-run", "--no-calibrate"]
     capsys.readouterr()
     assert main(argv) == 2

@@ -3,79 +3,13 @@
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ctoprl import report
-
-PAPER_ENVS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
-ALGOS = ("ctop", "top-td3", "td3")
-
-
-def make_run(
-    root: Path,
-    env: str,
-    algo: str,
-    seed: int,
-    returns: list[float],
-    *,
-    every: int = 1000,
-    total_steps: int | None = None,
-    state: str = "finished",
-    episodes: bool = False,
-) -> Path:
-    """A run folder as the training loop writes it: evaluations every ``every`` steps."""
-    folder = root / env / algo / f"seed_{seed}"
-    folder.mkdir(parents=True)
-    steps = [every * (i + 1) for i in range(len(returns))]
-    total = total_steps if total_steps is not None else steps[-1]
-    cfg = {"algo": algo, "env": env, "seed": seed, "total_steps": total, "bandit_arms": "-1,0"}
-    (folder / "config.json").write_text(json.dumps({"config": cfg, "versions": {},
-                                                    "git_revision": "x"}))
-    (folder / "status.json").write_text(json.dumps(
-        {"state": state, "env_step": steps[-1], "total_steps": total, "message": ""}))
-    with (folder / "evals.csv").open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["env_step", "return_mean", "return_std", "episodes", "wall_s"])
-        for i, (s, r) in enumerate(zip(steps, returns, strict=True)):
-            w.writerow([s, r, 1.0, 10, 0.5 * i])
-    if episodes:
-        _write_episodes(folder, algo, seed, steps[-1])
-    return folder
-
-
-def _write_episodes(folder: Path, algo: str, seed: int, last_step: int) -> None:
-    """Episodes of uneven length per seed, so seeds do not share env_step values."""
-    rng = np.random.default_rng(seed)
-    ends = np.cumsum(rng.integers(50, 150, size=last_step // 100 + 2))
-    ends = ends[ends <= last_step]
-    cols = ["episode", "env_step", "return", "length", "beta"]
-    cols += {"top-td3": ["arm", "p_0", "p_1"],
-             "ctop": ["beta_bar", "delta", "feedback_norm", "grad"]}.get(algo, [])
-    with (folder / "episodes.csv").open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for i, end in enumerate(ends):
-            p0 = 0.5 + 0.4 * np.tanh(i / 10)
-            extra = {"top-td3": [int(rng.random() > p0), p0, 1 - p0],
-                     "ctop": [-0.5 + 0.01 * i, 0.1, 0.2, 0.02]}.get(algo, [])
-            w.writerow([i, int(end), 10.0 * i, 100, -0.5] + extra)
-
-
-def make_grid(root: Path, envs=PAPER_ENVS, seeds=3, episodes=False) -> dict:
-    """envs x 3 algorithms x seeds; final score = base + 10 * seed, so means/stds are known."""
-    finals = {}
-    for t, env in enumerate(envs):
-        for a, algo in enumerate(ALGOS):
-            base = 1000.0 * (t + 1) - 100.0 * a
-            for seed in range(seeds):
-                final = base + 10.0 * seed
-                finals[(env, algo, seed)] = final
-                make_run(root, env, algo, seed, [0.0, final / 2, final], episodes=episodes)
-    return finals
+from tests.helpers import PAPER_ENVS, REPORT_ALGOS, make_grid, make_run
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:
@@ -208,7 +142,7 @@ def test_aggregate_outputs(tmp_path):
     result = report.write_report([tmp_path], plots=False, bootstrap_reps=300)
     rows = read_rows(tmp_path / "aggregate.csv")
     iqm = {r["algo"]: r for r in rows if r["metric"] == "iqm"}
-    assert set(iqm) == set(ALGOS)
+    assert set(iqm) == set(REPORT_ALGOS)
     # Hopper's ctop scores 1000, 1010, 1020 over paper TD3 3367 (same pattern for others)
     agg = result.aggregate
     assert agg.references["Hopper-v5"] == (3367.0, "paper TD3")
