@@ -12,7 +12,6 @@ import subprocess
 import sys
 import termios
 import time
-from pathlib import Path
 
 import pytest
 
@@ -28,8 +27,8 @@ from ctoprl.training.progress import (
     format_progress,
     rate_and_eta,
 )
+from tests.helpers import pythonpath_env
 
-ROOT = Path(__file__).resolve().parents[1]
 LINE = re.compile(r"^progress: (\d+)/(\d+) agent-steps \((\d+\.\d)%\), (\?|\d+) agent-steps/s, "
                   r"ETA (\S+)(?:, eval (-?\d+\.\d))?$")
 # Two stacks of two agents (ctop and top-td3 share a stack), 400 env steps each.
@@ -130,14 +129,10 @@ def test_progress_does_not_change_the_results(tmp_path, monkeypatch, capsys):
 
 
 # --------------------------------------------------------------------------- ctoprl train
-def _env() -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-
-
 def test_multi_process_train_prints_plain_lines_when_not_a_terminal(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "ctoprl", "train", "--out", str(tmp_path),
                            *MULTI, "--progress-every", "0.2"],
-                          capture_output=True, text=True, timeout=300, env=_env())
+                          capture_output=True, text=True, timeout=300, env=pythonpath_env())
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "\r" not in proc.stdout and "\r" not in proc.stderr
     assert "%|" not in proc.stderr  # no tqdm bar, in the parent or a worker
@@ -156,7 +151,7 @@ def test_multi_process_train_prints_plain_lines_when_not_a_terminal(tmp_path):
 def test_no_progress_silences_the_plain_lines(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "ctoprl", "train", "--out", str(tmp_path),
                            *MULTI, "--progress-every", "0.2", "--no-progress"],
-                          capture_output=True, text=True, timeout=300, env=_env())
+                          capture_output=True, text=True, timeout=300, env=pythonpath_env())
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "progress:" not in proc.stdout and "%|" not in proc.stderr
     assert proc.stdout.count("finished: ") == 4
@@ -166,7 +161,7 @@ def _run_in_pty(cmd: list[str]) -> tuple[int, str]:
     """Run ``cmd`` with stdin, stdout and stderr on a 120x20 pseudo-terminal."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 20, 120, 0, 0))
-    proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=_env(),
+    proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=pythonpath_env(),
                             close_fds=True)
     os.close(slave)
     chunks, deadline = [], time.monotonic() + 300
@@ -201,7 +196,7 @@ def test_sweep_prints_plain_lines_when_not_a_terminal(tmp_path):
             "--no-calibrate"]
     proc = subprocess.run([sys.executable, "-m", "ctoprl", "sweep", "--out", str(tmp_path),
                            *grid, "--progress-every", "0.2"],
-                          capture_output=True, text=True, timeout=300, env=_env())
+                          capture_output=True, text=True, timeout=300, env=pythonpath_env())
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "\r" not in proc.stdout and "\r" not in proc.stderr and "%|" not in proc.stderr
     found = [LINE.match(line) for line in proc.stdout.splitlines()

@@ -32,9 +32,9 @@ from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.hardware import describe
 from ctoprl.runs import locks, resume
 from ctoprl.storage import checkpoints as ckpt
+from tests.helpers import ROOT, pythonpath_env
 
 PY = sys.executable
-ROOT = Path(__file__).resolve().parent.parent
 RUNS = ("td3/seed_0", "td3/seed_1", "ctop/seed_0", "ctop/seed_1")
 TOTAL = 800
 TINY = ["--algos", "td3,ctop", "--envs", "Hopper-v5", "--seeds", "0-1",
@@ -46,8 +46,7 @@ SWEEP_TIMEOUT = 300
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env = pythonpath_env()
     # Ray on loopback only: one node whose address is 127.0.0.1; no usage reports.
     env["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     env["RAY_USAGE_STATS_ENABLED"] = "0"

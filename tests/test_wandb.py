@@ -26,22 +26,12 @@ from ctoprl.cli import main
 from ctoprl.config import TrainConfig
 from ctoprl.storage.logs import RunLogger
 from ctoprl.storage.tracking import Tracking, WandbRun, run_names, wandb_installed
+from tests.helpers import PENDULUM_SHORT_EPISODES, make_grid, one_error_line, pythonpath_env
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # for any pytest import mode
-from test_loading import one_error_line  # noqa: E402
-from test_report import make_grid  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
 # wandb's own import (for its protobuf classes) warns about an OpenTelemetry rename
 pytestmark = pytest.mark.filterwarnings("ignore:The opentelemetry._logs module is deprecated")
 needs_wandb = pytest.mark.skipif(not wandb_installed(), reason="needs ctoprl[wandb]")
 INSTALL = "--wandb needs the wandb package: pip install 'ctoprl[wandb]'"
-# A tiny run on Pendulum cut to 25-step episodes: 8 episodes per 200 steps.
-TINY = ["--env", "Pendulum-v1", "--env-kwargs", '{"max_episode_steps": 25}',
-        "--random-steps", "50", "--learning-starts", "50", "--batch-size", "8",
-        "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
-        "--eval-every", "100", "--eval-episodes", "1", "--log-every", "50",
-        "--checkpoint-every", "100", "--no-compile", "--threads", "1", "--no-progress"]
 
 
 # --------------------------------------------------------------------------- helpers
@@ -54,11 +44,10 @@ def offline_env(tmp_path: Path, wandb_dir: bool = True) -> dict[str, str]:
                XDG_CACHE_HOME=str(home / ".cache"), WANDB_MODE="offline", WANDB_SILENT="true",
                WANDB_CACHE_DIR=str(tmp_path / "wb-cache"),
                WANDB_CONFIG_DIR=str(tmp_path / "wb-config"),
-               WANDB_DATA_DIR=str(tmp_path / "wb-data"),
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+               WANDB_DATA_DIR=str(tmp_path / "wb-data"))
     if wandb_dir:
         env["WANDB_DIR"] = str(tmp_path / "wb")
-    return env
+    return pythonpath_env(env)
 
 
 def ctoprl(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess:
@@ -168,9 +157,9 @@ def test_train_logs_evals_episodes_and_train_scalars_to_offline_wandb(tmp_path):
     env = offline_env(tmp_path, wandb_dir=False)
     out, cwd = tmp_path / "out", tmp_path / "cwd"
     # --wandb-project and --wandb-tags imply --wandb
-    ctoprl(["train", *TINY, "--algo", "ctop,top-td3", "--seeds", "0", "--processes", "1",
-            "--total-steps", "200", "--wandb-project", "ctoprl-test", "--wandb-tags",
-            "smoke,ci,smoke", "--out", str(out)], env, cwd)
+    ctoprl(["train", *PENDULUM_SHORT_EPISODES, "--algo", "ctop,top-td3", "--seeds", "0",
+            "--processes", "1", "--total-steps", "200", "--wandb-project", "ctoprl-test",
+            "--wandb-tags", "smoke,ci,smoke", "--out", str(out)], env, cwd)
     for algo, extra in (("ctop", {"beta", "beta_bar", "delta", "feedback_norm", "grad"}),
                         ("top-td3", {"beta", "arm", "p_0", "p_1"})):
         run_dir = out / "Pendulum-v1" / algo / "seed_0"
@@ -202,7 +191,7 @@ def test_a_resume_continues_the_same_wandb_run(tmp_path):
     resume wrote. With WANDB_DIR set, W&B writes there and not into the run folder."""
     env = offline_env(tmp_path)
     run_dir, cwd = tmp_path / "solo", tmp_path / "cwd"
-    ctoprl(["train", *TINY, "--algo", "ctop", "--total-steps", "100", "--wandb",
+    ctoprl(["train", *PENDULUM_SHORT_EPISODES, "--algo", "ctop", "--total-steps", "100", "--wandb",
             "--out", str(run_dir)], env, cwd)
     ctoprl(["train", "--resume", str(run_dir), "--total-steps", "200", "--no-progress"],
            env, cwd)
@@ -277,11 +266,13 @@ def test_wandb_without_the_package_is_one_line_error_before_any_work(tmp_path):
     each, nothing written; and ctoprl trains without wandb."""
     make_grid(tmp_path / "results", envs=("Hopper-v5",), seeds=1)
     before = sorted(p.name for p in (tmp_path / "results").iterdir())
-    argvs = [["train", *TINY, "--total-steps", "60", "--wandb", "--out", str(tmp_path / "a")],
-             ["sweep", *TINY, "--total-steps", "60", "--wandb", "--no-calibrate",
-              "--out", str(tmp_path / "b")],
+    argvs = [["train", *PENDULUM_SHORT_EPISODES, "--total-steps", "60", "--wandb",
+              "--out", str(tmp_path / "a")],
+             ["sweep", *PENDULUM_SHORT_EPISODES, "--total-steps", "60", "--wandb",
+              "--no-calibrate", "--out", str(tmp_path / "b")],
              ["report", str(tmp_path / "results"), "--wandb-tags", "x"],
-             ["train", *TINY, "--total-steps", "60", "--out", str(tmp_path / "c")]]
+             ["train", *PENDULUM_SHORT_EPISODES, "--total-steps", "60",
+              "--out", str(tmp_path / "c")]]
     env = offline_env(tmp_path)
     proc = subprocess.run([sys.executable, "-c", BLOCKED.format(argvs=argvs)],
                           capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
@@ -304,7 +295,8 @@ def test_wandb_without_the_package_is_one_line_error_before_any_work(tmp_path):
 ])
 def test_bad_wandb_options_are_one_line_errors(tmp_path, capsys, argv, fragment):
     out = tmp_path / "out"
-    assert main(["train", *TINY, "--total-steps", "60", *argv, "--out", str(out)]) == 2
+    assert main(["train", *PENDULUM_SHORT_EPISODES, "--total-steps", "60", *argv,
+                 "--out", str(out)]) == 2
     one_error_line(capsys.readouterr().err, fragment)
     assert not out.exists()
     assert main(["report", str(tmp_path), *argv]) == 2
