@@ -24,6 +24,7 @@ from ctoprl.hardware import (
 from ctoprl.report.load import load_run
 from ctoprl.training.api import train
 from ctoprl.training.device import WARNED_ENV, check_precision
+from tests.helpers import PENDULUM_TD3_CHECKPOINTED
 
 # The first processor of /proc/cpuinfo texts, trimmed to what is read.
 XEON_AMX = """processor\t: 0
@@ -47,13 +48,6 @@ model name\t: Intel(R) Xeon(R) Gold 6148 CPU @ 2.40GHz
 flags\t\t: fpu sse2 avx fma avx2 avx512f avx512dq avx512bw avx512vl
 """
 AVX2_ONLY = "avx2 fma"  # CTOPRL_CPU_FLAGS: a CPU without native bf16, whatever this one is
-
-# A tiny, fast run on Pendulum: 60 env steps, 30 updates, one eval episode.
-TINY = ["--env", "Pendulum-v1", "--algo", "td3", "--total-steps", "60", "--random-steps", "30",
-        "--learning-starts", "30", "--batch-size", "8", "--actor-hidden", "8",
-        "--critic-hidden", "8", "--eval-every", "60", "--eval-episodes", "1", "--no-compile",
-        "--threads", "1", "--no-progress", "--checkpoint-every", "60"]
-
 
 @pytest.fixture(autouse=True)
 def fresh_process(monkeypatch):
@@ -171,7 +165,8 @@ def test_train_refuses_bf16_where_emulated_in_one_line_writing_nothing(tmp_path,
                                                                       monkeypatch):
     monkeypatch.setenv(FLAGS_ENV, AVX2_ONLY)
     out = tmp_path / "run"
-    rc, err = run_main(capsys, ["train", "--out", str(out), *TINY, "--precision", "bf16"])
+    rc, err = run_main(capsys, ["train", "--out", str(out), *PENDULUM_TD3_CHECKPOINTED,
+                                "--precision", "bf16"])
     assert rc == 2 and len(err) == 1, err
     cpu = cpu_info()
     assert err[0].startswith(f"ctoprl: error: --precision bf16 is emulated on this CPU "
@@ -181,8 +176,8 @@ def test_train_refuses_bf16_where_emulated_in_one_line_writing_nothing(tmp_path,
         assert words in err[0]
     assert list(tmp_path.iterdir()) == []
     # several agents (a stack and a pool) are refused the same way, before any work
-    rc, err = run_main(capsys, ["train", "--out", str(out), *TINY, "--algo", "td3,ctop",
-                                "--seeds", "0-1", "--precision", "bf16"])
+    rc, err = run_main(capsys, ["train", "--out", str(out), *PENDULUM_TD3_CHECKPOINTED,
+                                "--algo", "td3,ctop", "--seeds", "0-1", "--precision", "bf16"])
     assert rc == 2 and len(err) == 1 and "--allow-slow-bf16" in err[0], err
     assert list(tmp_path.iterdir()) == []
 
@@ -214,8 +209,8 @@ def test_the_override_warns_trains_records_and_a_resume_asks_again(tmp_path, cap
                                                                    monkeypatch):
     monkeypatch.setenv(FLAGS_ENV, AVX2_ONLY)
     out = tmp_path / "run"
-    rc, err = run_main(capsys, ["train", "--out", str(out), *TINY, "--precision", "bf16",
-                                "--allow-slow-bf16"])
+    rc, err = run_main(capsys, ["train", "--out", str(out), *PENDULUM_TD3_CHECKPOINTED,
+                                "--precision", "bf16", "--allow-slow-bf16"])
     assert rc == 0, err
     assert len(err) == 1 and err[0].startswith("ctoprl: warning: --precision bf16 is "
                                                "emulated on this CPU"), err
@@ -246,7 +241,7 @@ def test_the_override_warns_trains_records_and_a_resume_asks_again(tmp_path, cap
 
 def test_config_json_records_the_machine(tmp_path):
     out = tmp_path / "run"
-    assert main(["train", "--out", str(out), *TINY]) == 0
+    assert main(["train", "--out", str(out), *PENDULUM_TD3_CHECKPOINTED]) == 0
     data = json.loads((out / "config.json").read_text())
     cpu = cpu_info()
     assert data["hardware"] == {"cpu": cpu.model, "cpu_capability": cpu.capability,
