@@ -3,8 +3,12 @@ tests/helpers.py)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
+
+from tests.helpers import HOPPER_CTOP_300, ctoprl_cli
 
 
 @pytest.fixture
@@ -13,3 +17,13 @@ def restore_threads():
     before = torch.get_num_threads()
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def hopper_run(tmp_path_factory) -> Path:
+    """One tiny real cTOP run on Hopper-v5 (helpers.HOPPER_CTOP_300), trained through the
+    command line in a subprocess; tests that change it work on a copy."""
+    out = tmp_path_factory.mktemp("hopper") / "run"
+    proc = ctoprl_cli(*HOPPER_CTOP_300, "--out", str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out

@@ -17,6 +17,8 @@ import ctoprl
 from ctoprl.cli import main
 from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.evaluate import evaluate_policy
+from ctoprl.training.envs import make_env
+from ctoprl.training.seeding import eval_seed
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout whose ctoprl the tests run
 
@@ -156,6 +158,27 @@ def evaluate_saved(source: str | Path, episodes: int = 10, seed: int = 0,
     that :func:`ctoprl.load_policy` loads from ``source`` (a run, a checkpoint, an export)."""
     policy = ctoprl.load_policy(source, step=step)
     return evaluate_policy(policy, episodes, seed, video_dir)
+
+
+def play_side_by_side(policy, episodes: int, seed: int, eval_index: int = 0):
+    """The policy's own episodes, a plain Gymnasium loop calling ``policy(obs_batch)``:
+    (returns, lengths). A finished episode's last observation stays in the batch."""
+    envs = [make_env(policy.env_id) for _ in range(episodes)]
+    obs = np.stack([env.reset(seed=eval_seed(seed, eval_index, j))[0]
+                    for j, env in enumerate(envs)]).astype(np.float32)
+    returns, lengths, done = [0.0] * episodes, [0] * episodes, [False] * episodes
+    while not all(done):
+        actions = policy(obs if episodes > 1 else obs[0])
+        actions = actions if episodes > 1 else actions[None]
+        for j, env in enumerate(envs):
+            if done[j]:
+                continue
+            o, r, term, trunc, _ = env.step(actions[j])
+            returns[j] += float(r)
+            lengths[j] += 1
+            obs[j] = o
+            done[j] = term or trunc
+    return returns, lengths
 
 
 # --------------------------------------------------------------------------- results folders

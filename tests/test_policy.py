@@ -4,7 +4,8 @@ config and a model card that load back without any pickle; ``evaluate`` takes an
 checkpointed step, a killed run and an export.
 
 Everything starts from one tiny real cTOP run on Hopper-v5 (300 env steps, a checkpoint
-and an evaluation every 150), trained through the command line in a subprocess.
+and an evaluation every 150), trained through the command line in a subprocess: the
+``hopper_run`` fixture of conftest.py (videos of it are test_video.py's).
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import re
 import shlex
 import shutil
 import signal
@@ -34,35 +34,16 @@ from ctoprl.trained import evaluate as evaluation
 from ctoprl.training.envs import make_env
 from ctoprl.training.evaluation import evaluate_policies
 from ctoprl.training.models import load_model
-from ctoprl.training.seeding import eval_seed
-from tests.helpers import evaluate_saved
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # for any pytest import mode
-from test_loading import one_error_line  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
-TRAIN = ["train", "--env", "Hopper-v5", "--algo", "ctop", "--seed", "3", "--total-steps",
-         "300", "--random-steps", "150", "--learning-starts", "150", "--batch-size", "8",
-         "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
-         "--eval-every", "150", "--eval-episodes", "2", "--checkpoint-every", "150",
-         "--no-compile", "--threads", "1", "--no-progress"]
-
-
-def ctoprl_cli(*args: str, env: dict | None = None, timeout: float = 300,
-               cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    """``python -m ctoprl ARGS`` in a fresh process (this checkout's package)."""
-    full = dict(os.environ if env is None else env)
-    full["PYTHONPATH"] = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "ctoprl", *args], capture_output=True,
-                          text=True, env=full, timeout=timeout, cwd=cwd)
-
-
-@pytest.fixture(scope="module")
-def hopper_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("hopper") / "run"
-    proc = ctoprl_cli(*TRAIN, "--out", str(out))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out
+from tests.helpers import (
+    HOPPER_CTOP_300,
+    ROOT,
+    ctoprl_cli,
+    evaluate_saved,
+    one_error_line,
+    play_side_by_side,
+    pythonpath_env,
+    snapshot,
+)
 
 
 @pytest.fixture
@@ -75,11 +56,6 @@ def evals_rows(run_dir: Path) -> list[dict[str, str]]:
 
     with open(run_dir / "evals.csv", newline="") as f:
         return list(csv.DictReader(f))
-
-
-def snapshot(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 class Recorder:
@@ -110,27 +86,6 @@ class Recorder:
             return env
 
         monkeypatch.setattr(evaluation, "make_env", make)
-
-
-def play_side_by_side(policy, episodes: int, seed: int, eval_index: int = 0):
-    """The policy's own episodes, a plain Gymnasium loop calling ``policy(obs_batch)``:
-    (returns, lengths). A finished episode's last observation stays in the batch."""
-    envs = [make_env(policy.env_id) for _ in range(episodes)]
-    obs = np.stack([env.reset(seed=eval_seed(seed, eval_index, j))[0]
-                    for j, env in enumerate(envs)]).astype(np.float32)
-    returns, lengths, done = [0.0] * episodes, [0] * episodes, [False] * episodes
-    while not all(done):
-        actions = policy(obs if episodes > 1 else obs[0])
-        actions = actions if episodes > 1 else actions[None]
-        for j, env in enumerate(envs):
-            if done[j]:
-                continue
-            o, r, term, trunc, _ = env.step(actions[j])
-            returns[j] += float(r)
-            lengths[j] += 1
-            obs[j] = o
-            done[j] = term or trunc
-    return returns, lengths
 
 
 # --------------------------------------------------------------------------- load_policy
@@ -208,9 +163,9 @@ def test_policy_of_a_checkpoint_scores_what_the_training_logged(hopper_run, caps
 # --------------------------------------------------------------------------- a killed run
 def test_a_killed_run_evaluates_its_newest_checkpoint(tmp_path):
     out = tmp_path / "killed"
-    argv = [a if a != "300" else "200000" for a in TRAIN] + ["--out", str(out)]
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-m", "ctoprl", *argv], env=env, cwd=ROOT,
+    argv = [a if a != "300" else "200000" for a in HOPPER_CTOP_300] + ["--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "ctoprl", *argv], env=pythonpath_env(),
+                            cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 240
@@ -336,7 +291,7 @@ def test_export_writes_safetensors_a_config_and_a_model_card(hopper_run, tmp_pat
     assert config["versions"]["torch"] == torch.__version__
 
     card = (out / "README.md").read_text()
-    command = "ctoprl " + shlex.join(TRAIN + ["--out", str(hopper_run)])
+    command = "ctoprl " + shlex.join(HOPPER_CTOP_300 + ["--out", str(hopper_run)])
     assert f"```bash\n{command}\n```" in card
     score = f"{float(last['return_mean']):.2f} ± {float(last['return_std']):.2f} over 2"
     for fact in ("| algorithm | `ctop`: cTOP", "| environment | `Hopper-v5` (gymnasium ",
@@ -450,88 +405,3 @@ def test_a_damaged_or_foreign_export_is_named(run, tmp_path, capsys):
     assert main(["evaluate", str(out)]) == 2
     one_error_line(capsys.readouterr().err, "env 'Hopper-v5' here has 11 observations and "
                    "3 actions in [-1, 1]; the policy was trained on 11 and 3 in [-1, 2]")
-
-
-# --------------------------------------------------------------------------- video
-def _frames(path: Path) -> tuple[dict, list[np.ndarray]]:
-    import imageio_ffmpeg
-
-    reader = imageio_ffmpeg.read_frames(str(path))
-    meta = next(reader)
-    width, height = meta["size"]
-    return meta, [np.frombuffer(f, np.uint8).reshape(height, width, 3) for f in reader]
-
-
-def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypatch):
-    videos = tmp_path / "videos"
-    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}  # egl by default
-    proc = ctoprl_cli("evaluate", str(hopper_run), "--episodes", "2", "--seed", "4",
-                      "--video", str(videos), env=env)
-    assert proc.returncode == 0, proc.stderr
-    mean, std, _ = evaluate_saved(hopper_run, episodes=2, seed=4)
-    assert proc.stdout.strip().splitlines() == [
-        f"videos: {videos / 'episode_0.mp4'} .. episode_1.mp4",
-        f"{hopper_run}: return {mean:.2f} ± {std:.2f} over 2 episode(s)"]  # as without
-    assert sorted(p.name for p in videos.iterdir()) == ["episode_0.mp4", "episode_1.mp4"]
-    _, lengths = play_side_by_side(ctoprl.load_policy(hopper_run), 2, seed=4)
-    monkeypatch.setenv("MUJOCO_GL", "egl")  # the frame size of a live render, here too
-    render_env = make_env("Hopper-v5", render_mode="rgb_array")
-    render_env.reset(seed=0)
-    size = render_env.render().shape
-    render_env.close()
-    for j, length in enumerate(lengths):
-        meta, frames = _frames(videos / f"episode_{j}.mp4")
-        assert meta["fps"] == 125  # Hopper's render_fps
-        assert len(frames) == length + 1  # the reset state, then one frame per step
-        assert all(f.shape == size for f in frames) and size == (480, 480, 3)
-        assert len({f.tobytes() for f in frames}) > 1
-        assert 20 < float(np.mean(frames[0])) < 235  # a picture, not a blank frame
-    # the library call: the same returns, bit for bit, as an evaluation without videos
-    assert evaluate_saved(hopper_run, episodes=2, seed=4, video_dir=tmp_path / "again") == (
-        evaluate_saved(hopper_run, episodes=2, seed=4))
-    assert len(_frames(tmp_path / "again" / "episode_1.mp4")[1]) == lengths[1] + 1
-
-
-def _osmesa_missing() -> bool:
-    import ctypes.util  # only to know whether this machine has OSMesa
-
-    return ctypes.util.find_library("OSMesa") is None
-
-
-@pytest.mark.parametrize("backend, fragment", [
-    ("bogus", "MUJOCO_GL='bogus' is no backend"),
-    pytest.param("osmesa", "cannot start with MUJOCO_GL=osmesa", marks=pytest.mark.skipif(
-        not _osmesa_missing(), reason="this machine has OSMesa: it would render")),
-])
-def test_video_without_a_gl_backend_stops_before_any_work(hopper_run, tmp_path, backend,
-                                                          fragment):
-    videos = tmp_path / "videos"
-    before = snapshot(hopper_run)
-    start = time.monotonic()
-    proc = ctoprl_cli("evaluate", str(hopper_run), "--video", str(videos),
-                      env=dict(os.environ, MUJOCO_GL=backend))
-    assert proc.returncode == 2 and proc.stdout == ""
-    line = one_error_line(proc.stderr, fragment, "libegl1", "libosmesa6")
-    assert re.search(r"MUJOCO_GL=egl \(Debian: libegl1 libgl1-mesa-dri\)", line)
-    assert not videos.exists() and snapshot(hopper_run) == before
-    assert time.monotonic() - start < 120
-
-
-def test_a_bad_mujoco_gl_without_video_is_one_line_too(hopper_run):
-    proc = ctoprl_cli("evaluate", str(hopper_run), env=dict(os.environ, MUJOCO_GL="bogus"))
-    assert proc.returncode == 2 and proc.stdout == ""
-    one_error_line(proc.stderr, "cannot create env 'Hopper-v5': invalid value for "
-                                "environment variable MUJOCO_GL: bogus")
-
-
-def test_video_of_an_env_that_is_not_mujoco_is_refused(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("MUJOCO_GL", "egl")  # what --video would set, undone afterwards
-    run = tmp_path / "pendulum"
-    assert main(["train", "--out", str(run), "--env", "Pendulum-v1", "--algo", "td3",
-                 "--total-steps", "40", "--random-steps", "40", "--actor-hidden", "8",
-                 "--critic-hidden", "8", "--eval-every", "40", "--eval-episodes", "1",
-                 "--no-compile", "--threads", "1", "--no-progress"]) == 0
-    capsys.readouterr()
-    assert main(["evaluate", str(run), "--video", str(tmp_path / "v")]) == 2
-    one_error_line(capsys.readouterr().err, "renders MuJoCo envs; 'Pendulum-v1' is")
-    assert not (tmp_path / "v").exists()

@@ -1,0 +1,109 @@
+"""Videos of a trained policy (``ctoprl evaluate --video``): an MP4 of each real episode,
+and one-line refusals without a GL backend or of an env that is not MuJoCo's. They start
+from the ``hopper_run`` fixture (conftest.py)."""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ctoprl
+from ctoprl.cli import main
+from ctoprl.training.envs import make_env
+from tests.helpers import (
+    ctoprl_cli,
+    evaluate_saved,
+    one_error_line,
+    play_side_by_side,
+    snapshot,
+)
+
+
+# --------------------------------------------------------------------------- video
+def _frames(path: Path) -> tuple[dict, list[np.ndarray]]:
+    import imageio_ffmpeg
+
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    width, height = meta["size"]
+    return meta, [np.frombuffer(f, np.uint8).reshape(height, width, 3) for f in reader]
+
+
+def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypatch):
+    videos = tmp_path / "videos"
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}  # egl by default
+    proc = ctoprl_cli("evaluate", str(hopper_run), "--episodes", "2", "--seed", "4",
+                      "--video", str(videos), env=env)
+    assert proc.returncode == 0, proc.stderr
+    mean, std, _ = evaluate_saved(hopper_run, episodes=2, seed=4)
+    assert proc.stdout.strip().splitlines() == [
+        f"videos: {videos / 'episode_0.mp4'} .. episode_1.mp4",
+        f"{hopper_run}: return {mean:.2f} ± {std:.2f} over 2 episode(s)"]  # as without
+    assert sorted(p.name for p in videos.iterdir()) == ["episode_0.mp4", "episode_1.mp4"]
+    _, lengths = play_side_by_side(ctoprl.load_policy(hopper_run), 2, seed=4)
+    monkeypatch.setenv("MUJOCO_GL", "egl")  # the frame size of a live render, here too
+    render_env = make_env("Hopper-v5", render_mode="rgb_array")
+    render_env.reset(seed=0)
+    size = render_env.render().shape
+    render_env.close()
+    for j, length in enumerate(lengths):
+        meta, frames = _frames(videos / f"episode_{j}.mp4")
+        assert meta["fps"] == 125  # Hopper's render_fps
+        assert len(frames) == length + 1  # the reset state, then one frame per step
+        assert all(f.shape == size for f in frames) and size == (480, 480, 3)
+        assert len({f.tobytes() for f in frames}) > 1
+        assert 20 < float(np.mean(frames[0])) < 235  # a picture, not a blank frame
+    # the library call: the same returns, bit for bit, as an evaluation without videos
+    assert evaluate_saved(hopper_run, episodes=2, seed=4, video_dir=tmp_path / "again") == (
+        evaluate_saved(hopper_run, episodes=2, seed=4))
+    assert len(_frames(tmp_path / "again" / "episode_1.mp4")[1]) == lengths[1] + 1
+
+
+def _osmesa_missing() -> bool:
+    import ctypes.util  # only to know whether this machine has OSMesa
+
+    return ctypes.util.find_library("OSMesa") is None
+
+
+@pytest.mark.parametrize("backend, fragment", [
+    ("bogus", "MUJOCO_GL='bogus' is no backend"),
+    pytest.param("osmesa", "cannot start with MUJOCO_GL=osmesa", marks=pytest.mark.skipif(
+        not _osmesa_missing(), reason="this machine has OSMesa: it would render")),
+])
+def test_video_without_a_gl_backend_stops_before_any_work(hopper_run, tmp_path, backend,
+                                                          fragment):
+    videos = tmp_path / "videos"
+    before = snapshot(hopper_run)
+    start = time.monotonic()
+    proc = ctoprl_cli("evaluate", str(hopper_run), "--video", str(videos),
+                      env=dict(os.environ, MUJOCO_GL=backend))
+    assert proc.returncode == 2 and proc.stdout == ""
+    line = one_error_line(proc.stderr, fragment, "libegl1", "libosmesa6")
+    assert re.search(r"MUJOCO_GL=egl \(Debian: libegl1 libgl1-mesa-dri\)", line)
+    assert not videos.exists() and snapshot(hopper_run) == before
+    assert time.monotonic() - start < 120
+
+
+def test_a_bad_mujoco_gl_without_video_is_one_line_too(hopper_run):
+    proc = ctoprl_cli("evaluate", str(hopper_run), env=dict(os.environ, MUJOCO_GL="bogus"))
+    assert proc.returncode == 2 and proc.stdout == ""
+    one_error_line(proc.stderr, "cannot create env 'Hopper-v5': invalid value for "
+                                "environment variable MUJOCO_GL: bogus")
+
+
+def test_video_of_an_env_that_is_not_mujoco_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("MUJOCO_GL", "egl")  # what --video would set, undone afterwards
+    run = tmp_path / "pendulum"
+    assert main(["train", "--out", str(run), "--env", "Pendulum-v1", "--algo", "td3",
+                 "--total-steps", "40", "--random-steps", "40", "--actor-hidden", "8",
+                 "--critic-hidden", "8", "--eval-every", "40", "--eval-episodes", "1",
+                 "--no-compile", "--threads", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(run), "--video", str(tmp_path / "v")]) == 2
+    one_error_line(capsys.readouterr().err, "renders MuJoCo envs; 'Pendulum-v1' is")
+    assert not (tmp_path / "v").exists()
