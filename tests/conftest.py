@@ -8,7 +8,17 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.helpers import HOPPER_CTOP_300, ctoprl_cli
+from tests.helpers import (
+    HOPPER_CTOP_300,
+    RESUME_ALGOS,
+    RESUME_EVAL,
+    RESUME_EVERY,
+    RESUME_MULTI,
+    ctoprl_cli,
+    finish,
+    kill_after,
+    launch,
+)
 
 
 @pytest.fixture
@@ -27,3 +37,31 @@ def hopper_run(tmp_path_factory) -> Path:
     proc = ctoprl_cli(*HOPPER_CTOP_300, "--out", str(out))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return out
+
+
+# --------------------------------------------------------------------------- resumed runs
+# The reference runs of tests/test_checkpoint*.py, made once: a solo cTOP run, and a
+# multi-agent run (cTOP + TOP-TD3 as one stack, then TD3, in one process), each started
+# beside a twin SIGKILLed after a checkpoint (the multi-agent twin dies in its first
+# stack, before TD3 has started); and a solo TD3 run.
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    ref, killed = root / "ref", root / "killed"
+    mref, mkilled, tref = root / "mref", root / "mkilled", root / "tref"
+    multi = ("--processes", "1", "--buffer-size", "250")  # a ring that wraps
+    p_ref, p_kill = launch(ref), launch(killed)
+    kill_after(p_kill, killed / "checkpoints" / f"step_{RESUME_EVERY}.pt", killed / "evals.csv",
+               RESUME_EVERY + RESUME_EVAL)
+    p_mref = launch(mref, *multi, algo=RESUME_ALGOS)
+    finish(p_ref)
+    p_mkill = launch(mkilled, *multi, algo=RESUME_ALGOS)
+    kill_after(p_mkill, mkilled / RESUME_MULTI[1] / "checkpoints" / f"step_{RESUME_EVERY}.pt",
+               mkilled / RESUME_MULTI[1] / "evals.csv", RESUME_EVERY + RESUME_EVAL)
+    p_tref = launch(tref, algo="td3")
+    finish(p_mref)
+    finish(p_tref)
+    return {"ref": ref, "killed": killed, "mref": mref, "mkilled": mkilled, "root": root,
+            "tref": tref}

@@ -7,16 +7,21 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 import ctoprl
 from ctoprl.cli import main
+from ctoprl.config import TrainConfig
 from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.evaluate import evaluate_policy
+from ctoprl.training.api import train
 from ctoprl.training.envs import make_env
 from ctoprl.training.seeding import eval_seed
 
@@ -179,6 +184,65 @@ def play_side_by_side(policy, episodes: int, seed: int, eval_index: int = 0):
             obs[j] = o
             done[j] = term or trunc
     return returns, lengths
+
+
+# --------------------------------------------------------------------------- resumed runs
+# The runs of tests/test_checkpoint*.py: HOPPER_RESUME as a TrainConfig and as a
+# ``ctoprl train`` subprocess, killed and signalled.
+RESUME_MULTI = ("Hopper-v5/ctop/seed_3", "Hopper-v5/top-td3/seed_3", "Hopper-v5/td3/seed_3")
+RESUME_ALGOS = "ctop,top-td3,td3"
+
+
+def resume_config(algo: str = "ctop", **changes) -> TrainConfig:
+    return TrainConfig(algo=algo, **{**HOPPER_RESUME, **changes})
+
+
+def resume_args(**changes) -> list[str]:
+    """HOPPER_RESUME (with ``changes``) as ``ctoprl train`` options."""
+    return cli_args(HOPPER_RESUME, **changes)
+
+
+def launch(out: Path, *extra: str, algo: str = "ctop",
+           new_session: bool = False) -> subprocess.Popen:
+    """``new_session``: the run leads its own process group (for ``os.killpg``)."""
+    cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), "--algo", algo,
+           *resume_args(), *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=new_session, env=pythonpath_env())
+
+
+def finish(proc: subprocess.Popen) -> None:
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{out}\n{err}"
+
+
+def rows_after(path: Path, step: int) -> bool:
+    try:
+        return any(int(r["env_step"]) > step for r in csv.DictReader(open(path)))
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+def kill_after(proc: subprocess.Popen, ckpt_file: Path, log: Path, step: int) -> None:
+    """SIGKILL ``proc`` once ``ckpt_file`` exists and ``log`` has a row past ``step``."""
+    deadline = time.monotonic() + 240
+    while not (ckpt_file.exists() and rows_after(log, step)):
+        assert proc.poll() is None, f"the run ended before the kill: {proc.communicate()}"
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+
+
+def copy_run(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def quiet_train(cfg: TrainConfig, out: Path, **kwargs):
+    """``train`` without progress, TensorBoard or plots."""
+    return train(cfg, out, progress=False, tensorboard=False, write_plots=False, **kwargs)
 
 
 # --------------------------------------------------------------------------- results folders

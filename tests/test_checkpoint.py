@@ -1,17 +1,16 @@
-"""Checkpoints and exact resume (issue 4).
+"""Checkpoints and exact resume (issue 4): a SIGKILLed run, stop signals, a stack whose
+members disagree, the env restored, and what a resume refuses (faults while writing and
+damaged files are test_checkpoint_faults.py's).
 
-Runs are tiny (Hopper-v5, 600 steps, 32-unit networks, eager updates, one thread) so
-the file stays fast; the reference runs are made once per module and copied.
+Runs are tiny (Hopper-v5, 600 steps, 32-unit networks, eager updates, one thread:
+helpers.HOPPER_RESUME) so the file stays fast; the reference runs are made once (the
+``runs`` fixture of conftest.py) and copied.
 """
 
 from __future__ import annotations
 
-import csv
-import errno
-import io
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -22,134 +21,26 @@ import numpy as np
 import pytest
 
 from ctoprl.cli import main as cli_main
-from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.config import ConfigError
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.logs import CsvLog
 from ctoprl.storage.runfolder import pid_alive, read_status
-from ctoprl.training.api import train
 from ctoprl.training.envs import make_env
 from ctoprl.training.snapshot import restore_env
 from ctoprl.training.stopping import Stopped
-from ctoprl.training.trainer import OutputError, Trainer
-
-TOTAL = 600
-EVERY = 200
-EVAL = 100
-OPTIONS = {
-    "env": "Hopper-v5", "seed": 3, "total_steps": TOTAL, "random_steps": 100,
-    "learning_starts": 100, "batch_size": 32, "actor_hidden": "32,32",
-    "critic_hidden": "32,32", "n_quantiles": 8, "compile": False, "eval_every": EVAL,
-    "eval_episodes": 2, "log_every": 100, "checkpoint_every": EVERY, "threads": 1,
-}
-
-
-def cli_args(**changes) -> list[str]:
-    opts = {**OPTIONS, **changes}
-    args = []
-    for key, value in opts.items():
-        flag = "--" + key.replace("_", "-")
-        if isinstance(value, bool):
-            args.append(flag if value else "--no-" + flag[2:])
-        else:
-            args += [flag, str(value)]
-    return args + ["--no-progress"]
-
-
-def config(algo: str = "ctop", **changes) -> TrainConfig:
-    return TrainConfig(algo=algo, **{**OPTIONS, **changes})
-
-
-def launch(out: Path, *extra: str, algo: str = "ctop",
-           new_session: bool = False) -> subprocess.Popen:
-    """``new_session``: the run leads its own process group (for ``os.killpg``)."""
-    cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), "--algo", algo,
-           *cli_args(), *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=new_session)
-
-
-def finish(proc: subprocess.Popen) -> None:
-    out, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, f"exit {proc.returncode}\n{out}\n{err}"
-
-
-def rows_after(path: Path, step: int) -> bool:
-    try:
-        return any(int(r["env_step"]) > step for r in csv.DictReader(open(path)))
-    except (OSError, ValueError, KeyError):
-        return False
-
-
-def kill_after(proc: subprocess.Popen, ckpt_file: Path, log: Path, step: int) -> None:
-    """SIGKILL ``proc`` once ``ckpt_file`` exists and ``log`` has a row past ``step``."""
-    deadline = time.monotonic() + 240
-    while not (ckpt_file.exists() and rows_after(log, step)):
-        assert proc.poll() is None, f"the run ended before the kill: {proc.communicate()}"
-        assert time.monotonic() < deadline, "no checkpoint appeared"
-        time.sleep(0.02)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.communicate(timeout=60)
-    assert proc.returncode == -signal.SIGKILL
-
-
-def without_wall(path: Path) -> list[list[str]]:
-    """evals.csv without its wall-clock column (the one value a rerun cannot repeat)."""
-    rows = list(csv.reader(open(path)))
-    k = rows[0].index("wall_s")
-    return [r[:k] + r[k + 1:] for r in rows]
-
-
-def assert_same_run(ref: Path, other: Path) -> None:
-    """Same evaluations and training episodes byte for byte; same train.csv rows."""
-    assert (other / "episodes.csv").read_bytes() == (ref / "episodes.csv").read_bytes()
-    assert without_wall(other / "evals.csv") == without_wall(ref / "evals.csv")
-    a = list(csv.DictReader(open(ref / "train.csv")))
-    b = list(csv.DictReader(open(other / "train.csv")))
-    assert [r["env_step"] for r in a] == [r["env_step"] for r in b]
-    for key in ("critic_loss", "actor_loss", "q_mean"):  # the loss's own sum rounds freely
-        np.testing.assert_allclose([float(r[key]) for r in b], [float(r[key]) for r in a],
-                                   rtol=1e-6)
-    assert read_status(other)["state"] == "finished"
-
-
-def copy_run(src: Path, dst: Path) -> Path:
-    shutil.copytree(src, dst)
-    return dst
-
-
-def quiet_train(cfg: TrainConfig, out: Path, **kwargs):
-    return train(cfg, out, progress=False, tensorboard=False, write_plots=False, **kwargs)
-
-
-# ---------------------------------------------------------------------------
-# Reference runs, made once: a solo cTOP run, and a multi-agent run (cTOP + TOP-TD3 as
-# one stack, then TD3, in one process), each started beside a twin SIGKILLed after a
-# checkpoint (the multi-agent twin dies in its first stack, before TD3 has started);
-# and a solo TD3 run.
-
-MULTI = ("Hopper-v5/ctop/seed_3", "Hopper-v5/top-td3/seed_3", "Hopper-v5/td3/seed_3")
-ALGOS = "ctop,top-td3,td3"
-
-
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("runs")
-    ref, killed = root / "ref", root / "killed"
-    mref, mkilled, tref = root / "mref", root / "mkilled", root / "tref"
-    multi = ("--processes", "1", "--buffer-size", "250")  # a ring that wraps
-    p_ref, p_kill = launch(ref), launch(killed)
-    kill_after(p_kill, killed / "checkpoints" / f"step_{EVERY}.pt", killed / "evals.csv",
-               EVERY + EVAL)
-    p_mref = launch(mref, *multi, algo=ALGOS)
-    finish(p_ref)
-    p_mkill = launch(mkilled, *multi, algo=ALGOS)
-    kill_after(p_mkill, mkilled / MULTI[1] / "checkpoints" / f"step_{EVERY}.pt",
-               mkilled / MULTI[1] / "evals.csv", EVERY + EVAL)
-    p_tref = launch(tref, algo="td3")
-    finish(p_mref)
-    finish(p_tref)
-    return {"ref": ref, "killed": killed, "mref": mref, "mkilled": mkilled, "root": root,
-            "tref": tref}
+from ctoprl.training.trainer import Trainer
+from tests.helpers import HOPPER_RESUME as OPTIONS
+from tests.helpers import RESUME_EVERY as EVERY
+from tests.helpers import RESUME_MULTI as MULTI
+from tests.helpers import RESUME_TOTAL as TOTAL
+from tests.helpers import (
+    assert_same_run,
+    copy_run,
+    launch,
+    quiet_train,
+    rows_after,
+)
+from tests.helpers import resume_config as config
 
 
 def test_sigkilled_solo_run_resumes_identically(runs, capsys):
@@ -366,80 +257,6 @@ def test_env_is_restored_exactly_by_replaying_actions():
                              np.asarray(obs, dtype=np.float32) + 1, "test")
 
 
-class SimulatedKill(BaseException):
-    """Ends the process's work as a SIGKILL would: no cleanup code runs."""
-
-
-def faulty_dump(monkeypatch, on_call: int, error: BaseException):
-    """From the ``on_call``-th step file on, write half of its bytes, then fail."""
-    real, calls = ckpt._dump, [0]
-
-    def dump(payload, file):
-        if payload["format"] != ckpt.CHECKPOINT_FORMAT:  # a replay chunk
-            return real(payload, file)
-        calls[0] += 1
-        if calls[0] < on_call:
-            return real(payload, file)
-        buffer = io.BytesIO()
-        real(payload, buffer)
-        file.write(buffer.getvalue()[: len(buffer.getvalue()) // 2])
-        file.flush()
-        raise error
-
-    monkeypatch.setattr(ckpt, "_dump", dump)
-
-
-def test_kill_while_writing_leaves_previous_checkpoint(runs, tmp_path, monkeypatch):
-    out = tmp_path / "run"
-    faulty_dump(monkeypatch, 2, SimulatedKill())
-    trainer = Trainer.fresh([config()], [out], progress=False, tensorboard=False)
-    with pytest.raises(SimulatedKill):
-        trainer.run()
-    for agent in trainer.agents:
-        agent.logger.close()
-    assert (out / "checkpoints" / f"step_{2 * EVERY}.pt.tmp").exists()  # half written
-    assert ckpt.latest_checkpoint(out) == (EVERY, ckpt.checkpoint_path(out, EVERY))
-    monkeypatch.undo()
-    quiet_train(config(), out, resume=True)
-    assert_same_run(runs["ref"], out)
-    assert not list((out / "checkpoints").glob("*.tmp"))
-    assert [(a, b) for a, b, _ in ckpt.list_chunks(out)] == [(0, 200), (200, 400), (400, 600)]
-
-
-def test_full_disk_during_checkpoint_fails_run_and_keeps_last_good(runs, tmp_path,
-                                                                   monkeypatch):
-    out = tmp_path / "run"
-    faulty_dump(monkeypatch, 2, OSError(errno.ENOSPC, "No space left on device"))
-    with pytest.raises(OutputError, match="No space left"):
-        quiet_train(config(), out)
-    status = read_status(out)
-    assert status["state"] == "failed" and "No space left" in status["message"]
-    assert not list((out / "checkpoints").glob("*.tmp"))  # the partial file is removed
-    assert ckpt.latest_checkpoint(out) == (EVERY, ckpt.checkpoint_path(out, EVERY))
-    monkeypatch.undo()
-    quiet_train(config(), out, resume=True)  # a failed run resumes from its last good one
-    assert_same_run(runs["ref"], out)
-
-
-def test_full_disk_during_log_write_stops_run(tmp_path, monkeypatch, capsys):
-    out = tmp_path / "run"
-    real = CsvLog.write
-
-    def write(self, row):
-        if int(row.get("env_step", 0)) > EVERY + 50:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(self, row)
-
-    monkeypatch.setattr(CsvLog, "write", write)
-    code = cli_main(["train", "--out", str(out), "--algo", "ctop", *cli_args()])
-    err = capsys.readouterr().err
-    assert code == 1
-    assert err.strip().splitlines() == [err.strip()] and "No space left" in err
-    assert "Traceback" not in err
-    assert read_status(out)["state"] == "failed"
-    assert ckpt.latest_checkpoint(out) == (EVERY, ckpt.checkpoint_path(out, EVERY))
-
-
 def test_resume_refuses_another_config(runs, tmp_path, capsys):
     run = copy_run(runs["ref"], tmp_path / "run")
     for extra, word in ((["--batch-size", "64"], "--batch-size"), (["--algo", "td3"], "--algo"),
@@ -463,61 +280,6 @@ def test_resume_without_checkpoint_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="no checkpoint"):
         Trainer.resumed([config()], [tmp_path / "run"])
     assert ckpt.latest_checkpoint(tmp_path / "run") is None
-
-
-def test_finished_run_extends_and_corrupt_checkpoint_falls_back(runs, tmp_path, capsys):
-    longer = ["--total-steps", str(TOTAL + 2 * EVAL), "--no-progress"]
-    # a finished run resumed with a larger total_steps goes on from its final checkpoint
-    ext = copy_run(runs["ref"], tmp_path / "ext")
-    assert cli_main(["train", "--resume", str(ext), *longer]) == 0
-    ref_rows, rows = without_wall(runs["ref"] / "evals.csv"), without_wall(ext / "evals.csv")
-    assert rows[: len(ref_rows)] == ref_rows
-    assert [r[0] for r in rows[len(ref_rows):]] == [str(TOTAL + EVAL), str(TOTAL + 2 * EVAL)]
-    status = read_status(ext)
-    assert status["state"] == "finished" and status["total_steps"] == TOTAL + 2 * EVAL
-    saved = json.loads((ext / "config.json").read_text())
-    assert saved["config"]["total_steps"] == TOTAL + 2 * EVAL and saved["resumed"]
-
-    # the same with its newest checkpoint truncated: a warning naming the file, and the
-    # run is redone from the previous checkpoint, to the same result
-    run = copy_run(runs["ref"], tmp_path / "run")
-    newest = ckpt.checkpoint_path(run, TOTAL)
-    data = newest.read_bytes()
-    newest.write_bytes(data[: len(data) // 2])
-    with pytest.raises(ckpt.CheckpointError, match=f"step_{TOTAL}.pt"):
-        ckpt.read_checkpoint(newest)
-    assert ckpt.latest_checkpoint(run) == (TOTAL - EVERY,
-                                           ckpt.checkpoint_path(run, TOTAL - EVERY))
-    capsys.readouterr()
-    assert cli_main(["train", "--resume", str(run), *longer]) == 0
-    err = capsys.readouterr().err
-    assert str(newest) in err and "falling back" in err and "Traceback" not in err
-    assert_same_run(ext, run)
-
-    # a damaged replay chunk is named too
-    (newer, _), (older, _) = ckpt.list_checkpoints(run)
-    chunk = ckpt.list_chunks(run)[0][2]
-    damaged = copy_run(run, tmp_path / "chunk")
-    (damaged / "checkpoints" / chunk.name).write_bytes(chunk.read_bytes()[:100])
-    with pytest.raises(ckpt.CheckpointError, match=chunk.name):
-        ckpt.read_agent_checkpoint(damaged, older)
-    assert ckpt.latest_checkpoint(damaged) is None
-
-    # damage both: a flipped byte inside a record, and garbage: a one-line error
-    path = ckpt.checkpoint_path(run, older)
-    raw = bytearray(path.read_bytes())
-    raw[len(raw) // 2] ^= 0xFF
-    path.write_bytes(bytes(raw))
-    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
-        ckpt.read_checkpoint(path)
-    ckpt.checkpoint_path(run, newer).write_bytes(b"not a checkpoint")
-    (run / "status.json").write_text(json.dumps({"state": "interrupted"}))
-    assert cli_main(["train", "--resume", str(run), "--no-progress"]) == 2
-    err = capsys.readouterr().err
-    last = err.strip().splitlines()[-1]
-    assert last.startswith("ctoprl: error: no valid checkpoint") and "step_" in last
-    assert "Traceback" not in err
-    assert ckpt.latest_checkpoint(run) is None
 
 
 @pytest.mark.slow
