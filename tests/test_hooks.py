@@ -24,6 +24,7 @@ from ctoprl.storage.checkpoints import checkpoint_path, read_checkpoint
 from ctoprl.storage.runfolder import read_status
 from ctoprl.training.api import train, train_group
 from ctoprl.training.models import load_model
+from tests.helpers import without_wall
 
 TINY = dict(env="InvertedPendulum-v5", total_steps=600, random_steps=200, learning_starts=100,
             batch_size=32, actor_hidden="16,16", critic_hidden="16,16", n_quantiles=5,
@@ -39,12 +40,6 @@ def config(**changes) -> TrainConfig:
 def evals(run_dir: Path) -> list[tuple[int, float]]:
     with open(run_dir / "evals.csv", newline="") as f:
         return [(int(r["env_step"]), float(r["return_mean"])) for r in csv.DictReader(f)]
-
-
-def without_wall(path: Path) -> list[list[str]]:
-    rows = list(csv.reader(open(path)))
-    k = rows[0].index("wall_s")
-    return [r[:k] + r[k + 1:] for r in rows]
 
 
 def actor_of(path: Path) -> list[torch.Tensor]:
