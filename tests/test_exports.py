@@ -45,7 +45,8 @@ def refusal(folder: Path) -> str:
 
 
 def test_an_export_reads_back_as_written(export):
-    assert sorted(p.name for p in export.iterdir()) == sorted(exports.EXPORT_FILES)
+    assert sorted(p.name for p in export.iterdir()) == ["README.md", "config.json",
+                                                      "model.safetensors"]
     back, metadata, config = read_export(export)
     want = tensors()
     assert sorted(back) == sorted(want)

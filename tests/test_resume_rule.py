@@ -1,5 +1,5 @@
 """The resume rule itself (ctoprl.runs.resume): ``classify_run`` on run folders built by
-hand (a config.json, a status.json and minimal valid checkpoints), and ``stack_action``
+hand (a config.json, a status.json and minimal valid checkpoints), and ``stack_disposition``
 on stacks of them. No training runs here."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 
 from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.runs.packing import StackJob
-from ctoprl.runs.resume import classify_run, stack_action
+from ctoprl.runs.resume import classify_run, stack_disposition
 from ctoprl.storage import checkpoints as ckpt
 
 TOTAL = 600
@@ -46,7 +46,7 @@ def make_run(folder: Path, state: str, env_step: int, checkpoints: tuple[int, ..
 
 def decide(run_dir: Path, cfg: TrainConfig | None = None, overwrite: bool = False):
     d = classify_run((cfg or config()).resolved(), run_dir, overwrite)
-    return d.action, d.reason, d.step
+    return d.disposition, d.reason, d.step
 
 
 # --------------------------------------------------------------------------- classify_run
@@ -107,7 +107,7 @@ def test_a_resume_keeps_the_execution_options_its_checkpoints_were_written_with(
     run = make_run(tmp_path / "run", "interrupted", 450, (400,),
                    saved=config(checkpoint_every=100))
     decision = classify_run(config(checkpoint_every=300).resolved(), run)
-    assert (decision.action, decision.step) == ("resume", 400)
+    assert (decision.disposition, decision.step) == ("resume", 400)
     assert decision.config.checkpoint_every == 100
 
 
@@ -125,32 +125,32 @@ def test_another_config_a_longer_run_or_a_live_process_is_refused(tmp_path):
         decide(live)
 
 
-# --------------------------------------------------------------------------- stack_action
+# --------------------------------------------------------------------------- stack_disposition
 def job(*dirs: Path, totals: tuple[int, ...] | None = None) -> StackJob:
     totals = totals or (TOTAL,) * len(dirs)
     return StackJob([config(seed=k, total_steps=t).resolved() for k, t in enumerate(totals)],
                     list(dirs), threads=1)
 
 
-def test_stack_action(tmp_path):
+def test_stack_disposition(tmp_path):
     def run(name, state, step, checkpoints, **status):
         return make_run(tmp_path / name, state, step, checkpoints, **status)
 
     a = run("a", "finished", TOTAL, (400, TOTAL))
     b = run("b", "finished", TOTAL, (400, TOTAL))
     s = run("s", "stopped", 300, (200, 300))
-    assert stack_action(job(a, b)) == "skip"
-    assert stack_action(job(a, s)) == "skip"  # finished and stopped: all done
-    assert stack_action(job(a, b, totals=(TOTAL, 800))) == "resume"  # b is extended
+    assert stack_disposition(job(a, b)) == "skip"
+    assert stack_disposition(job(a, s)) == "skip"  # finished and stopped: all done
+    assert stack_disposition(job(a, b, totals=(TOTAL, 800))) == "resume"  # b is extended
     # "finished" without its final checkpoint (a kill after the status was written)
     early = run("early", "finished", TOTAL, (400,))
-    assert stack_action(job(a, early)) == "resume"
+    assert stack_disposition(job(a, early)) == "resume"
     # nothing past a first checkpoint: started over
     none, first = run("none", "running", 150, ()), run("first", "running", 250, (200,))
-    assert stack_action(job(none, first)) == "new"
-    assert stack_action(job(none, run("none2", "interrupted", 50, ()))) == "new"
+    assert stack_disposition(job(none, first)) == "new"
+    assert stack_disposition(job(none, run("none2", "interrupted", 50, ()))) == "new"
     # one member with two checkpoints, the other none: the common step is a resume's
     # business (which refuses the stack), not a fresh start
     two = run("two", "interrupted", 450, (200, 400))
-    assert stack_action(job(none, two)) == "resume"
-    assert stack_action(job(first, two)) == "resume"
+    assert stack_disposition(job(none, two)) == "resume"
+    assert stack_disposition(job(first, two)) == "resume"
