@@ -43,6 +43,26 @@ from ctoprl.training.envs import env_dims, make_env  # noqa: E402
 WARMUP = 1000  # random steps == learning_starts: updates from step 1000 on
 
 
+def cpu_description() -> str:
+    """The CPU's model name and the vector units that set the ceilings (Linux), e.g.
+    ``AMD EPYC (AVX2+FMA; no AVX-512, no AMX)``: figures are only comparable within one
+    hardware class."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            info = f.read()
+    except OSError:
+        return torch.backends.cpu.get_cpu_capability()
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines()
+                  if line.startswith("model name")), "unknown CPU")
+    flags = set(next((line.split(":", 1)[1].split() for line in info.splitlines()
+                      if line.startswith("flags")), []))
+    units = [name for name, flag in (("AVX2", "avx2"), ("FMA", "fma"), ("AVX-512", "avx512f"),
+                                     ("AMX", "amx_tile")) if flag in flags]
+    missing = [name for name in ("AVX-512", "AMX") if name not in units]
+    return f"{model} ({'+'.join(units) or 'no AVX2'}" + (
+        f"; no {', no '.join(missing)})" if missing else ")")
+
+
 def matmul_ceiling(precision: str, threads: int) -> float:
     """Best GFLOP/s of the products our layers make: a 256x256 by 256x256 matmul, and
     batched (bmm) stacks of 2 and 10 of them (two critics; a group's critics)."""
@@ -285,6 +305,7 @@ def print_table(results: list[dict], sbx: float | None, precision: str, cores: i
     print(f"\nctoprl throughput, precision {precision}, {cores} cores "
           f"(solo agents: {threads} thread(s)), torch {torch.__version__}; ceilings: matmul "
           f"{ceiling:.0f} GFLOP/s, memory {bandwidth:.1f} GB/s")
+    print(f"CPU: {cpu_description()}")
     print(f"{'case':48s} {'agent-steps/s':>13s} {'GFLOP/s':>8s} {'% ceil':>7s} "
           f"{'opt GB/s':>8s} {'% ceil':>7s} {'vs SBX':>7s}")
     for r in results:
@@ -329,8 +350,12 @@ def main() -> None:
     print_table(results, sbx, args.precision, cores, args.threads or cores, args.no_sbx)
     print_goals(results, sbx)
     if args.profile:
-        print("\nprofile of one cTOP update (compiled, 1 agent, HalfCheetah shapes):")
+        print(f"\nprofile of one cTOP update (compiled, 1 agent, HalfCheetah shapes; "
+              f"CPU: {cpu_description()}):")
         print(profile_update(bench_config(args, "ctop", "HalfCheetah-v5"), 1))
+        if "td3" in args.cases.split(","):
+            print("\nprofile of one TD3 update (compiled, 1 agent, Hopper shapes):")
+            print(profile_update(bench_config(args, "td3", "Hopper-v5"), 1))
 
 
 if __name__ == "__main__":
