@@ -201,8 +201,9 @@ def test_makespan_and_cost_model():
     c = TrainConfig(algo="td3", env="Hopper-v5", total_steps=10_000, random_steps=2000,
                     learning_starts=2000, eval_every=5000, eval_episodes=2,
                     compile=False).resolved()
-    rates = {"n": 2, "env": {"Hopper-v5": (1e-4, 1000)}, "add_s": 1e-5, "act_s": 2e-4,
-             "update_s": 1e-2, "eval_act_s": 3e-4, "warm_s": 30.0}
+    rates = sweep_mod.CalibrationRates(n=2, env={"Hopper-v5": (1e-4, 1000)}, add_s=1e-5,
+                                       act_s=2e-4, update_s=1e-2, eval_act_s=3e-4,
+                                       warm_s=30.0)
     # 1 agent: 10k env steps + 8001 updates + 2 evals of 1000 steps; no actor calls, as
     # every policy step's action comes from the update before it.
     want = (10_000 * (1e-4 + 1e-5) + 8001 * 1e-2 / 2

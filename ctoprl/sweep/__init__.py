@@ -33,11 +33,11 @@ killed: they checkpoint their current env step and exit.
 """
 
 from .backends import LocalBackend, RayBackend, token_refusal
-from .estimate import STARTUP_S, calibrate, job_seconds, makespan
+from .estimate import STARTUP_S, CalibrationRates, calibrate, job_seconds, makespan
 from .execute import SweepOptions, run_sweep
 from .grid import PRESETS, Grid, GridSpec, build_grid
 from .plan import Plan, Resources, make_plan
 
-__all__ = ["PRESETS", "STARTUP_S", "Grid", "GridSpec", "LocalBackend", "Plan", "RayBackend",
-           "Resources", "SweepOptions", "build_grid", "calibrate", "job_seconds", "make_plan",
-           "makespan", "run_sweep", "token_refusal"]
+__all__ = ["PRESETS", "STARTUP_S", "CalibrationRates", "Grid", "GridSpec", "LocalBackend",
+           "Plan", "RayBackend", "Resources", "SweepOptions", "build_grid", "calibrate",
+           "job_seconds", "make_plan", "makespan", "run_sweep", "token_refusal"]

@@ -8,6 +8,7 @@ import heapq
 import multiprocessing as mp
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,25 @@ from .plan import Plan, order_jobs
 
 STARTUP_S = 5.0  # per stack: a fresh interpreter, imports, envs (measured: 3-6 s)
 CALIBRATION_S = 2.0  # timed updates per stack kind (after the compile)
+
+
+@dataclass(frozen=True)
+class CalibrationRates:
+    """What the calibration measured for one stack kind: seconds per piece of a training
+    step at a stack of ``n`` agents on ``threads`` threads, as the cost model uses them."""
+
+    n: int                                  # the stack's agents the costs were timed at
+    update_s: float                         # one update (and the next actions)
+    add_s: float                            # one replay write of every agent
+    act_s: float                            # one exploration action of every agent
+    eval_act_s: float                       # one actor call of every evaluation episode
+    env: dict[str, tuple[float, int]]       # env id -> (seconds per step, episode length)
+    warm_s: float = 0.0                     # the first updates (the compile, when compiled)
+    threads: int = 1
+    compile: bool = False
+    device: str = "cpu"
+    kind: str = "td3"                       # "td3" or "top"
+    hardware: str = ""                      # the machine that measured (hardware.describe)
 
 
 def _median_seconds(step: Callable[[], None], budget_s: float, least: int = 10,
@@ -64,7 +84,7 @@ def _env_seconds(env_id: str, kwargs: dict | None = None,
 
 def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
                    budget_s: float = CALIBRATION_S,
-                   ready: Callable[[], None] | None = None) -> dict[str, Any]:
+                   ready: Callable[[], None] | None = None) -> CalibrationRates:
     """Time the pieces of a training step for a stack of ``n`` agents of ``config``'s kind.
 
     Runs in a worker process (it sets torch's threads). Updates go through
@@ -96,12 +116,11 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
         ready()
     env_cost = {e: _env_seconds(e, kwargs)[:2] for e in envs}
     update_s = _median_seconds(one, budget_s)
-    return {"n": n, "threads": threads, "compile": bool(config.compile),
-            "device": str(device), "update_s": update_s, "warm_s": warm_s, "add_s": add_s,
-            "act_s": _act_seconds(stack, (n, obs_dim), rng),
-            "eval_act_s": _act_seconds(stack, (n, config.eval_episodes, obs_dim), rng),
-            "env": env_cost, "kind": "top" if config.is_top else "td3",
-            "hardware": describe(device)}
+    return CalibrationRates(
+        n=n, update_s=update_s, add_s=add_s, act_s=_act_seconds(stack, (n, obs_dim), rng),
+        eval_act_s=_act_seconds(stack, (n, config.eval_episodes, obs_dim), rng),
+        env=env_cost, warm_s=warm_s, threads=threads, compile=bool(config.compile),
+        device=str(device), kind="top" if config.is_top else "td3", hardware=describe(device))
 
 
 def _env_dims(env_id: str, kwargs: dict) -> tuple[int, int]:
@@ -150,7 +169,7 @@ def _calibrate_proc(conn, task: tuple, barrier) -> None:
     conn.close()
 
 
-def calibrate(jobs: list[StackJob], workers: int) -> dict[tuple, dict]:
+def calibrate(jobs: list[StackJob], workers: int) -> dict[tuple, CalibrationRates]:
     """One measurement per stack kind (at its largest stack); up to ``workers`` kinds at
     once, in fresh processes that compile first and then are timed side by side."""
     kinds: dict[tuple, tuple[TrainConfig, int, int, set]] = {}
@@ -162,13 +181,13 @@ def calibrate(jobs: list[StackJob], workers: int) -> dict[tuple, dict]:
         kinds[key] = (cfg, max(n, len(sj.configs)), threads, envs)
     tasks = [(cfg, n, threads, sorted(envs)) for cfg, n, threads, envs in kinds.values()]
     per_round = max(1, workers)
-    results: list[dict] = []
+    results: list[CalibrationRates] = []
     for start in range(0, len(tasks), per_round):
         results += _calibration_round(tasks[start:start + per_round])
     return dict(zip(kinds, results))
 
 
-def _calibration_round(batch: list[tuple]) -> list[dict]:
+def _calibration_round(batch: list[tuple]) -> list[CalibrationRates]:
     """Calibrate ``batch`` kinds at once, each in a fresh process (see calibrate)."""
     ctx = mp.get_context("spawn")
     barrier = ctx.Barrier(len(batch))
@@ -205,36 +224,36 @@ def _evals_between(start: int, total: int, every: int) -> int:
     return total // every - start // every + (1 if total % every else 0)
 
 
-def job_seconds(config: TrainConfig, n: int, rates: dict[str, Any], start: int = 0) -> float:
+def job_seconds(config: TrainConfig, n: int, rates: CalibrationRates, start: int = 0) -> float:
     """Seconds to train a stack of ``n`` agents from env step ``start`` to the end.
 
     Per env step: ``n`` env steps and a replay write; from ``learning_starts`` on one
     update (which also computes the next actions); an actor call on the policy steps
     (from ``random_steps`` on) that no update precedes. Per evaluation: ``eval_episodes``
     episodes per agent of the env's full length (an upper bound: early episodes end
-    sooner). Update and actor costs are measured at a stack of ``rates["n"]`` agents and
+    sooner). Update and actor costs are measured at a stack of ``rates.n`` agents and
     scaled per agent. Plus the start of the worker and, when compiled, the compile.
     """
     c = config
     total = c.total_steps
     if start >= total:
         return 0.0
-    env_s, length = rates["env"][c.env]
-    scale = n / rates["n"]
+    env_s, length = rates.env[c.env]
+    scale = n / rates.n
     steps = total - start
     n_act = max(0, min(total, c.learning_starts) - max(start, c.random_steps))
     n_upd = max(0, total - max(start, c.learning_starts - 1, 0))
     n_eval = _evals_between(start, total, c.eval_every)
-    seconds = (steps * (n * env_s + rates["add_s"])
-               + n_act * rates["act_s"] * scale
-               + n_upd * rates["update_s"] * scale
-               + n_eval * length * (rates["eval_act_s"] * scale + n * c.eval_episodes * env_s))
+    seconds = (steps * (n * env_s + rates.add_s)
+               + n_act * rates.act_s * scale
+               + n_upd * rates.update_s * scale
+               + n_eval * length * (rates.eval_act_s * scale + n * c.eval_episodes * env_s))
     if n_upd and c.compile:
-        seconds += rates["warm_s"]
+        seconds += rates.warm_s
     return seconds + STARTUP_S
 
 
-def estimate(plan: Plan, calibration: dict[tuple, dict]) -> None:
+def estimate(plan: Plan, calibration: dict[tuple, CalibrationRates]) -> None:
     for sj in plan.jobs:
         c = sj.configs[0]
         rates = calibration[cost_key(c, sj.threads)]

@@ -41,17 +41,17 @@ def plan_text(plan: Plan, memory: tuple[int, int | None] | None = None) -> str:
     if plan.calibration:
         parts = []
         for rates in plan.calibration.values():
-            how = "compiled" if rates["compile"] else "eager"
-            warm = f", compile {rates['warm_s']:.0f} s" if rates["compile"] else ""
-            parts.append(f"{rates['kind']} stack of {rates['n']}: {rates['update_s'] * 1e3:.1f} "
-                         f"ms/update ({how}, {rates['threads']} thread(s){warm})")
+            how = "compiled" if rates.compile else "eager"
+            warm = f", compile {rates.warm_s:.0f} s" if rates.compile else ""
+            parts.append(f"{rates.kind} stack of {rates.n}: {rates.update_s * 1e3:.1f} "
+                         f"ms/update ({how}, {rates.threads} thread(s){warm})")
         envs: dict[str, float] = {}
         for rates in plan.calibration.values():
-            envs.update({e: v[0] for e, v in rates["env"].items()})
+            envs.update({e: v[0] for e, v in rates.env.items()})
         parts.append("env step " + ", ".join(f"{e} {s * 1e6:.0f} us" for e, s in envs.items()))
         where = "this machine" if res.backend == "local" else "the driver's machine"
         lines.append(f"  calibration ({where}): " + "; ".join(parts))
-        machines = dict.fromkeys(r.get("hardware") for r in plan.calibration.values())
+        machines = dict.fromkeys(r.hardware for r in plan.calibration.values())
         lines.append("  calibrated on: " + "; ".join(str(m) for m in machines))
         total = sum(j.estimate_s or 0.0 for j in plan.jobs)
         lines.append(f"  estimate: {fmt_duration(plan.estimate_s)} wall time "
