@@ -156,7 +156,7 @@ class RunLogger:
 
     def status(self, state: str, env_step: int, total_steps: int, message: str = "",
                **extra: Any) -> None:
-        data = {"state": state, "env_step": env_step, "total_steps": total_steps,
+        data = {"state": str(state), "env_step": env_step, "total_steps": total_steps,
                 "message": message, "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                 "pid": os.getpid(), "pid_start": process_start(os.getpid()),
                 "host": socket.gethostname()}

@@ -166,7 +166,7 @@ class WandbRun:
             return
         run, self.run = self.run, None
         try:
-            run.summary.update({"state": state, "message": message})
+            run.summary.update({"state": str(state), "message": message})
             run.finish(exit_code=0 if state in ("finished", "stopped") else 1)
         except Exception as exc:  # noqa: BLE001 - W&B is a copy: the run goes on without it
             warn("finish", exc)
