@@ -31,10 +31,12 @@ from ctoprl.algo.learner import (  # noqa: E402
     make_update_fn,
 )
 
-# (name, kind, obs_dim, act_dim, hidden, agents), as in bench/compile_ab.py.
-CASES = {"td3": ("td3 Hopper-v5", "td3", 11, 3, (256, 256), 1),
-         "top": ("top HalfCheetah-v5", "top", 17, 6, (256, 256, 256), 1),
-         "top5": ("top HalfCheetah-v5, stack of 5", "top", 17, 6, (256, 256, 256), 5)}
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # its sibling bench/compile_ab.py
+from compile_ab import CASES as COMPILE_AB_CASES  # noqa: E402
+from compile_ab import make_inputs  # noqa: E402
+
+# (name, kind, obs_dim, act_dim, hidden, agents): bench/compile_ab.py's cases.
+CASES = dict(zip(("td3", "top", "top5"), COMPILE_AB_CASES))
 # Inductor settings added to CPU_COMPILE_OPTIONS. "fp-contract-on" is the same code as the
 # default with GCC (which treats -ffp-contract=on as off): it shows the noise of a run.
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -49,17 +51,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # (torch.set_num_threads(1) around its compile and its rounds).
     "1-thread": {"threads": 1},
 }
-
-
-def make_inputs(obs_dim: int, act_dim: int, n: int, batch: int = 256) -> tuple:
-    g = torch.Generator().manual_seed(0)
-    data = {"obs": torch.randn(n, batch, obs_dim, generator=g),
-            "action": torch.rand(n, batch, act_dim, generator=g) * 2 - 1,
-            "reward": torch.randn(n, batch, generator=g),
-            "next_obs": torch.randn(n, batch, obs_dim, generator=g),
-            "terminated": torch.zeros(n, batch)}
-    return (data, torch.zeros(n), torch.randn(n, batch, act_dim, generator=g),
-            torch.randn(n, obs_dim, generator=g))
 
 
 def compare(case: tuple, variants: list[str], precision: str, rounds: int) -> list[str]:
