@@ -45,12 +45,18 @@ def make_inputs(obs_dim: int, act_dim: int, n: int, batch: int = 256) -> tuple:
             torch.randn(n, obs_dim, generator=g))
 
 
-def compare(case: tuple, precision: str, rounds: int) -> str:
-    name, kind, obs_dim, act_dim, hidden, n = case
-    spec = LearnerSpec(kind=kind, obs_dim=obs_dim, act_dim=act_dim, actor_hidden=hidden,
+def case_spec(case: tuple, precision: str) -> LearnerSpec:
+    """The learner of a case: the SPEC's hyper-parameters, its shapes and precision."""
+    _, kind, obs_dim, act_dim, hidden, _ = case
+    return LearnerSpec(kind=kind, obs_dim=obs_dim, act_dim=act_dim, actor_hidden=hidden,
                        critic_hidden=hidden, n_quantiles=50, gamma=0.99, tau=0.005,
                        actor_lr=3e-4, critic_lr=3e-4, target_noise=0.2, target_noise_clip=0.5,
                        kappa=1.0, sigma_eps=1e-4, precision=precision)
+
+
+def compare(case: tuple, precision: str, rounds: int) -> str:
+    name, kind, obs_dim, act_dim, hidden, n = case
+    spec = case_spec(case, precision)
     batch, beta, noise, act_obs = make_inputs(obs_dim, act_dim, n)
     entries = {}
     for compiler in COMPILERS:

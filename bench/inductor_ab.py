@@ -26,14 +26,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ctoprl.algo.learner import (  # noqa: E402
     CPU_COMPILE_OPTIONS,
     STATE_PARAM_KEYS,
-    LearnerSpec,
     init_agent_state,
     make_update_fn,
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # its sibling bench/compile_ab.py
 from compile_ab import CASES as COMPILE_AB_CASES  # noqa: E402
-from compile_ab import make_inputs  # noqa: E402
+from compile_ab import case_spec, make_inputs  # noqa: E402
 
 # (name, kind, obs_dim, act_dim, hidden, agents): bench/compile_ab.py's cases.
 CASES = dict(zip(("td3", "top", "top5"), COMPILE_AB_CASES))
@@ -55,10 +54,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 
 def compare(case: tuple, variants: list[str], precision: str, rounds: int) -> list[str]:
     name, kind, obs_dim, act_dim, hidden, n = case
-    spec = LearnerSpec(kind=kind, obs_dim=obs_dim, act_dim=act_dim, actor_hidden=hidden,
-                       critic_hidden=hidden, n_quantiles=50, gamma=0.99, tau=0.005,
-                       actor_lr=3e-4, critic_lr=3e-4, target_noise=0.2, target_noise_clip=0.5,
-                       kappa=1.0, sigma_eps=1e-4, precision=precision)
+    spec = case_spec(case, precision)
     batch, beta, noise, act_obs = make_inputs(obs_dim, act_dim, n)
     entries = {}
     threads = {v: VARIANTS[v].get("threads", torch.get_num_threads()) for v in variants}
