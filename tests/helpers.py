@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 import ctoprl
 from ctoprl.cli import main
@@ -23,6 +24,7 @@ from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.evaluate import evaluate_policy
 from ctoprl.training.api import train
 from ctoprl.training.envs import make_env
+from ctoprl.training.models import load_model
 from ctoprl.training.seeding import eval_seed
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout whose ctoprl the tests run
@@ -154,6 +156,21 @@ def assert_same_run(ref: Path, other: Path) -> None:
         np.testing.assert_allclose([float(r[key]) for r in b], [float(r[key]) for r in a],
                                    rtol=1e-6)
     assert read_status(other)["state"] == "finished"
+
+
+def assert_same_model(path: Path, ref: Path) -> None:
+    """Two saved models equal bit for bit: every tensor and every value (the pickle's bytes
+    may differ, as its memo shares equal strings in one process and not in another)."""
+    spec, data = load_model(path)
+    ref_spec, ref_data = load_model(ref)
+    assert spec == ref_spec and data.keys() == ref_data.keys()
+    for key, value in data.items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(value, ref_data[key]), key
+        elif isinstance(value, list) and value and isinstance(value[0], torch.Tensor):
+            assert all(torch.equal(a, b) for a, b in zip(value, ref_data[key], strict=True)), key
+        else:
+            assert value == ref_data[key], key
 
 
 def evaluate_saved(source: str | Path, episodes: int = 10, seed: int = 0,

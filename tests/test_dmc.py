@@ -28,7 +28,6 @@ from ctoprl.config import ConfigError  # noqa: E402
 from ctoprl.storage import checkpoints as ckpt  # noqa: E402
 from ctoprl.storage.runfolder import read_status  # noqa: E402
 from ctoprl.training.envs import check_env_id, make_env  # noqa: E402
-from ctoprl.training.models import load_model  # noqa: E402
 from ctoprl.training.seeding import (  # noqa: E402
     agent_seeds,
     env_rng_state,
@@ -36,9 +35,13 @@ from ctoprl.training.seeding import (  # noqa: E402
     seed32,
     set_env_rng_state,
 )
-from tests.helpers import evaluate_saved  # noqa: E402
+from tests.helpers import (  # noqa: E402
+    assert_same_model,
+    evaluate_saved,
+    pythonpath_env,
+    without_wall,
+)
 
-ROOT = Path(__file__).resolve().parent.parent
 TASK = "dm_control/cartpole-swingup-v0"
 FOLDER = "dm_control+cartpole-swingup-v0"
 KWARGS = json.dumps({"task_kwargs": {"time_limit": 1}})  # 100 steps of 0.01 s
@@ -52,9 +55,7 @@ AGENTS = (f"{FOLDER}/ctop/seed_1", f"{FOLDER}/top-td3/seed_1")
 
 
 def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}  # --video: egl
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
-    return env
+    return pythonpath_env({k: v for k, v in os.environ.items() if k != "MUJOCO_GL"})
 
 
 def ctoprl(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -65,27 +66,6 @@ def ctoprl(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 def train_cmd(out: Path) -> list[str]:
     return [sys.executable, "-m", "ctoprl", "train", "--algo", "ctop,top-td3", "--seeds", "1",
             "--env", TASK, "--processes", "1", "--out", str(out), *TINY]
-
-
-def without_wall(path: Path) -> list[list[str]]:
-    rows = list(csv.reader(open(path)))
-    k = rows[0].index("wall_s")
-    return [r[:k] + r[k + 1:] for r in rows]
-
-
-def assert_same_model(path: Path, ref: Path) -> None:
-    """Equal bit for bit: every tensor and every value (the pickle's bytes may differ, as
-    its memo shares equal strings in one process and not in another)."""
-    spec, data = load_model(path)
-    ref_spec, ref_data = load_model(ref)
-    assert spec == ref_spec and data.keys() == ref_data.keys()
-    for key, value in data.items():
-        if isinstance(value, torch.Tensor):
-            assert torch.equal(value, ref_data[key]), key
-        elif isinstance(value, list) and value and isinstance(value[0], torch.Tensor):
-            assert all(torch.equal(a, b) for a, b in zip(value, ref_data[key], strict=True)), key
-        else:
-            assert value == ref_data[key], key
 
 
 # --------------------------------------------------------------------------- seeds

@@ -10,7 +10,6 @@ uninterrupted run's bit for bit, and no kill ever left a folder that the command
 
 from __future__ import annotations
 
-import csv
 import os
 import signal
 import subprocess
@@ -20,15 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from ctoprl.storage.files import KILL_AT_ENV
 from ctoprl.storage.runfolder import read_status
-from ctoprl.training.models import load_model
+from tests.helpers import assert_same_model, pythonpath_env, without_wall
 
 pytestmark = pytest.mark.slow
 
-ROOT = Path(__file__).resolve().parent.parent
 TOTAL, EVERY = 3000, 250
 OPTIONS = ["--env", "Hopper-v5", "--seeds", "4", "--total-steps", str(TOTAL),
            "--random-steps", "200", "--learning-starts", "200", "--actor-hidden", "32,32",
@@ -50,8 +47,7 @@ FINAL_KILLS = ("model:1", "model:2:after")  # the final models are written at th
 
 
 def _env(kill_at: str | None = None) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != KILL_AT_ENV}
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    env = pythonpath_env({k: v for k, v in os.environ.items() if k != KILL_AT_ENV})
     if kill_at:
         env[KILL_AT_ENV] = kill_at
     return env
@@ -137,22 +133,11 @@ def run_with_kill(args: list[str], kill: str, run: Path, agents: tuple[str, ...]
     return code
 
 
-def without_wall(path: Path) -> list[list[str]]:
-    rows = list(csv.reader(open(path)))
-    k = rows[0].index("wall_s")
-    return [r[:k] + r[k + 1:] for r in rows]
-
-
 def assert_same_results(run: Path, ref: Path, agents: tuple[str, ...]) -> None:
     for a in agents:
         assert (run / a / "episodes.csv").read_bytes() == (ref / a / "episodes.csv").read_bytes()
         assert without_wall(run / a / "evals.csv") == without_wall(ref / a / "evals.csv")
-        spec, data = load_model(run / a / "final_model.pt")
-        ref_spec, ref_data = load_model(ref / a / "final_model.pt")
-        assert spec == ref_spec
-        for key in ("actor", "critic", "actor_target", "critic_target"):
-            assert all(torch.equal(x, y) for x, y in zip(data[key], ref_data[key],
-                                                         strict=True)), (a, key)
+        assert_same_model(run / a / "final_model.pt", ref / a / "final_model.pt")
         assert read_status(run / a)["state"] == "finished"
 
 
