@@ -22,9 +22,9 @@ from ctoprl.cli import main
 from ctoprl.config import TrainConfig
 from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.evaluate import evaluate_policy
+from ctoprl.trained.saved import load_model
 from ctoprl.training.api import train
 from ctoprl.training.envs import make_env
-from ctoprl.training.models import load_model
 from ctoprl.training.seeding import eval_seed
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout whose ctoprl the tests run
@@ -159,18 +159,13 @@ def assert_same_run(ref: Path, other: Path) -> None:
 
 
 def assert_same_model(path: Path, ref: Path) -> None:
-    """Two saved models equal bit for bit: every tensor and every value (the pickle's bytes
+    """Two saved models equal bit for bit: every network and every value (the pickle's bytes
     may differ, as its memo shares equal strings in one process and not in another)."""
-    spec, data = load_model(path)
-    ref_spec, ref_data = load_model(ref)
-    assert spec == ref_spec and data.keys() == ref_data.keys()
-    for key, value in data.items():
-        if isinstance(value, torch.Tensor):
-            assert torch.equal(value, ref_data[key]), key
-        elif isinstance(value, list) and value and isinstance(value[0], torch.Tensor):
-            assert all(torch.equal(a, b) for a, b in zip(value, ref_data[key], strict=True)), key
-        else:
-            assert value == ref_data[key], key
+    model, ref_model = load_model(path), load_model(ref)
+    assert model.spec == ref_model.spec and model.config == ref_model.config
+    assert model.stacks.keys() == ref_model.stacks.keys()
+    for key, value in model.stacks.items():
+        assert torch.equal(value, ref_model.stacks[key]), key
 
 
 def evaluate_saved(source: str | Path, episodes: int = 10, seed: int = 0,

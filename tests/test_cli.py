@@ -225,9 +225,9 @@ def test_nan_observation_fails_the_run_and_keeps_its_logs(tmp_path, capsys):
 
 def test_env_kwargs_reach_training_and_evaluation_envs(tmp_path, capsys):
     from ctoprl.algo.learner import make_act_fn
+    from ctoprl.trained.saved import load_model
     from ctoprl.training.envs import ActionScaler, make_env
     from ctoprl.training.evaluation import evaluate_policies
-    from ctoprl.training.models import load_model
     from ctoprl.training.trainer import Trainer
     from tests.helpers import evaluate_saved
 
@@ -242,8 +242,8 @@ def test_env_kwargs_reach_training_and_evaluation_envs(tmp_path, capsys):
     assert agent.env.unwrapped.g == 2.0 and [e.unwrapped.g for e in agent.eval_envs] == [2.0]
     # `ctoprl evaluate` plays the saved policy on envs with the run's kwargs
     mean, _, returns = evaluate_saved(out, episodes=2, seed=5)
-    spec, data = load_model(out / "final_model.pt")
-    actor = spec.actor_layout.flatten(data["actor"])
+    model = load_model(out / "final_model.pt")
+    spec, actor = model.spec, model.stacks["actor"]
 
     def play(kwargs):
         envs = [make_env("Pendulum-v1", kwargs) for _ in range(2)]

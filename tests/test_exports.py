@@ -15,6 +15,7 @@ from ctoprl.algo.networks import MLPLayout
 from ctoprl.storage import exports
 from ctoprl.storage.checkpoints import CheckpointError
 from ctoprl.storage.exports import EXPORT_FORMAT, read_export, write_export
+from ctoprl.storage.schema import NETWORK_ROWS
 
 METADATA = {"env_id": "Hopper-v5", "algo": "ctop", "seed": "3", "env_step": "300"}
 CONFIG = {"config": {"env": "Hopper-v5", "algo": "ctop", "total_steps": 300},
@@ -69,7 +70,7 @@ def test_named_tensors_and_flat_stacks_are_inverses():
     actor, critic = MLPLayout((3, 4, 2)), MLPLayout((5, 4, 1))
     g = torch.Generator().manual_seed(1)
     stacks = {k: torch.randn(rows, (actor if k.startswith("actor") else critic).n_params,
-                             generator=g) for k, rows in exports.STACK_ROWS.items()}
+                             generator=g) for k, rows in NETWORK_ROWS.items()}
     named = exports.named_tensors(stacks, actor, critic)
     assert named["actor.0.weight"].shape == (3, 4) and named["critic2_target.1.bias"].shape == (1,)
     back = exports.flat_stacks(named, actor, critic, "test export")

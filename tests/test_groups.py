@@ -15,9 +15,9 @@ from ctoprl.config import stack_key as group_key
 from ctoprl.hardware import bf16_native, cpu_info
 from ctoprl.runs.packing import StackJob as Job
 from ctoprl.runs.packing import make_jobs, parse_seeds
+from ctoprl.trained.saved import load_model
 from ctoprl.training.api import train, train_group
 from ctoprl.training.builder import learner_spec
-from ctoprl.training.models import load_model
 
 TINY = dict(env="Hopper-v5", total_steps=500, random_steps=200, learning_starts=100,
             batch_size=32, actor_hidden="32,32", critic_hidden="32,32", compile=False,
@@ -45,11 +45,10 @@ def test_agent_in_group_equals_agent_alone(tmp_path):
     assert rows(tmp_path / "solo" / "episodes.csv") == rows(tmp_path / "g0" / "episodes.csv")
     assert rows(tmp_path / "solo" / "evals.csv", ("wall_s",)) == \
         rows(tmp_path / "g0" / "evals.csv", ("wall_s",))
-    _, alone = load_model(tmp_path / "solo" / "final_model.pt")
-    _, grouped = load_model(tmp_path / "g0" / "final_model.pt")
+    alone = load_model(tmp_path / "solo" / "final_model.pt").stacks
+    grouped = load_model(tmp_path / "g0" / "final_model.pt").stacks
     for key in ("actor", "critic", "actor_target", "critic_target"):
-        for a, b in zip(alone[key], grouped[key]):
-            torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+        torch.testing.assert_close(alone[key], grouped[key], rtol=1e-6, atol=1e-7)
     # The partner really is another agent: other seed, other trajectory.
     assert rows(tmp_path / "g1" / "episodes.csv") != rows(tmp_path / "g0" / "episodes.csv")
 

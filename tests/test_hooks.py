@@ -22,8 +22,8 @@ from ctoprl.cli import main
 from ctoprl.runs.resume import classify_run
 from ctoprl.storage.checkpoints import checkpoint_path, read_checkpoint
 from ctoprl.storage.runfolder import read_status
+from ctoprl.trained.saved import load_model
 from ctoprl.training.api import train, train_group
-from ctoprl.training.models import load_model
 from tests.helpers import without_wall
 
 TINY = dict(env="InvertedPendulum-v5", total_steps=600, random_steps=200, learning_starts=100,
@@ -43,7 +43,8 @@ def evals(run_dir: Path) -> list[tuple[int, float]]:
 
 
 def actor_of(path: Path) -> list[torch.Tensor]:
-    return load_model(path)[1]["actor"]
+    saved = load_model(path)
+    return saved.spec.actor_layout.unflatten(saved.stacks["actor"])
 
 
 def same(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:

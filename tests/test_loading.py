@@ -23,7 +23,7 @@ from ctoprl.cli import main
 from ctoprl.config import IDENTITY_FIELDS, TrainConfig, differences
 from ctoprl.runs.manifest import load_run_config
 from ctoprl.storage import checkpoints as ckpt
-from ctoprl.training.models import load_model
+from ctoprl.trained.saved import load_model
 from ctoprl.training.trainer import Trainer
 from tests.helpers import PENDULUM_TOP_TD3, ctoprl_cli, one_error_line, snapshot
 
@@ -68,11 +68,16 @@ def test_files_of_a_real_run_load_weights_only(tiny_run):
                                        "step_30.pt", "step_60.pt"]
     for path in files:
         torch.load(path, map_location="cpu", weights_only=True)  # plain torch, no ctoprl
-    spec, data = load_model(tiny_run / "final_model.pt")
+    spec = load_model(tiny_run / "final_model.pt").spec
     assert spec.actor_hidden == (8,) and spec.critic_hidden == (8,) and spec.n_quantiles == 3
+    data = torch.load(tiny_run / "final_model.pt", weights_only=True)
+    assert data["format"] == "ctoprl-model-2"
     assert data["spec"]["actor_hidden"] == (8,)  # a tuple survives the weights-only load
     assert data["config"]["env"] == "Pendulum-v1" and data["config"]["bandit_decay"] == 0.8
-    assert [tuple(t.shape) for t in data["actor"]] == [(1, 3, 8), (1, 8), (1, 8, 1), (1, 1)]
+    # the saved layout: flat stacks [rows, P], P = 3 * 8 + 8 + 8 * 1 + 1 for the actor,
+    # (3 + 1) * 8 + 8 + 8 * 3 + 3 for a critic of 3 quantiles
+    assert {k: tuple(v.shape) for k, v in data["networks"].items()} == {
+        "actor": (1, 41), "actor_target": (1, 41), "critic": (2, 67), "critic_target": (2, 67)}
 
 
 def test_what_a_weights_only_load_refuses_is_never_written(tmp_path):

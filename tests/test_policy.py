@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +32,9 @@ from ctoprl.algo.learner import make_act_fn
 from ctoprl.cli import main
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.trained import evaluate as evaluation
+from ctoprl.trained.saved import load_model
 from ctoprl.training.envs import make_env
 from ctoprl.training.evaluation import evaluate_policies
-from ctoprl.training.models import load_model
 from tests.helpers import (
     HOPPER_CTOP_300,
     ROOT,
@@ -95,8 +96,7 @@ def test_policy_of_a_final_model_acts_as_evaluate_does(hopper_run, monkeypatch, 
         "Hopper-v5", "ctop", 3, 300)
     assert (policy.spec.obs_dim, policy.spec.act_dim, policy.spec.actor_hidden) == (11, 3, (8,))
     assert policy.kind == "final model" and policy.source == hopper_run / "final_model.pt"
-    spec, data = load_model(hopper_run / "final_model.pt")
-    assert torch.equal(policy.actor, spec.actor_layout.flatten(data["actor"]))
+    assert torch.equal(policy.actor, load_model(hopper_run / "final_model.pt").stacks["actor"])
 
     recorder = Recorder(monkeypatch)
     capsys.readouterr()
@@ -262,12 +262,14 @@ def test_export_writes_safetensors_a_config_and_a_model_card(hopper_run, tmp_pat
     assert sorted(p.name for p in out.iterdir()) == ["README.md", "config.json",
                                                      "model.safetensors"]
     tensors = load_file(out / "model.safetensors")  # safetensors alone, no ctoprl
-    spec, data = load_model(hopper_run / "final_model.pt")
+    model = load_model(hopper_run / "final_model.pt")
+    spec = model.spec
     for network, key, row in (("actor", "actor", 0), ("critic1", "critic", 0),
                               ("critic2", "critic", 1), ("actor_target", "actor_target", 0),
                               ("critic1_target", "critic_target", 0),
                               ("critic2_target", "critic_target", 1)):
-        for i, layer in enumerate(data[key]):
+        layout = spec.actor_layout if key.startswith("actor") else spec.critic_layout
+        for i, layer in enumerate(layout.unflatten(model.stacks[key])):
             name = f"{network}.{i // 2}.{'weight' if i % 2 == 0 else 'bias'}"
             assert torch.equal(tensors[name], layer[row]), name
     assert len(tensors) == 6 * 4 and tensors["actor.0.weight"].shape == (11, 8)
@@ -281,7 +283,7 @@ def test_export_writes_safetensors_a_config_and_a_model_card(hopper_run, tmp_pat
 
     config = json.loads((out / "config.json").read_text())
     run_meta = json.loads((hopper_run / "config.json").read_text())
-    assert config["config"] == run_meta["config"] and config["spec"] == data["spec"] | {
+    assert config["config"] == run_meta["config"] and config["spec"] == asdict(spec) | {
         "actor_hidden": [8], "critic_hidden": [8]}
     assert config["action_space"] == {"low": [-1.0] * 3, "high": [1.0] * 3,
                                       "dtype": "float32"}

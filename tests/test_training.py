@@ -15,8 +15,8 @@ import torch
 
 from ctoprl.config import TrainConfig
 from ctoprl.hardware import bf16_native, cpu_info
+from ctoprl.trained.saved import load_model
 from ctoprl.training.api import train, train_group
-from ctoprl.training.models import load_model
 from ctoprl.training.seeding import agent_seeds
 from ctoprl.training.trainer import Trainer
 from tests.helpers import evaluate_saved
@@ -221,11 +221,10 @@ def test_same_seed_same_logs_other_seed_differs(tmp_path):
     assert _without(a / "evals.csv", "wall_s") == _without(b / "evals.csv", "wall_s")
     assert _without(a / "train.csv", "steps_per_s") == _without(b / "train.csv", "steps_per_s")
     assert len(_without(a / "evals.csv", "wall_s")) == 3  # header + evals at 150 and 300
-    _, da = load_model(a / "final_model.pt")
-    _, db = load_model(b / "final_model.pt")
+    da = load_model(a / "final_model.pt").stacks
+    db = load_model(b / "final_model.pt").stacks
     for key in ("actor", "critic", "critic_target"):
-        for x, y in zip(da[key], db[key]):
-            assert torch.equal(x, y)
+        assert torch.equal(da[key], db[key])
     assert (a / "episodes.csv").read_bytes() != (c / "episodes.csv").read_bytes()
     assert _without(a / "evals.csv", "wall_s") != _without(c / "evals.csv", "wall_s")
 
@@ -278,10 +277,13 @@ def test_run_folder_contents(tmp_path, algo):
     assert all(math.isfinite(float(r["critic_loss"])) for r in train_rows)
 
     assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").iterdir())
-    spec, data = load_model(out / "final_model.pt")
+    saved = load_model(out / "final_model.pt")
+    spec = saved.spec
     assert spec.kind == ("td3" if algo == "td3" else "top")
     assert spec.actor_hidden == (16, 16) and spec.obs_dim == 3 and spec.act_dim == 1
-    assert data["actor"][0].shape == (1, 3, 16) and data["critic"][0].shape == (2, 4, 16)
+    actor = spec.actor_layout.unflatten(saved.stacks["actor"])
+    critic = spec.critic_layout.unflatten(saved.stacks["critic"])
+    assert actor[0].shape == (1, 3, 16) and critic[0].shape == (2, 4, 16)
     mean, std, returns = evaluate_saved(out, episodes=2, seed=0)
     # Pendulum rewards lie in [-16.27, 0]: 200 steps score in [-3255, 0]
     assert math.isfinite(mean) and len(returns) == 2 and -3300 < mean <= 0

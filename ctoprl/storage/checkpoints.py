@@ -37,7 +37,9 @@ from ..config import ConfigError
 from ..errors import first_line
 from .files import write_atomic
 
-MODEL_FORMAT = "ctoprl-model-1"
+# 2: {spec, config, networks: the flat layout of storage.schema}; 1: per-layer lists
+MODEL_FORMAT = "ctoprl-model-2"
+LEGACY_MODEL_FORMATS = ("ctoprl-model-1",)
 
 
 class CheckpointError(ConfigError):
@@ -295,6 +297,7 @@ def group_checkpoints(run_dirs: list[Path], warn=_warn) -> tuple[int, list[dict[
 
 # ---------------------------------------------------------------------------
 # Model files (final_model.pt): one agent's networks, written and read as plain data
+# (what they hold: storage.schema's layout; ctoprl.trained.saved reads every format)
 
 
 def write_model_file(path: Path, data: dict[str, Any]) -> None:
@@ -311,6 +314,7 @@ def read_model_file(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise CheckpointError(f"{where} does not exist")
     data = load_weights_only(path, where)
-    if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
+    if not isinstance(data, dict) or data.get("format") not in (MODEL_FORMAT,
+                                                               *LEGACY_MODEL_FORMATS):
         raise CheckpointError(f"{where} is not a {MODEL_FORMAT} file")
     return data

@@ -7,6 +7,8 @@ An export holds three files:
   ``actor.0.bias`` ``[out]``, ... ``critic2_target.2.bias``; a layer computes
   ``x @ weight + bias``), with string metadata (the format, env id, algorithm, seed, env
   step). safetensors holds a JSON header and raw tensor bytes: reading it runs no code.
+  The names are for people and other libraries; :func:`named_tensors` makes them from
+  the one saved layout (:mod:`.schema`) and :func:`flat_stacks` turns them back into it.
 - ``config.json``: the resolved config, the learner spec, the env id and its action
   bounds, where the model came from, its evaluation and the versions (plain JSON).
 - ``README.md``: the model card, for people.
@@ -31,6 +33,7 @@ from ..config import ConfigError
 from ..errors import first_line
 from .checkpoints import CheckpointError
 from .files import fsync_dir, write_bytes_atomic, write_json_atomic
+from .schema import NETWORK_ROWS
 
 EXPORT_FORMAT = "ctoprl-export-1"
 MODEL_FILE, CONFIG_FILE, CARD_FILE = "model.safetensors", "config.json", "README.md"
@@ -38,7 +41,6 @@ MODEL_FILE, CONFIG_FILE, CARD_FILE = "model.safetensors", "config.json", "README
 NETWORKS = {"actor": ("actor", 0), "critic1": ("critic", 0), "critic2": ("critic", 1),
             "actor_target": ("actor_target", 0), "critic1_target": ("critic_target", 0),
             "critic2_target": ("critic_target", 1)}
-STACK_ROWS = {"actor": 1, "actor_target": 1, "critic": 2, "critic_target": 2}
 
 
 def is_export_dir(path: str | Path) -> bool:
@@ -69,7 +71,7 @@ def flat_stacks(tensors: dict[str, torch.Tensor], actor: MLPLayout, critic: MLPL
                 where: str) -> dict[str, torch.Tensor]:
     """The inverse of :func:`named_tensors`; CheckpointError naming ``where`` if a tensor
     is missing or of another shape than the spec's networks."""
-    rows: dict[str, list[torch.Tensor]] = {key: [] for key in STACK_ROWS}
+    rows: dict[str, list[torch.Tensor]] = {key: [] for key in NETWORK_ROWS}
     for network, (key, _) in NETWORKS.items():
         layout = actor if key.startswith("actor") else critic
         names = layer_names(network, layout)

@@ -18,7 +18,8 @@ from ..storage.exports import check_export_target, named_tensors, write_export
 from ..storage.files import read_json
 from ..storage.logs import versions
 from .model_card import model_card
-from .policy import SavedAgent, action_space_of, load_saved_agent, note
+from .policy import action_space_of
+from .saved import SavedAgent, load_saved_agent, note
 
 
 def evaluation_at(run_dir: Path | None, env_step: int) -> dict[str, Any] | None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from ..storage.checkpoints import (
     checkpoint_path,
@@ -14,6 +13,7 @@ from ..storage.checkpoints import (
     prune_checkpoints,
     write_checkpoint,
 )
+from ..storage.schema import Snapshot
 from .agent import Agent
 from .replay import StackedReplay
 from .snapshot import write_replay_chunk
@@ -27,23 +27,26 @@ class Checkpointer:
         self.agents, self.replay = agents, replay
         self.step = -1
 
-    def write(self, t: int, snapshots: Callable[[], list[dict[str, Any]]]) -> None:
+    def write(self, t: int, snapshots: Callable[[], list[Snapshot]]) -> None:
         """Env step ``t``: each agent's replay chunk of the transitions since its last,
         then every agent's snapshot (``snapshots()``, taken after the chunks are listed),
         then, only once every member holds the new step, the old ones pruned."""
         for i, agent in enumerate(self.agents):
             write_replay_chunk(agent, self.replay, i, t)
         for agent, snapshot in zip(self.agents, snapshots()):
-            write_checkpoint(checkpoint_path(agent.run_dir, t), snapshot)
+            write_checkpoint(checkpoint_path(agent.run_dir, t), snapshot.to_dict())
         self.step = t
         for agent in self.agents:
             prune_checkpoints(agent.run_dir, capacity=self.replay.capacity)
             agent.report_running(t, checkpoint_step=t)
 
     @staticmethod
-    def read(run_dirs: list[Path]) -> tuple[int, list[dict[str, Any]]]:
-        """The newest step every member holds and reads, with its snapshots."""
-        return group_checkpoints(run_dirs)
+    def read(run_dirs: list[Path]) -> tuple[int, list[Snapshot]]:
+        """The newest step every member holds and reads, with its snapshots (of any
+        version :class:`Snapshot` reads)."""
+        step, payloads = group_checkpoints(run_dirs)
+        return step, [Snapshot.from_dict(p, f"checkpoint {str(checkpoint_path(d, step))!r}")
+                      for d, p in zip(run_dirs, payloads)]
 
     def drop_newer(self, step: int) -> None:
         """A resume from ``step``: the checkpoints past it are of a future that is redone."""

@@ -4,8 +4,9 @@ A snapshot holds the agent's slice of the stack's state (parameters, targets, Ad
 moments and step counts), every random state it draws from (the update and exploration
 generators, the optimism controller with its generator, the training env's RNG at its
 last reset plus the actions played since), its episode counters, the loop's counters, the
-byte offsets of its CSV logs and the list of replay chunks that make up its buffer.
-:mod:`ctoprl.storage.checkpoints` writes it to a file and reads it back.
+byte offsets of its CSV logs and the list of replay chunks that make up its buffer: a
+:class:`ctoprl.storage.schema.Snapshot` (the checkpoint's schema, versioned), which
+:mod:`ctoprl.training.checkpointer` writes to a file and reads back.
 """
 
 from __future__ import annotations
@@ -20,17 +21,23 @@ import torch
 from ..algo.learner import AgentState, LearnerSpec, select_agents
 from ..config import TrainConfig, check_resume_config
 from ..storage.checkpoints import (
-    CHECKPOINT_FORMAT,
     REPLAY_FORMAT,
     CheckpointError,
     checkpoint_path,
     chunk_path,
-    needed_chunks,
     read_checkpoint,
     reason,
     write_checkpoint,
 )
-from ..storage.runfolder import RunState
+from ..storage.schema import (
+    AgentRecord,
+    EnvRecord,
+    LoopRecord,
+    MetricsRecord,
+    RandomRecord,
+    ReplayRecord,
+    Snapshot,
+)
 from .agent import Agent
 from .replay import StackedReplay
 from .seeding import set_env_rng_state
@@ -103,7 +110,7 @@ def write_replay_chunk(agent: Agent, replay: StackedReplay, i: int, t: int) -> N
 
 def agent_snapshot(agent: Agent, i: int, stack: Stack, loop: LoopCounters,
                    metrics: tuple[torch.Tensor, list[int]], positions: dict[str, int],
-                   next_action: np.ndarray | None) -> dict[str, Any]:
+                   next_action: np.ndarray | None) -> Snapshot:
     """Everything agent ``i`` of ``stack`` needs to go on from ``loop.env_step`` (the
     replay by reference: the chunks in ``agent.replay_chunks``). ``metrics``: the log
     interval's sums and counts so far."""
@@ -111,34 +118,27 @@ def agent_snapshot(agent: Agent, i: int, stack: Stack, loop: LoopCounters,
     sums, counts = metrics
     actions = (np.stack(agent.env_actions) if agent.env_actions
                else np.zeros((0, stack.spec.act_dim), dtype=np.float32))
-    return {
-        "format": CHECKPOINT_FORMAT,
-        "env_step": loop.env_step,
-        "config": agent.config.to_dict(),
-        "spec": asdict(stack.spec),
-        "loop": {"env_step": loop.env_step, "n_updates": stack.n_updates,
-                 "eval_index": loop.eval_index, "wall_s": float(loop.wall_s),
-                 "group_size": n, "index": i},
-        "state": {k: v.detach().cpu() for k, v in select_agents(stack.state, [i]).items()},
-        "replay": {"ptr": replay.ptr, "size": replay.size, "capacity": replay.capacity,
-                   "fields": sorted(replay.data),
-                   "chunks": [[a, b] for a, b in agent.replay_chunks]},
-        "rng": {"update": agent.update_gen.get_state(),
-                "explore": agent.explore_rng.bit_generator.state},
-        "controller": agent.controller.state_dict(),
-        "env": {"reset": dict(agent.env_reset), "actions": torch.from_numpy(actions),
-                "obs": torch.from_numpy(np.asarray(agent.obs, dtype=np.float32).copy()),
-                # the next deterministic action as the last update computed it (or None)
-                "next_action": (None if next_action is None else
-                                torch.from_numpy(next_action[i].copy()))},
-        "agent": {"beta": agent.beta, "episode": agent.episode,
-                  "episode_return": agent.episode_return,
-                  "episode_length": agent.episode_length, "last_eval": agent.last_eval,
-                  "best_eval": agent.best_eval, "active": agent.active,
-                  "outcome": str(agent.outcome), "env_step": agent.env_step},
-        "metrics": {"sums": sums[:, i].clone(), "counts": [int(c) for c in counts]},
-        "logs": dict(positions),
-    }
+    return Snapshot(
+        env_step=loop.env_step,
+        config=agent.config.to_dict(),
+        spec=asdict(stack.spec),
+        loop=LoopRecord(loop.env_step, stack.n_updates, loop.eval_index, float(loop.wall_s),
+                        group_size=n, index=i),
+        state={k: v.detach().cpu() for k, v in select_agents(stack.state, [i]).items()},
+        replay=ReplayRecord(replay.ptr, replay.size, replay.capacity, sorted(replay.data),
+                            [(a, b) for a, b in agent.replay_chunks]),
+        rng=RandomRecord(agent.update_gen.get_state(), agent.explore_rng.bit_generator.state),
+        controller=agent.controller.state_dict(),
+        env=EnvRecord(dict(agent.env_reset), torch.from_numpy(actions),
+                      torch.from_numpy(np.asarray(agent.obs, dtype=np.float32).copy()),
+                      # the next deterministic action as the last update computed it
+                      None if next_action is None else torch.from_numpy(next_action[i].copy())),
+        agent=AgentRecord(agent.beta, agent.episode, agent.episode_return,
+                          agent.episode_length, agent.last_eval, agent.best_eval,
+                          agent.active, str(agent.outcome), agent.env_step),
+        metrics=MetricsRecord(sums[:, i].clone(), [int(c) for c in counts]),
+        logs=dict(positions),
+    )
 
 
 def restore_env(env, reset: dict[str, Any], actions: np.ndarray, expected_obs: np.ndarray,
@@ -159,51 +159,48 @@ def restore_env(env, reset: dict[str, Any], actions: np.ndarray, expected_obs: n
                               "deterministic?)")
 
 
-def restore_agent(agent: Agent, p: dict[str, Any], where: str) -> None:
+def restore_agent(agent: Agent, p: Snapshot, where: str) -> None:
     """Load one agent's random streams, controller, counters and env from its snapshot."""
-    agent.update_gen.set_state(p["rng"]["update"])
-    agent.explore_rng.bit_generator.state = p["rng"]["explore"]
+    agent.update_gen.set_state(p.rng.update)
+    agent.explore_rng.bit_generator.state = p.rng.explore
     try:
-        agent.controller.load_state_dict(p["controller"])
+        agent.controller.load_state_dict(p.controller)
     except (KeyError, ValueError, TypeError) as exc:
         raise CheckpointError(f"{where}: controller state does not fit ({reason(exc)})") from None
-    saved = p["agent"]
-    agent.beta, agent.episode = float(saved["beta"]), int(saved["episode"])
-    agent.episode_return = float(saved["episode_return"])
-    agent.episode_length = int(saved["episode_length"])
-    agent.last_eval, agent.active = float(saved["last_eval"]), bool(saved["active"])
-    # checkpoints from before the evaluation hooks: no best yet, inactive meant failed
-    agent.best_eval = float(saved.get("best_eval", -np.inf))
-    agent.outcome = str(saved.get("outcome", "" if agent.active else RunState.FAILED))
-    agent.env_step = int(saved["env_step"])
-    actions = p["env"]["actions"].numpy()
-    agent.env_reset = dict(p["env"]["reset"])
+    saved = p.agent
+    agent.beta, agent.episode = saved.beta, saved.episode
+    agent.episode_return, agent.episode_length = saved.episode_return, saved.episode_length
+    agent.last_eval, agent.active = saved.last_eval, saved.active
+    agent.best_eval, agent.outcome = saved.best_eval, saved.outcome
+    agent.env_step = saved.env_step
+    actions = p.env.actions.numpy()
+    agent.env_reset = dict(p.env.reset)
     agent.env_actions = [row.copy() for row in actions]
-    agent.obs = p["env"]["obs"].numpy().copy()
-    agent.replay_chunks = needed_chunks(p)
+    agent.obs = p.env.obs.numpy().copy()
+    agent.replay_chunks = list(p.replay.chunks)
     if agent.active:  # a failed agent's env is never stepped again
         restore_env(agent.env, agent.env_reset, actions, agent.obs, where)
 
 
 def check_snapshots(configs: list[TrainConfig], spec: LearnerSpec, run_dirs: list[Path],
-                    step: int, snapshots: list[dict[str, Any]]) -> None:
+                    step: int, snapshots: list[Snapshot]) -> None:
     """CheckpointError (or ConfigError) unless the members' snapshots of ``step`` belong to
     these configs and networks, agree with each other and match their logs on disk."""
     paths = [str(checkpoint_path(d, step)) for d in run_dirs]
     for config, p, path in zip(configs, snapshots, paths):
-        check_resume_config(p["config"], config, path, int(p["env_step"]))
+        check_resume_config(p.config, config, path, p.env_step)
     want = _plain_spec(asdict(spec))
     for p, path in zip(snapshots, paths):
-        if _plain_spec(p["spec"]) != want:
+        if _plain_spec(p.spec) != want:
             raise CheckpointError(f"checkpoint {path!r} holds other networks than this stack's")
     for key in ("env_step", "n_updates", "eval_index"):
-        if len({int(p["loop"][key]) for p in snapshots}) != 1:
+        if len({getattr(p.loop, key) for p in snapshots}) != 1:
             raise CheckpointError(f"the checkpoints {', '.join(paths)} disagree on {key}")
     for key in ("ptr", "size", "capacity"):
-        if len({int(p["replay"][key]) for p in snapshots}) != 1:
+        if len({getattr(p.replay, key) for p in snapshots}) != 1:
             raise CheckpointError(f"the checkpoints {', '.join(paths)} disagree on the replay")
     for d, p, path in zip(run_dirs, snapshots, paths):
-        _check_logs(Path(d), p["logs"], path)
+        _check_logs(Path(d), p.logs, path)
 
 
 def _plain_spec(spec: dict[str, Any]) -> dict[str, Any]:
@@ -220,27 +217,27 @@ def _check_logs(run_dir: Path, positions: dict[str, int], path: str) -> None:
                                   f"({offset} bytes)")
 
 
-def restore_state(state: AgentState, snapshots: list[dict[str, Any]],
+def restore_state(state: AgentState, snapshots: list[Snapshot],
                   where: str) -> AgentState:
     """The stack's state rebuilt from its members' slices, shaped as ``state``."""
-    return {k: _join_state([p["state"][k] for p in snapshots], like, where)
+    return {k: _join_state([p.state[k] for p in snapshots], like, where)
             for k, like in state.items()}
 
 
 def restore_replay(replay: StackedReplay, run_dirs: list[Path],
-                   snapshots: list[dict[str, Any]], where: str) -> None:
+                   snapshots: list[Snapshot], where: str) -> None:
     """Fill the stacked replay from every member's replay chunks on disk."""
-    rep = snapshots[0]["replay"]
-    t, size, capacity = int(snapshots[0]["env_step"]), int(rep["size"]), int(rep["capacity"])
+    rep = snapshots[0].replay
+    t, size, capacity = snapshots[0].env_step, rep.size, rep.capacity
     if capacity != replay.capacity:  # a longer run: only an unwrapped buffer can grow
         if size != t or size > replay.capacity:
             raise CheckpointError(f"{where}: the replay capacity changed from {capacity} to "
                                   f"{replay.capacity} after the buffer wrapped")
     lo = t - size
     for j, (d, p) in enumerate(zip(run_dirs, snapshots)):
-        if set(p["replay"]["fields"]) != set(replay.data):
+        if set(p.replay.fields) != set(replay.data):
             raise CheckpointError(f"{str(checkpoint_path(d, t))!r}: the replay fields differ")
-        for a, b in needed_chunks(p):
+        for a, b in p.replay.chunks:
             chunk = read_checkpoint(chunk_path(d, a, b), fmt=REPLAY_FORMAT)
             first = max(a, lo)
             slots = torch.arange(first, b) % replay.capacity
@@ -250,13 +247,13 @@ def restore_replay(replay: StackedReplay, run_dirs: list[Path],
     replay.ptr, replay.size = t % replay.capacity, size
 
 
-def saved_next_action(snapshots: list[dict[str, Any]]) -> np.ndarray | None:
+def saved_next_action(snapshots: list[Snapshot]) -> np.ndarray | None:
     """The next deterministic actions the last update computed, when every member has one."""
-    actions = [p["env"].get("next_action") for p in snapshots]
+    actions = [p.env.next_action for p in snapshots]
     return None if any(a is None for a in actions) else torch.stack(actions).numpy()
 
 
-def saved_metrics(snapshots: list[dict[str, Any]]) -> tuple[torch.Tensor, list[int]]:
+def saved_metrics(snapshots: list[Snapshot]) -> tuple[torch.Tensor, list[int]]:
     """The log interval in progress at the snapshot: its sums [3, n] and counts."""
-    return (torch.stack([p["metrics"]["sums"] for p in snapshots], dim=1),
-            list(snapshots[0]["metrics"]["counts"]))
+    return (torch.stack([p.metrics.sums for p in snapshots], dim=1),
+            list(snapshots[0].metrics.counts))

@@ -33,6 +33,7 @@ from ..storage.runfolder import (
     effective_state,
     read_status,
 )
+from ..storage.schema import Snapshot
 from ..storage.tracking import require_tracking
 from .agent import Agent, build_agent
 from .builder import learner_spec
@@ -151,7 +152,7 @@ class Trainer:
         return self.loop.env_step
 
     # -- snapshots --
-    def save(self) -> list[dict[str, Any]]:
+    def save(self) -> list[Snapshot]:
         """Every agent's snapshot of the current env step (its logs flushed first)."""
         positions = [a.logger.positions() for a in self.agents]
         self.loop.wall_s = time.perf_counter() - self._t0
@@ -159,7 +160,7 @@ class Trainer:
         return [agent_snapshot(a, i, self.stack, self.loop, metrics, positions[i],
                                self.next_action) for i, a in enumerate(self.agents)]
 
-    def restore(self, step: int, snapshots: list[dict[str, Any]]) -> None:
+    def restore(self, step: int, snapshots: list[Snapshot]) -> None:
         """Load the members' snapshots of ``step`` into this freshly built trainer."""
         check_snapshots(self.configs, self.spec, self.run_dirs, step, snapshots)
         paths = [str(checkpoint_path(d, step)) for d in self.run_dirs]
@@ -168,14 +169,13 @@ class Trainer:
         restore_replay(self.stack.replay, self.run_dirs, snapshots, where)
         for agent, p, path in zip(self.agents, snapshots, paths):
             restore_agent(agent, p, f"checkpoint {path!r}")
-        loop = snapshots[0]["loop"]
-        self.loop = LoopCounters(int(loop["env_step"]), int(loop["n_updates"]),
-                                 int(loop["eval_index"]), float(loop["wall_s"]))
+        loop = snapshots[0].loop
+        self.loop = LoopCounters(loop.env_step, loop.n_updates, loop.eval_index, loop.wall_s)
         self.stack.n_updates = self.loop.n_updates
         self.next_action = saved_next_action(snapshots)
         self.metrics.restore(*saved_metrics(snapshots))
         self.checkpoints.step = step
-        positions = [dict(p["logs"]) for p in snapshots]
+        positions = [dict(p.logs) for p in snapshots]
         self._open_logs = lambda: self._reopen(step, positions)
 
     # -- the run --
