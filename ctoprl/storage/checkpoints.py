@@ -1,7 +1,7 @@
 """The checkpoint format: files to data and back, verified, atomic, pruned.
 
 Every agent keeps its own checkpoints, in ``<run_dir>/checkpoints/step_<n>.pt`` (what one
-holds is :mod:`ctoprl.training.snapshot`'s business), and the replay chunks they need.
+holds is a :class:`ctoprl.storage.schema.Snapshot`), and the replay chunks they need.
 The replay is saved incrementally: transition g (the g-th env step) lives in ring slot
 g % capacity, so each checkpoint writes only the transitions added since the previous
 one, as ``replay_<a>-<b>.pt`` (transitions a..b-1), and a checkpoint at step t needs the
