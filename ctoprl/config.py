@@ -20,7 +20,7 @@ import yaml
 
 from .errors import ConfigError, first_line  # ConfigError: re-exported here
 
-ALGOS = ("td3", "top-td3", "ctop")
+ALGOS = ("td3", "top-td3", "ctop", "ctop-bias")
 
 
 @dataclass(frozen=True)
@@ -86,8 +86,7 @@ HOOKS = "hooks"            # what is done after an agent's evaluations (keep the
                            # keeps them (the best score so far is in the checkpoint)
 TRACKING = "tracking"      # where a copy of the logs goes (Weights & Biases): per agent; not
                            # part of what a run computes, so a resume or a sweep may change it
-ROLES = (AGENT, ENV, LENGTH, LEARNER, SCHEDULE, CONTROLLER, EXECUTION, PROCESS, HOOKS,
-         TRACKING)
+ROLES = (AGENT, ENV, LENGTH, LEARNER, SCHEDULE, CONTROLLER, EXECUTION, PROCESS, HOOKS, TRACKING)
 # Roles whose fields must be equal for agents to share a stack (one update, one loop).
 STACK_ROLES = (ENV, LENGTH, LEARNER, SCHEDULE, EXECUTION)
 # Roles whose fields a resumed run may change: the rest must be the run's own.
@@ -116,7 +115,7 @@ class TrainConfig:
     # Every int/float field carries a Range (metadata "range") that validate() checks, and
     # every field a role (metadata "role", see ROLES above).
     # --- run ---
-    algo: str = _text("ctop", "learner: td3, top-td3 or ctop", AGENT)
+    algo: str = _text("ctop", "learner: td3, top-td3, ctop or ctop-bias", AGENT)
     env: str = _text("Hopper-v5", "Gymnasium env id (Box actions)", ENV)
     env_kwargs: str = _text(
         "{}", 'keyword arguments of gymnasium.make as JSON, e.g. \'{"ctrl_cost_weight": 0.05}\' '
@@ -173,10 +172,12 @@ class TrainConfig:
     spsa_c: float = _opt(1.0, "SPSA perturbation size c", POSITIVE, CONTROLLER)
     # > 0: with a clip of 0 every Delta is 0, so g = f~ Delta / c is 0 and beta never learns
     spsa_delta_clip: float = _opt(1.0, "clip of Delta ~ N(0,1)", POSITIVE, CONTROLLER)
-    beta_init: str = _text("uniform(-1,1)", "initial beta_bar: uniform(a,b) or a number",
-                           CONTROLLER)
+    beta_init: str | None = _text(None, "initial beta_bar: uniform(a,b) or a number", CONTROLLER,
+                                  shown="'uniform(-1,1)'; ctop-bias 0")
     beta_min: float | None = _opt(None, "lower bound of beta [ours]", FINITE, CONTROLLER)
     beta_max: float | None = _opt(None, "upper bound of beta [ours]", FINITE, CONTROLLER)
+    bias_lr: float = _opt(0.05, "ctop-bias step in beta_bar -= bias_lr * b / S (SPEC 8.3)",
+                          POSITIVE, CONTROLLER)
 
     # --- evaluation and logging (SPEC sections 5, 7) ---
     eval_every: int = _opt(5000, "env steps between evaluations", COUNT, SCHEDULE)
@@ -226,7 +227,7 @@ class TrainConfig:
     # ---- derived values --------------------------------------------------
     @property
     def is_top(self) -> bool:
-        return self.algo in ("top-td3", "ctop")
+        return self.algo in ("top-td3", "ctop", "ctop-bias")
 
     def resolved(self) -> TrainConfig:
         """A copy with every algorithm-dependent default filled in and checked."""
@@ -234,7 +235,7 @@ class TrainConfig:
             raise ConfigError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
         defaults = ALGO_DEFAULTS[self.algo]
         out = dataclasses.replace(self)
-        for key, value in defaults.items():
+        for key, value in {"beta_init": "uniform(-1,1)", **defaults}.items():
             if getattr(out, key) is None:
                 setattr(out, key, value)
         if out.spsa_decay is None:
@@ -268,7 +269,8 @@ class TrainConfig:
         parse_sizes(self.actor_hidden, "actor-hidden")
         parse_sizes(self.critic_hidden, "critic-hidden")
         parse_arms(self.bandit_arms)
-        parse_beta_init(self.beta_init)
+        if parse_beta_init(self.beta_init)[0] == "uniform" and self.algo == "ctop-bias":
+            raise ConfigError(f"--beta-init of ctop-bias must be a number, got {self.beta_init!r}")
         check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
 
     # ---- serialisation ---------------------------------------------------
@@ -380,14 +382,14 @@ def check_resume_config(saved: dict[str, Any], new: TrainConfig, where: str | Pa
                           f"--total-steps {new.total_steps}")
 
 
-# Algorithm-dependent defaults (SPEC sections 2 and 3).
+# Algorithm-dependent defaults (SPEC sections 2, 3 and 8.3); beta_init's is uniform(-1,1).
+_TOP_DEFAULTS = dict(random_steps=25_000, learning_starts=1_000,
+                     actor_hidden="256,256,256", critic_hidden="256,256,256")
 ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
     "td3": dict(random_steps=25_000, learning_starts=25_000,
                 actor_hidden="256,256", critic_hidden="256,256"),
-    "top-td3": dict(random_steps=25_000, learning_starts=1_000,
-                    actor_hidden="256,256,256", critic_hidden="256,256,256"),
-    "ctop": dict(random_steps=25_000, learning_starts=1_000,
-                 actor_hidden="256,256,256", critic_hidden="256,256,256"),
+    "top-td3": dict(_TOP_DEFAULTS), "ctop": dict(_TOP_DEFAULTS),
+    "ctop-bias": dict(_TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"),
 }
 
 

@@ -8,6 +8,7 @@ episode just played, keyed by ``columns``.
 * :class:`NoController` - TD3: beta is not used (0.0), no columns.
 * :class:`ExpWeightsBandit` - TOP-TD3's exponential-weights bandit over fixed arms (SPEC 3).
 * :class:`SPSAController` - cTOP's one-sided SPSA on a continuous beta (SPEC 4).
+* :class:`BiasController` - ctop-bias: beta moved against the critic's bias (SPEC 8.3).
 
 All randomness comes from the ``numpy.random.Generator`` handed in; each class documents its
 draws, so a run is reproducible from its seed and ``state_dict`` captures everything.
@@ -110,6 +111,10 @@ class OptimismController:
         row = self._end(ret)
         self._in_episode = False
         return row
+
+    def observe_bias(self, bias: float | None) -> None:
+        """The critic bias of the episode in progress, just before it ends (SPEC 8.4):
+        a diagnostic for every controller but :class:`BiasController`, which learns from it."""
 
     def state_dict(self) -> dict[str, Any]:
         base = {"name": self.name, "in_episode": self._in_episode, "beta": self._beta}
@@ -314,3 +319,68 @@ class SPSAController(OptimismController):
         self._delta = float(state["delta"])
         self._episode_beta_bar = float(state["episode_beta_bar"])
         self.normaliser.load_state_dict(state["normaliser"])
+
+
+class BiasController(OptimismController):
+    """ctop-bias: beta_bar moved towards an unbiased critic (SPEC 8.3); no random draw.
+
+    Every episode is played at beta_m = beta_bar_m. Before ``end_episode``, the trainer
+    hands in the episode's critic bias b_m with :meth:`observe_bias` (None before the
+    learning clock or with no usable step: nothing moves). Then S = |b_m| on the first
+    update, S <- 0.9 S + 0.1 |b_m| after, and beta_bar_{m+1} = clip(beta_bar_m - lr * b_m /
+    S, beta_min, beta_max) (no move while S = 0). beta_init and the bounds clip as SPSA's.
+    """
+
+    name = "bias"
+    columns = ("beta", "beta_bar")
+    SCALE_DECAY = 0.9
+
+    def __init__(self, lr: float = 0.05, beta_init: float = 0.0,
+                 beta_min: float | None = -2.0, beta_max: float | None = 1.0) -> None:
+        super().__init__()
+        if beta_min is not None and beta_max is not None and beta_min > beta_max:
+            raise ValueError("beta_min must not exceed beta_max")
+        self.lr, self.beta_min, self.beta_max = float(lr), beta_min, beta_max
+        self.beta_bar = self._clip(float(beta_init))
+        self.scale = 0.0  # S, the running mean of |b|
+        self.n_updates = 0
+        self._bias: float | None = None
+
+    def _clip(self, x: float) -> float:
+        if self.beta_min is not None:
+            x = max(x, float(self.beta_min))
+        if self.beta_max is not None:
+            x = min(x, float(self.beta_max))
+        return x
+
+    def observe_bias(self, bias: float | None) -> None:
+        """The critic bias b_m of the episode in progress (or None), before it ends."""
+        if bias is not None and not math.isfinite(bias):
+            raise ValueError(f"the critic's bias must be finite, got {bias}")
+        self._bias = None if bias is None else float(bias)
+
+    def _begin(self) -> float:
+        self._bias = None
+        return self.beta_bar
+
+    def _end(self, episode_return: float) -> dict[str, float]:
+        row = {"beta": self.current_beta, "beta_bar": self.beta_bar}
+        b, self._bias = self._bias, None
+        if b is not None:
+            size = abs(b)
+            self.scale = size if self.n_updates == 0 else (
+                self.SCALE_DECAY * self.scale + (1.0 - self.SCALE_DECAY) * size)
+            self.n_updates += 1
+            if self.scale > 0.0:
+                self.beta_bar = self._clip(self.beta_bar - self.lr * b / self.scale)
+        return row
+
+    def _state(self) -> dict[str, Any]:
+        return {"beta_bar": self.beta_bar, "scale": self.scale, "n_updates": self.n_updates,
+                "bias": self._bias}
+
+    def _load(self, state: dict[str, Any]) -> None:
+        self.beta_bar = float(state["beta_bar"])
+        self.scale = float(state["scale"])
+        self.n_updates = int(state["n_updates"])
+        self._bias = None if state["bias"] is None else float(state["bias"])

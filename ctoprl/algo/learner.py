@@ -158,6 +158,16 @@ def critic_forward(spec: LearnerSpec, critic: Params, obs: torch.Tensor,
     return q[:, 0], q[:, 1]
 
 
+@torch.no_grad()
+def critic_mean(spec: LearnerSpec, critic: torch.Tensor, obs: torch.Tensor,
+                act: torch.Tensor) -> torch.Tensor:
+    """The critics' value of (s, a) without optimism, ``[n, B]`` from a flat critic stack:
+    the belief mean (mean over quantiles of (q1 + q2) / 2; TD3: (Q1 + Q2) / 2), in the
+    learner's precision (SPEC 8.3, 8.4). Eager, outside the compiled update."""
+    q1, q2 = critic_forward(spec, spec.critic_layout.unflatten(critic), obs, act)
+    return (0.5 * (q1 + q2)).mean(dim=-1)
+
+
 # ---------------------------------------------------------------------------
 # Losses of a stack (per agent), and Adam
 

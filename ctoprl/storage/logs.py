@@ -26,6 +26,8 @@ from .tracking import WandbRun
 
 EVAL_COLUMNS = ("env_step", "return_mean", "return_std", "episodes", "wall_s")
 EPISODE_COLUMNS = ("episode", "env_step", "return", "length")
+# After the controller's columns, for every learner (SPEC 8.4); empty when not measured.
+EPISODE_END_COLUMNS = ("q_bias",)
 TRAIN_COLUMNS = ("env_step", "critic_loss", "actor_loss", "q_mean", "steps_per_s")
 
 
@@ -60,7 +62,9 @@ class CsvLog:
     """An append-only CSV file, flushed after every row.
 
     ``truncate_to`` (a resume): the file is first cut back to that byte offset, the
-    position recorded by the checkpoint, so rows written after it are dropped.
+    position recorded by the checkpoint, so rows written after it are dropped; a file that
+    has a header keeps it, and its columns are written (a run saved before a column
+    existed goes on without it).
     """
 
     def __init__(self, path: Path, columns: tuple[str, ...], truncate_to: int | None = None):
@@ -72,6 +76,9 @@ class CsvLog:
                                        f"the checkpoint records ({truncate_to} bytes)")
             os.truncate(path, truncate_to)
         new = not path.exists() or path.stat().st_size == 0
+        if not new:
+            with open(path, newline="") as f:
+                self.columns = tuple(next(csv.reader(f), columns))
         self.file = open(path, "a", newline="")
         self.writer = csv.writer(self.file)
         if new:
@@ -109,7 +116,8 @@ class RunLogger:
         pos = positions or {}
         self.evals = CsvLog(self.run_dir / "evals.csv", EVAL_COLUMNS, pos.get("evals"))
         self.episodes = CsvLog(self.run_dir / "episodes.csv",
-                               EPISODE_COLUMNS + tuple(controller_columns), pos.get("episodes"))
+                               EPISODE_COLUMNS + tuple(controller_columns)
+                               + EPISODE_END_COLUMNS, pos.get("episodes"))
         self.train = CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS, pos.get("train"))
         self.tb = None
         self.tracker: WandbRun | None = None  # a W&B copy of every scalar TensorBoard gets

@@ -12,6 +12,8 @@ ALGORITHMS = {
                "optimism beta picked per episode by a bandit",
     "ctop": "cTOP (Bharadwaj, Lakshminarayan, Ravindran): TOP-TD3 whose optimism beta is "
             "learned online by one-sided SPSA",
+    "ctop-bias": "ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose optimism beta moves towards an "
+                 "unbiased critic, from the critics' mean against the observed returns",
 }
 
 

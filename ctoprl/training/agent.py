@@ -88,14 +88,18 @@ class Agent:
         self.env_actions = []
         return flat_obs(self.env.reset()[0])
 
-    def end_episode(self, env_step: int) -> None:
-        """Log the ended episode with its controller's row, and draw the next beta."""
+    def end_episode(self, env_step: int, q_bias: float | None = None) -> None:
+        """Log the ended episode with its controller's row and its critic bias ``q_bias``
+        (None: not measured, an empty cell), and draw the next beta."""
         if not self.active:
             return
         self.episode += 1
         row = {"episode": self.episode, "env_step": env_step,
                "return": self.episode_return, "length": self.episode_length}
+        self.controller.observe_bias(q_bias)
         row.update(self.controller.end_episode(self.episode_return))
+        if q_bias is not None:
+            row["q_bias"] = q_bias
         self.logger.log_episode(row)
         self.episode_return, self.episode_length = 0.0, 0
         self.beta = self.controller.begin_episode()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..algo.controllers import (
+    BiasController,
     ExpWeightsBandit,
     NoController,
     OptimismController,
@@ -48,4 +49,8 @@ def make_controller(config: TrainConfig, rng: np.random.Generator) -> OptimismCo
                               beta_init=(lo, hi) if kind == "uniform" else lo,
                               window=config.feedback_window, beta_min=config.beta_min,
                               beta_max=config.beta_max, rng=rng)
+    if config.algo == "ctop-bias":
+        return BiasController(lr=config.bias_lr, beta_init=parse_beta_init(config.beta_init)[1],
+                              beta_min=config.beta_min, beta_max=config.beta_max)
     raise ConfigError(f"no optimism controller for algorithm {config.algo!r}")
+

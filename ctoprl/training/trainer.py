@@ -35,6 +35,7 @@ from ..storage.runfolder import (
 )
 from ..storage.tracking import require_tracking
 from .agent import Agent, build_agent
+from .bias import EpisodeBias
 from .builder import learner_spec
 from .checkpointer import Checkpointer
 from .device import check_precision, resolve_device
@@ -94,6 +95,7 @@ class Trainer:
         self.device = resolve_device(self.c0.device)
         probe = config_env(self.c0)  # checks the env id, its kwargs and its spaces
         self.obs_dim, self.act_dim = env_dims(probe)
+        max_episode_steps = getattr(probe.spec, "max_episode_steps", None)
         probe.close()
         for d in self.run_dirs:
             if d.exists() and not d.is_dir():
@@ -108,6 +110,9 @@ class Trainer:
         self.stack = Stack(self.spec, init_gens, [a.update_gen for a in self.agents],
                            min(self.c0.buffer_size, self.c0.total_steps), self.device,
                            compile=self.c0.compile)
+        # The critic's bias at each episode's end (SPEC 8.3, 8.4): reads the stack only.
+        self.episode_bias = EpisodeBias(self.stack, self.c0.random_steps, self.c0.gamma)
+        self.episode_bias.warn_if_never_usable(self.c0.env, max_episode_steps)
         self.loop = LoopCounters()
         self.metrics = TrainMetrics(self.n)
         # The deterministic actions for the agents' current observations, when the last
@@ -227,8 +232,9 @@ class Trainer:
                 ended, next_obs = self._collect()
                 self._learn(next_obs)
                 for i, agent in enumerate(self.agents):
-                    if i in ended:
-                        agent.end_episode(self.env_step)
+                    if i in ended and agent.active:
+                        agent.end_episode(self.env_step, self.episode_bias(
+                            i, agent.episode_length, self.env_step))
                     agent.obs = next_obs[i]
                 self._periodic(bar)
                 if not any(a.active for a in self.agents):
