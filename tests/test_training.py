@@ -265,10 +265,7 @@ def test_run_folder_contents(tmp_path, algo):
     assert float(evals[-1]["return_mean"]) == pytest.approx(result["final_eval"])
 
     cols, episodes = read_csv(out / "episodes.csv")
-    if algo == "td3":
-        assert cols[:4] == EPISODE_BASE
-    else:
-        assert cols == EPISODE_BASE + EXTRA[algo]
+    assert cols == EPISODE_BASE + EXTRA[algo] + ["q_bias"]  # q_bias: every learner's (8.4)
     assert [int(r["env_step"]) for r in episodes] == [200]  # Pendulum: 200-step episodes
     assert int(episodes[0]["length"]) == 200
 

@@ -138,7 +138,8 @@ def assert_rows_match(logged: dict[int, dict], path: Path, skip=("env_step",)) -
     assert sorted(logged) == [int(r["env_step"]) for r in rows], path
     for r in rows:
         values = logged[int(r["env_step"])]
-        assert set(values) == set(r) - set(skip), path
+        # an empty cell (q_bias before the learning clock) is a scalar not logged
+        assert set(values) == {k for k, v in r.items() if v != ""} - set(skip), path
         bad = {k: (values[k], r[k]) for k in values if not same(values[k], r[k])}
         assert not bad, (path, bad)
 

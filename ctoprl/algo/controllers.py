@@ -333,7 +333,7 @@ class BiasController(OptimismController):
 
     name = "bias"
     columns = ("beta", "beta_bar")
-    SCALE_DECAY = 0.9
+    SCALE_DECAY, SCALE_STEP = 0.9, 0.1  # S <- 0.9 S + 0.1 |b|, as SPEC 8.3 writes it
 
     def __init__(self, lr: float = 0.05, beta_init: float = 0.0,
                  beta_min: float | None = -2.0, beta_max: float | None = 1.0) -> None:
@@ -369,7 +369,7 @@ class BiasController(OptimismController):
         if b is not None:
             size = abs(b)
             self.scale = size if self.n_updates == 0 else (
-                self.SCALE_DECAY * self.scale + (1.0 - self.SCALE_DECAY) * size)
+                self.SCALE_DECAY * self.scale + self.SCALE_STEP * size)
             self.n_updates += 1
             if self.scale > 0.0:
                 self.beta_bar = self._clip(self.beta_bar - self.lr * b / self.scale)

@@ -31,7 +31,14 @@ from .aggregate import (
     task_reference,
 )
 from .compare import render_compare
-from .figures import plot_aggregate, plot_ctop_beta, plot_curves, plot_top_arms, write_figures
+from .figures import (
+    plot_aggregate,
+    plot_ctop_beta,
+    plot_curves,
+    plot_q_bias,
+    plot_top_arms,
+    write_figures,
+)
 from .formatting import DAGGER, fmt_steps
 from .load import RunRecord, collect_runs, load_run, read_csv_columns
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
@@ -77,6 +84,7 @@ __all__ = [
     "plot_curves",
     "plot_ctop_beta",
     "plot_top_arms",
+    "plot_q_bias",
     "write_figures",
     "Aggregate",
     "task_reference",

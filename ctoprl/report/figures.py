@@ -3,6 +3,8 @@
 - ``curves_<task>.png``: mean evaluation return ± std across seeds per algorithm.
 - ``beta_ctop_<task>.png``: cTOP's beta_bar, mean ± std across seeds.
 - ``arms_top-td3_<task>.png``: TOP-TD3's arm probabilities, mean ± std across seeds.
+- ``q_bias_<task>.png``: the critic's bias q_bias (SPEC 8.4) over env steps, mean ± std
+  across seeds per algorithm.
 - ``aggregate.png``: the IQMs and P(cTOP > other) of :mod:`.aggregate` with their CIs.
 
 matplotlib is imported only inside :func:`_figure` and :func:`_save`, never at import
@@ -169,8 +171,28 @@ def plot_top_arms(task: str, runs: Sequence[RunRecord], path: Path) -> Path | No
     return _save(fig, path)
 
 
+def plot_q_bias(task: str, cells: Sequence[Cell], path: Path) -> Path | None:
+    """The critic's bias q_bias per algorithm, mean ± std across seeds (SPEC 8.4); None
+    when no run of the task has logged one."""
+    fig, ax = _new_axes(f"{task}: critic bias", "env steps", "q_bias = mean(Q - G)")
+    drawn = False
+    for i, c in enumerate(cells):
+        series = _episode_series([r.episodes() for r in c.runs], "q_bias")
+        if not series:
+            continue
+        grid, values = _interp_on_grid(series)
+        _band(ax, grid, values, f"C{i}", f"{algo_label(c.algo)} (n={len(series)})")
+        drawn = True
+    if not drawn:
+        return None
+    ax.axhline(0.0, color="k", lw=0.6, alpha=0.5)
+    ax.legend(loc="best")
+    return _save(fig, path)
+
+
 def write_figures(table: ResultsTable, out: Path) -> list[Path]:
-    """Learning curves per task, cTOP beta and TOP-TD3 arm plots where those runs exist."""
+    """Learning curves per task, cTOP beta and TOP-TD3 arm plots where those runs exist,
+    and the critic bias where runs logged it."""
     paths = []
     for task in table.tasks:
         slug = _slug(task)
@@ -182,6 +204,8 @@ def write_figures(table: ResultsTable, out: Path) -> list[Path]:
             runs = table.cell(task, "top-td3").runs
             p = plot_top_arms(task, runs, out / f"arms_top-td3_{slug}.png")
             paths += [p] if p else []
+        p = plot_q_bias(task, table.row(task), out / f"q_bias_{slug}.png")
+        paths += [p] if p else []
     return paths
 
 
