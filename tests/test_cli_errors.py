@@ -68,6 +68,9 @@ OUT_OF_RANGE = [
     (["--spsa-lr", "-1"], "--spsa-lr must be positive, got -1.0"),
     (["--spsa-lr", "0"], "--spsa-lr must be positive, got 0.0"),
     (["--spsa-lr", "nan"], "--spsa-lr must be a finite number, got nan"),
+    (["--bias-lr", "0"], "--bias-lr must be positive, got 0.0"),
+    (["--algo", "ctop-bias", "--beta-init", "uniform(-1,1)"],
+     "--beta-init of ctop-bias must be a number, got 'uniform(-1,1)'"),
     (["--spsa-lr", "2"], "--spsa-lr 2.0 above 1 needs --spsa-decay: its default 1 - spsa_lr "
                          "would be negative"),
     (["--bandit-lr", "0"], "--bandit-lr must be positive, got 0.0"),
@@ -127,7 +130,7 @@ def test_out_of_range_option_is_one_line_exit_2_and_writes_nothing(tmp_path, cap
 
 def test_every_numeric_option_has_a_range_in_the_table():
     numeric = [f for f in fields(TrainConfig) if str(f.type).split()[0] in ("int", "float")]
-    assert len(numeric) == 32  # the filter finds them all
+    assert len(numeric) == 33  # the filter finds them all
     tested = {a.split("=")[0] for extra, _ in OUT_OF_RANGE for a in extra if a.startswith("--")}
     for f in numeric:
         assert "range" in f.metadata, f.name  # what TrainConfig.validate checks
