@@ -23,19 +23,23 @@ from .stack import Stack
 
 class EpisodeBias:
     """``bias(i, length, env_step)``: agent ``i``'s b over the episode of ``length`` steps
-    that ended at ``env_step`` (None before the clock, or with no usable step)."""
+    that ended at ``env_step`` (None before the clock, or with no usable step).
+    ``max_episode_steps``: the env's time limit (None: none), for :meth:`note`."""
 
-    def __init__(self, stack: Stack, random_steps: int, gamma: float):
+    def __init__(self, stack: Stack, random_steps: int, gamma: float, env_id: str,
+                 max_episode_steps: int | None):
         self.stack, self.random_steps, self.gamma = stack, int(random_steps), float(gamma)
         self.horizon = bias_horizon(self.gamma)
+        self.env_id, self.max_episode_steps = env_id, max_episode_steps
 
-    def warn_if_never_usable(self, env_id: str, max_episode_steps: int | None) -> None:
-        """One line at the start where only terminated episodes can give a b."""
-        limit = max_episode_steps
+    def note(self) -> None:
+        """One line on stderr where only terminated episodes can give a b (at the start of
+        a run, after its checks, so that a refusal stays one line)."""
+        limit = self.max_episode_steps
         if self.horizon is not None and (limit is None or limit > self.horizon):
             return
         why = ("gamma = 1" if self.horizon is None else
-               f"{env_id}'s episodes end by {limit} steps, not more than H_b = "
+               f"{self.env_id}'s episodes end by {limit} steps, not more than H_b = "
                f"{self.horizon} of gamma {self.gamma:g}")
         print(f"ctoprl: q_bias comes only from episodes that terminate here ({why}): an env "
               "that never terminates logs none, and ctop-bias's beta does not move",

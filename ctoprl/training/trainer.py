@@ -111,8 +111,8 @@ class Trainer:
                            min(self.c0.buffer_size, self.c0.total_steps), self.device,
                            compile=self.c0.compile)
         # The critic's bias at each episode's end (SPEC 8.3, 8.4): reads the stack only.
-        self.episode_bias = EpisodeBias(self.stack, self.c0.random_steps, self.c0.gamma)
-        self.episode_bias.warn_if_never_usable(self.c0.env, max_episode_steps)
+        self.episode_bias = EpisodeBias(self.stack, self.c0.random_steps, self.c0.gamma,
+                                        self.c0.env, max_episode_steps)
         self.loop = LoopCounters()
         self.metrics = TrainMetrics(self.n)
         # The deterministic actions for the agents' current observations, when the last
@@ -195,6 +195,7 @@ class Trainer:
         self._t0 = time.perf_counter() - self.loop.wall_s
         try:
             self._open_logs()
+            self.episode_bias.note()
             self._loop()
         except Stopped as exc:
             self._finish_all(RunState.INTERRUPTED, str(exc))
