@@ -122,6 +122,9 @@ class TrainConfig:
         "{}", 'keyword arguments of gymnasium.make as JSON, e.g. \'{"ctrl_cost_weight": 0.05}\' '
               "(a mapping in a config file); for training and evaluation", ENV)
     seed: int = _opt(0, "seed of the run (networks, envs, noise)", NON_NEGATIVE, AGENT)
+    variant: str | None = field(default=None, metadata={  # set by a grid: ctoprl.variants
+        "help": "the grid's fields that name this run beside its algorithm", "role": AGENT,
+        "cost": False, "cli": False})
     total_steps: int = _opt(1_000_000, "env steps to train for", COUNT, LENGTH)
 
     # --- common TD3-family (SPEC section 1) ---

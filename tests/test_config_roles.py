@@ -22,6 +22,7 @@ def other_value(name: str):
                "actor_hidden": "64,64", "critic_hidden": "64,64",
                "precision": "bf16", "device": "auto", "beta_init": "0.5",
                "bandit_arms": "-1,0,0.5", "algo": "top-td3", "wandb": True,
+               "variant": "gamma",
                "wandb_project": "p", "wandb_group": "g", "wandb_tags": "a,b"}
     if name in special:
         return special[name]

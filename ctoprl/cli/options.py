@@ -14,6 +14,7 @@ from dataclasses import MISSING, fields
 from typing import Any
 
 from ..config import ALGO_DEFAULTS, ALGOS, TrainConfig, kebab, load_config_file
+from ..variants import Axis, file_axes, merge_axes, parse_axis
 
 
 def _field_type(annotation: str):
@@ -38,6 +39,8 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
     """One option per TrainConfig field; unset options stay absent from the namespace."""
     group = parser.add_argument_group("hyperparameters (SPEC defaults)")
     for f in fields(TrainConfig):
+        if f.metadata.get("cli") is False:  # set by the program (a grid's variant)
+            continue
         default = f.default if f.default is not MISSING else None
         shown = f.metadata.get("shown") or _default_text(f.name, default)
         help_text = f"{f.metadata.get('help', '')} [default: {shown}]"
@@ -56,7 +59,15 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
                                type=_optional(kind) if optional else kind, help=help_text,
                                metavar=kind.__name__.upper())
     parser.add_argument("--config", dest="config_file", default=None, metavar="FILE",
-                        help="YAML or JSON file of options (keys as the option names)")
+                        help="YAML or JSON file of options (keys as the option names; "
+                             "grid: a mapping of options to lists of values)")
+    parser.add_argument(
+        "--grid", action="append", default=None, metavar="FIELD=VALUES",
+        help="train every value of an option, e.g. --grid spsa_lr=0.05,0.1 (numbers and "
+             "names) or --grid 'critic_hidden=[\"256,256\",\"400,300\"]' (a JSON list, "
+             "for values with commas, parentheses or JSON); several --grid form a product, "
+             "less the options an algorithm ignores; each run goes to "
+             "<out>/<env>/<variant>/seed_<n>/")
 
 
 def _optional(kind):
@@ -67,13 +78,28 @@ def _optional(kind):
     return convert
 
 
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """Dataclass defaults, then the config file, then the command line."""
-    values: dict[str, Any] = {}
+def file_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The config file's options (its keys checked), without its ``grid``."""
+    if not getattr(args, "config_file", None):
+        return {}
+    data = {k: v for k, v in load_config_file(args.config_file).items() if k != "grid"}
+    TrainConfig.from_dict(data, source=f"config file {args.config_file!r}")  # checks keys
+    return {k.replace("-", "_"): v for k, v in data.items()}
+
+
+def grid_axes(args: argparse.Namespace) -> list[Axis]:
+    """The grid's axes: the config file's ``grid:``, then each ``--grid`` (which wins)."""
+    from_file: list[Axis] = []
     if getattr(args, "config_file", None):
         data = load_config_file(args.config_file)
-        TrainConfig.from_dict(data, source=f"config file {args.config_file!r}")  # checks keys
-        values.update({k.replace("-", "_"): v for k, v in data.items()})
+        if "grid" in data:
+            from_file = file_axes(data["grid"], f"config file {args.config_file!r}")
+    return merge_axes(from_file, [parse_axis(t) for t in getattr(args, "grid", None) or []])
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """Dataclass defaults, then the config file, then the command line."""
+    values: dict[str, Any] = file_options(args)
     names = {f.name for f in fields(TrainConfig)}
     for name in names:
         if name in vars(args):
@@ -83,11 +109,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 def explicit_options(args: argparse.Namespace) -> dict[str, Any]:
     """The options a user set (config file, then command line), and only those."""
-    values: dict[str, Any] = {}
-    if getattr(args, "config_file", None):
-        data = load_config_file(args.config_file)
-        TrainConfig.from_dict(data, source=f"config file {args.config_file!r}")  # checks keys
-        values.update({k.replace("-", "_"): v for k, v in data.items()})
+    values: dict[str, Any] = file_options(args)
     for f in fields(TrainConfig):
         if f.name in vars(args):
             values[f.name] = getattr(args, f.name)

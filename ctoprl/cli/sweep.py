@@ -6,17 +6,18 @@ from __future__ import annotations
 import argparse
 from dataclasses import fields
 
-from ..config import TrainConfig, load_config_file
+from ..config import TrainConfig
 from ..sweep import PRESETS, GridSpec, SweepOptions, build_grid, run_sweep
 from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV
-from .options import add_config_options, config_from_args
+from .options import add_config_options, config_from_args, file_options, grid_axes
 
 
 def add_sweep_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "sweep", help="train a grid of algorithms x envs x seeds (locally or on Ray)",
-        description="Train every combination of --algos, --envs and --seeds with the same "
-                    "options into <out>/<env>/<algo>/seed_<n>/. Rerunning the same command "
+        description="Train every combination of --algos, --envs, --seeds and --grid values "
+                    "with the same options into <out>/<env>/<variant>/seed_<n>/ (the variant: "
+                    "the algorithm, plus the grid's values it reads). Rerunning the same command "
                     "skips finished runs, resumes interrupted ones from their checkpoints "
                     "and redoes failed ones.")
     g = p.add_argument_group("grid")
@@ -65,11 +66,10 @@ def add_sweep_parser(sub) -> argparse.ArgumentParser:
 def grid_spec(args: argparse.Namespace) -> GridSpec:
     """The grid asked for on the command line (and in ``--config FILE``)."""
     names = {f.name for f in fields(TrainConfig)}
-    given = {k for k in vars(args) if k in names}
-    if getattr(args, "config_file", None):
-        given |= {k.replace("-", "_") for k in load_config_file(args.config_file)}
+    given = {k for k in vars(args) if k in names} | set(file_options(args))
     return GridSpec(base=config_from_args(args), given=frozenset(given), algos=args.algos,
-                    envs=args.envs, seeds=args.seeds, preset=args.preset, out=args.out)
+                    envs=args.envs, seeds=args.seeds, preset=args.preset, out=args.out,
+                    axes=grid_axes(args))
 
 
 def sweep_options(args: argparse.Namespace) -> SweepOptions:

@@ -24,14 +24,21 @@ from ..storage.tracking import require_tracking
 from ..training.device import check_precision
 from ..training.envs import config_env
 from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV, default_every_s
-from .options import add_config_options, config_from_args, explicit_options
+from ..variants import (
+    single_values,
+    unique_runs,
+    variant_config,
+    variant_name,
+    variant_options,
+)
+from .options import add_config_options, config_from_args, explicit_options, grid_axes
 
 
 def add_train_parser(sub) -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train one or several agents",
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     train.add_argument("--out", default=None, help="run folder (several agents: "
-                       "<out>/<env>/<algo>/seed_<n>/)")
+                       "<out>/<env>/<variant>/seed_<n>/)")
     train.add_argument("--resume", default=None, metavar="RUN_DIR",
                        help="go on from the checkpoints of the run in RUN_DIR (a solo or a "
                             "multi-agent --out folder); options may only raise --total-steps")
@@ -74,7 +81,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     base = config_from_args(args)
     algos = [a.strip() for a in str(base.algo).split(",") if a.strip()]
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
-    configs = [replace(base, algo=a, seed=s).resolved() for a in algos for s in seeds]
+    axes = grid_axes(args)
+    base = replace(base, **single_values(axes))
+    configs = unique_runs([variant_config(replace(base, seed=s), v)
+                           for v in variant_options(algos, axes) for s in seeds])
     require_tracking(configs)  # --wandb without wandb installed: one line, exit 2
     check_precision(configs)  # bf16 where it is emulated: one line, unless allowed
     config_env(configs[0]).close()  # an unknown id, bad kwargs or an unfit env: one line
@@ -107,6 +117,9 @@ def cmd_resume(args: argparse.Namespace) -> int:
         raise ConfigError(f"run folder {str(run)!r} does not exist")
     changes = explicit_options(args)
     saved = run_configs(run)[1]
+    axes = grid_axes(args)
+    changes.update(single_values(axes))  # one value: an option like any other
+    _check_same_variants(run, saved, changes.get("algo"), axes)
     _check_same_agents(run, saved, changes, args.seeds)
     resumed = [replace(c, **resume_changes(changes)) for c in saved]
     require_tracking(resumed)  # before run.json changes
@@ -142,3 +155,18 @@ def _check_same_agents(run: Path, saved: list[TrainConfig], changes: dict,
     if seeds is not None and sorted(set(seeds)) != sorted({c.seed for c in saved}):
         raise ConfigError(f"cannot resume {str(run)!r}: the seeds {sorted(set(seeds))} are "
                           f"not the run's ({sorted({c.seed for c in saved})})")
+
+
+def _check_same_variants(run: Path, saved: list[TrainConfig], algos: str | None,
+                         axes: list) -> None:
+    """--grid given again must name the run's own variants."""
+    if not any(len(a.values) > 1 for a in axes):
+        return
+    names = [a.strip() for a in str(algos).split(",") if a.strip()] if algos else sorted(
+        {c.algo for c in saved})
+    base = replace(saved[0], variant=None)
+    want = sorted({variant_name(variant_config(base, v)) for v in variant_options(names, axes)})
+    have = sorted({variant_name(c) for c in saved})
+    if want != have:
+        raise ConfigError(f"cannot resume {str(run)!r}: --grid names the variants "
+                          f"{', '.join(want)}, not the run's ({', '.join(have)})")

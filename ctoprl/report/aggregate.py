@@ -44,6 +44,10 @@ class Aggregate:
     confidence: float
     reps: int
     notes: list[str] = field(default_factory=list)
+    labels: dict[str, str] = field(default_factory=dict)  # variant -> its label
+
+    def label(self, algo: str) -> str:
+        return self.labels.get(algo) or algo_label(algo)
 
 
 # ----------------------------------------------------------------------------- computing
@@ -76,7 +80,8 @@ def compute_aggregate(
     seed: int = 0,
 ) -> Aggregate:
     """IQM and probability of improvement over the tasks every algorithm has scores on."""
-    agg = Aggregate([], {}, {}, {}, {}, confidence, reps)
+    agg = Aggregate([], {}, {}, {}, {}, confidence, reps,
+                    labels={a: table.label(a) for a in table.algos})
     _choose_tasks(agg, table, references)
     norm = {a: [table.cell(t, a).scores / abs(agg.references[t][0]) for t in agg.tasks]
             for a in table.algos}
@@ -114,7 +119,7 @@ def _usable_algos(agg: Aggregate, algos: Sequence[str]) -> list[str]:
     usable = [a for a in algos if agg.tasks and agg.runs[a] >= MIN_AGGREGATE_RUNS]
     for a in algos:
         if a not in usable:
-            agg.notes.append(f"{algo_label(a)}: runs on the common tasks {agg.runs[a]}, "
+            agg.notes.append(f"{agg.label(a)}: runs on the common tasks {agg.runs[a]}, "
                              f"fewer than {MIN_AGGREGATE_RUNS}: no aggregate")
     return usable
 
@@ -139,12 +144,12 @@ def render_aggregate_md(agg: Aggregate) -> str:
         lines.append("")
     if agg.iqm:
         lines += [f"| Algorithm | IQM | {ci} | runs |", "|---|---|---|---|"]
-        lines += [f"| {algo_label(a)} | {e.value:.3f} | [{e.low:.3f}, {e.high:.3f}] | "
+        lines += [f"| {agg.label(a)} | {e.value:.3f} | [{e.low:.3f}, {e.high:.3f}] | "
                   f"{agg.runs[a]} |" for a, e in agg.iqm.items()]
         lines.append("")
     if agg.poi:
         lines += [f"| Probability of improvement | estimate | {ci} |", "|---|---|---|"]
-        lines += [f"| P({algo_label(x)} > {algo_label(y)}) | {e.value:.3f} | "
+        lines += [f"| P({agg.label(x)} > {agg.label(y)}) | {e.value:.3f} | "
                   f"[{e.low:.3f}, {e.high:.3f}] |" for (x, y), e in agg.poi.items()]
         lines.append("")
     lines += [f"Note: {n}" for n in agg.notes]

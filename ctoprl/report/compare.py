@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from .formatting import DAGGER, csv_flag, csv_number, decimals_for, fmt_steps, plus_minus, text_of
-from .table import Cell, ResultsTable, algo_label, order_algos, order_tasks
+from .table import Cell, ResultsTable, algo_label, order_tasks, order_variants
 
 
 def _compare_cell(c: Cell | None, d: int) -> str:
@@ -26,7 +26,7 @@ def _compare_cell(c: Cell | None, d: int) -> str:
 def _compare_keys(tables: Sequence[ResultsTable]) -> list[tuple[str, str]]:
     """(task, algo) pairs with runs in at least one root, in the tables' order."""
     tasks = order_tasks({t for tab in tables for t in tab.tasks})
-    algos = order_algos({a for tab in tables for a in tab.algos})
+    algos = order_variants([r for tab in tables for c in tab.cells.values() for r in c.runs])
     return [(t, a) for t in tasks for a in algos
             if any(tab.cells.get((t, a)) and tab.cells[(t, a)].runs for tab in tables)]
 
@@ -56,7 +56,8 @@ def render_compare(tables: Sequence[ResultsTable], roots: Sequence[Path]) -> tup
         cs = [tab.cells.get((task, algo)) for tab in tables]
         d = decimals_for([c.mean for c in cs if c is not None])
         diffs = [_diff(cs[0], c) for c in cs[1:]]
-        cells = [task, algo_label(algo)] + [_compare_cell(c, d) for c in cs]
+        label = next((c.label for c in cs if c is not None and c.runs), algo_label(algo))
+        cells = [task, label] + [_compare_cell(c, d) for c in cs]
         cells += ["—" if math.isnan(x) else f"{x:+.{d}f}" for x in diffs]
         lines.append("| " + " | ".join(cells) + " |")
         rows.append(_compare_row(task, algo, cs, diffs))

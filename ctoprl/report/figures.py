@@ -22,7 +22,7 @@ import numpy as np
 from . import stats
 from .aggregate import Aggregate
 from .load import RunRecord
-from .table import Cell, ResultsTable, algo_label
+from .table import Cell, ResultsTable
 
 # ----------------------------------------------------------------------------- canvas
 
@@ -119,19 +119,20 @@ def plot_curves(task: str, cells: Sequence[Cell], path: Path) -> Path:
         color = f"C{i}"
         full = np.where(count == len(curves), mean, np.nan)
         ax.plot(steps, mean, color=color, ls="--", alpha=0.6)
-        ax.plot(steps, full, color=color, label=f"{algo_label(c.algo)} (n={len(curves)})")
+        ax.plot(steps, full, color=color, label=f"{c.label} (n={len(curves)})")
         ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2)
     ax.legend(loc="best")
     return _save(fig, path)
 
 
-def plot_ctop_beta(task: str, runs: Sequence[RunRecord], path: Path) -> Path | None:
+def plot_ctop_beta(task: str, runs: Sequence[RunRecord], path: Path,
+                   label: str = "cTOP") -> Path | None:
     """cTOP's beta_bar per seed (thin) and its mean ± std across seeds; None without data."""
     series = _episode_series([r.episodes() for r in runs], "beta_bar")
     if not series:
         return None
     grid, values = _interp_on_grid(series)
-    fig, ax = _new_axes(f"{task}: cTOP beta_bar", "env steps", "beta_bar")
+    fig, ax = _new_axes(f"{task}: {label} beta_bar", "env steps", "beta_bar")
     for row in values:
         ax.plot(grid, row, color="C0", lw=0.6, alpha=0.35)
     _band(ax, grid, values, "C0", f"mean ± std (n={len(series)})")
@@ -147,7 +148,8 @@ def _arm_values(runs: Sequence[RunRecord]) -> list[str]:
     return [str(a) for a in arms]
 
 
-def plot_top_arms(task: str, runs: Sequence[RunRecord], path: Path) -> Path | None:
+def plot_top_arms(task: str, runs: Sequence[RunRecord], path: Path,
+                  label: str = "TOP-TD3") -> Path | None:
     """TOP-TD3's arm probabilities p_i, mean ± std across seeds; None without data."""
     episodes = [r.episodes() for r in runs]  # read each file once: they can be long
     columns = sorted({c for cols in episodes for c in cols if re.fullmatch(r"p_\d+", c)},
@@ -155,7 +157,7 @@ def plot_top_arms(task: str, runs: Sequence[RunRecord], path: Path) -> Path | No
     if not columns:
         return None
     arms = _arm_values(runs)
-    fig, ax = _new_axes(f"{task}: TOP-TD3 arm probabilities", "env steps", "probability")
+    fig, ax = _new_axes(f"{task}: {label} arm probabilities", "env steps", "probability")
     for i, col in enumerate(columns):
         series = _episode_series(episodes, col)
         if not series:
@@ -170,17 +172,20 @@ def plot_top_arms(task: str, runs: Sequence[RunRecord], path: Path) -> Path | No
 
 
 def write_figures(table: ResultsTable, out: Path) -> list[Path]:
-    """Learning curves per task, cTOP beta and TOP-TD3 arm plots where those runs exist."""
+    """Learning curves per task, cTOP beta and TOP-TD3 arm plots where those runs exist
+    (one per variant: ``beta_<variant>_<task>.png``)."""
     paths = []
     for task in table.tasks:
         slug = _slug(task)
         paths.append(plot_curves(task, table.row(task), out / f"curves_{slug}.png"))
-        if "ctop" in table.algos:
-            p = plot_ctop_beta(task, table.cell(task, "ctop").runs, out / f"beta_ctop_{slug}.png")
-            paths += [p] if p else []
-        if "top-td3" in table.algos:
-            runs = table.cell(task, "top-td3").runs
-            p = plot_top_arms(task, runs, out / f"arms_top-td3_{slug}.png")
+        for variant in table.algos:
+            c, algo = table.cell(task, variant), table.algo_of(variant)
+            if algo == "ctop":
+                p = plot_ctop_beta(task, c.runs, out / f"beta_{variant}_{slug}.png", c.label)
+            elif algo == "top-td3":
+                p = plot_top_arms(task, c.runs, out / f"arms_{variant}_{slug}.png", c.label)
+            else:
+                continue
             paths += [p] if p else []
     return paths
 
@@ -195,9 +200,9 @@ def plot_aggregate(agg: Aggregate, path: Path) -> Path | None:
     panels = 2 if agg.poi else 1
     fig = _figure(figsize=(4.2 * panels, 0.6 * max(len(agg.iqm), 2) + 1.4))
     axes = np.atleast_1d(fig.subplots(1, panels))
-    _ci_panel(axes[0], {algo_label(a): e for a, e in agg.iqm.items()}, "IQM (normalised)")
+    _ci_panel(axes[0], {agg.label(a): e for a, e in agg.iqm.items()}, "IQM (normalised)")
     if agg.poi:
-        labels = {f"P(cTOP > {algo_label(y)})": e for (_, y), e in agg.poi.items()}
+        labels = {f"P(cTOP > {agg.label(y)})": e for (_, y), e in agg.poi.items()}
         _ci_panel(axes[1], labels, "probability of improvement")
         axes[1].axvline(0.5, color="k", lw=0.6, ls="--")
     return _save(fig, path)

@@ -1,8 +1,9 @@
 """Run folders: reading one, and scanning a results root for all of them.
 
 A run folder holds ``config.json`` and ``evals.csv`` or ``status.json`` (SPEC section 7).
-A root may hold the same env/algo/seed twice (a rerun elsewhere below it); only one of
-them is kept, so that no seed counts twice.
+A root may hold the same env/variant/seed twice (a rerun elsewhere below it); only one of
+them is kept, so that no seed counts twice. A run's variant is what its config.json's
+``variant`` names (a grid over options: ``ctoprl.variants``), else its algorithm.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,11 @@ class RunRecord:
     config: dict[str, Any]
     eval_steps: np.ndarray  # sorted, one evaluation per env_step
     eval_returns: np.ndarray
+    variant: str = ""  # the variant's name (ctoprl.variants); the algorithm for a plain run
+    variant_values: dict[str, Any] = field(default_factory=dict)  # the grid's values
+
+    def __post_init__(self) -> None:
+        self.variant = self.variant or self.algo
 
     @property
     def finished(self) -> bool:
@@ -90,7 +96,10 @@ def load_run(folder: Path) -> RunRecord | None:
     progress = status.get("env_step")
     if not isinstance(progress, int):
         progress = int(steps[-1]) if steps.size else 0
+    variant = data.get("variant") if isinstance(data.get("variant"), dict) else {}
+    values = variant.get("values") if isinstance(variant.get("values"), dict) else {}
     return RunRecord(
+        variant=str(variant.get("name") or ""), variant_values=values,
         path=folder,
         algo=str(cfg["algo"]).lower(),
         env=str(cfg["env"]),
@@ -130,10 +139,11 @@ def scan_root(root: Path) -> tuple[list[RunRecord], list[str]]:
 
 
 def _drop_duplicates(runs: list[RunRecord], notes: list[str]) -> list[RunRecord]:
-    """Keep one run per (env, algo, seed): the finished, furthest one, so no seed counts twice."""
+    """Keep one run per (env, variant, seed): the finished, furthest one, so no seed counts
+    twice."""
     best: dict[tuple[str, str, int], RunRecord] = {}
     for run in runs:
-        key = (run.env, run.algo, run.seed)
+        key = (run.env, run.variant, run.seed)
         other = best.get(key)
         if other is None:
             best[key] = run
@@ -142,7 +152,7 @@ def _drop_duplicates(runs: list[RunRecord], notes: list[str]) -> list[RunRecord]
         best[key] = keep
         notes.append(f"duplicate {key[0]}/{key[1]}/seed {key[2]}: using {keep.path}, "
                      f"ignoring {drop.path}")
-    return [r for r in runs if best[(r.env, r.algo, r.seed)] is r]
+    return [r for r in runs if best[(r.env, r.variant, r.seed)] is r]
 
 
 def _run_rank(run: RunRecord) -> tuple[bool, int, int]:
@@ -150,5 +160,5 @@ def _run_rank(run: RunRecord) -> tuple[bool, int, int]:
 
 
 def collect_runs(root: Path | str) -> list[RunRecord]:
-    """Every run folder found below ``root`` (by its config.json), one per env/algo/seed."""
+    """Every run folder found below ``root`` (by its config.json), one per env/variant/seed."""
     return scan_root(Path(root))[0]

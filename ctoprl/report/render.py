@@ -20,7 +20,7 @@ CSV_COLUMNS = ("task", "algo", "mean", "std", "seeds", "steps", "bold")
 
 
 def _header(table: ResultsTable) -> list[str]:
-    header = ["Task"] + [algo_label(a) for a in table.algos]
+    header = ["Task"] + [table.label(a) for a in table.algos]
     return header + [f"{algo_label(a)} (paper)" for a in table.paper_algos]
 
 
@@ -44,7 +44,7 @@ def _footnotes(table: ResultsTable) -> list[str]:
     for task in table.tasks:
         for c in table.row(task):
             if c.runs and c.reasons:
-                lines.append(f"{task}, {algo_label(c.algo)}: " + "; ".join(c.reasons) + ".")
+                lines.append(f"{task}, {c.label}: " + "; ".join(c.reasons) + ".")
     return lines
 
 

@@ -1,6 +1,7 @@
 """The results table (SPEC section 5): cells of runs per task and algorithm.
 
-Rows are tasks, columns algorithms (cTOP, TOP-TD3, TD3, then others); a cell is the
+Rows are tasks, columns algorithms (cTOP, TOP-TD3, TD3, then others), or the variants of
+a grid over options (each algorithm's plain runs first, then its variants); a cell is the
 mean ± std (population, ddof=0) across seeds of each seed's final evaluation score (or
 the mean of its last ``last_k`` evaluations), with its number of seeds and env steps.
 An entry is bold when mean + std >= the row's best mean. The paper's Table 1 (SPEC
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..variants import variant_label
 from .formatting import fmt_steps
 from .load import RunRecord
 
@@ -56,10 +58,23 @@ def algo_label(algo: str) -> str:
     return ALGO_LABELS.get(algo, algo)
 
 
+def run_label(run: RunRecord) -> str:
+    """``cTOP`` for a plain run; ``cTOP spsa_lr=0.05`` for a variant of a grid."""
+    return variant_label(algo_label(run.algo), run.variant_values)
+
+
 def order_algos(algos: set[str]) -> list[str]:
     """The paper's algorithms first, in the paper's order, then the others alphabetically."""
     known = [a for a in ALGO_ORDER if a in algos]
     return known + sorted(algos - set(ALGO_ORDER))
+
+
+def order_variants(runs: Sequence[RunRecord]) -> list[str]:
+    """The variants: by algorithm (:func:`order_algos`), each plain run before the
+    algorithm's variants, which follow in name order."""
+    algo_of = {r.variant: r.algo for r in runs}
+    order = order_algos(set(algo_of.values()))
+    return sorted(algo_of, key=lambda v: (order.index(algo_of[v]), v != algo_of[v], v))
 
 
 def order_tasks(tasks: set[str]) -> list[str]:
@@ -75,7 +90,8 @@ def order_tasks(tasks: set[str]) -> list[str]:
 
 @dataclass
 class Cell:
-    """One (task, algorithm) entry of the table."""
+    """One (task, variant) entry of the table (``algo``: the variant's name, the algorithm
+    for a plain run)."""
 
     task: str
     algo: str
@@ -110,6 +126,10 @@ class Cell:
     def paper(self) -> tuple[float, float] | None:
         return PAPER_TABLE.get((task_name(self.task), self.algo))
 
+    @property
+    def label(self) -> str:
+        return run_label(self.runs[0]) if self.runs else algo_label(self.algo)
+
 
 @dataclass
 class ResultsTable:
@@ -130,6 +150,16 @@ class ResultsTable:
     def cell(self, task: str, algo: str) -> Cell:
         return self.cells[(task, algo)]
 
+    def label(self, algo: str) -> str:
+        """The column's label: its algorithm's, with a variant's values."""
+        runs = [r for t in self.tasks for r in self.cells[(t, algo)].runs]
+        return run_label(runs[0]) if runs else algo_label(algo)
+
+    def algo_of(self, variant: str) -> str:
+        """The algorithm of a column (a variant's name, or an algorithm)."""
+        runs = [r for t in self.tasks for r in self.cells[(t, variant)].runs]
+        return runs[0].algo if runs else variant
+
     def row(self, task: str) -> list[Cell]:
         return [self.cells[(task, a)] for a in self.algos]
 
@@ -140,11 +170,11 @@ class ResultsTable:
 def build_table(runs: Sequence[RunRecord], last_k: int = 1) -> ResultsTable:
     """Group runs into cells, then apply the bolding rule and the partial-result marks."""
     tasks = order_tasks({r.env for r in runs})
-    algos = order_algos({r.algo for r in runs})
+    algos = order_variants(runs)
     cells = {}
     for task in tasks:
         for algo in algos:
-            group = sorted((r for r in runs if r.env == task and r.algo == algo),
+            group = sorted((r for r in runs if r.env == task and r.variant == algo),
                            key=lambda r: r.seed)
             scores = np.array([r.score(last_k) for r in group])
             cells[(task, algo)] = Cell(task, algo, group, scores[~np.isnan(scores)])

@@ -6,8 +6,8 @@ into the first root (or ``out``):
 
 - ``table.md``, ``table.tex``, ``table.csv``: SPEC section 5's table (:mod:`.table`,
   :mod:`.render`).
-- ``curves_<task>.png``, ``beta_ctop_<task>.png``, ``arms_top-td3_<task>.png``
-  (:mod:`.figures`).
+- ``curves_<task>.png``, ``beta_<variant>_<task>.png`` (cTOP's: ``beta_ctop_<task>.png``),
+  ``arms_<variant>_<task>.png`` (:mod:`.figures`).
 - ``aggregate.md``, ``aggregate.csv``, ``aggregate.png``: IQM of normalised scores per
   algorithm and the probability that cTOP improves on each other algorithm, with
   95% stratified-bootstrap confidence intervals (:mod:`.aggregate`, :mod:`.stats`).

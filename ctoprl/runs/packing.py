@@ -17,6 +17,7 @@ from ..config import ConfigError, TrainConfig, stack_key
 from ..storage.runfolder import env_folder
 from ..training.envs import config_env, env_dims
 from ..training.replay import StackedReplay
+from ..variants import variant_name
 
 
 class Disposition(str, Enum):
@@ -61,9 +62,10 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def agent_dir(out: Path, config: TrainConfig) -> Path:
-    """The SPEC's layout of a multi-agent run: ``<out>/<env>/<algo>/seed_<n>/`` (the env
-    one folder level: :func:`env_folder`)."""
-    return Path(out) / env_folder(config.env) / config.algo / f"seed_{config.seed}"
+    """The SPEC's layout of a multi-agent run: ``<out>/<env>/<variant>/seed_<n>/`` (the env
+    one folder level: :func:`env_folder`; the variant the algorithm for a plain run:
+    :func:`ctoprl.variants.variant_name`)."""
+    return Path(out) / env_folder(config.env) / variant_name(config) / f"seed_{config.seed}"
 
 
 @dataclass
@@ -81,10 +83,10 @@ class StackJob:
 
     @property
     def label(self) -> str:
-        """``Hopper-v5 [ctop 0,2 | top-td3 1]``: the env and each algorithm's seeds."""
+        """``Hopper-v5 [ctop 0,2 | top-td3 1]``: the env and each variant's seeds."""
         by_algo: dict[str, list[str]] = {}
         for c in self.configs:
-            by_algo.setdefault(c.algo, []).append(str(c.seed))
+            by_algo.setdefault(variant_name(c), []).append(str(c.seed))
         parts = " | ".join(f"{a} {','.join(s)}" for a, s in sorted(by_algo.items()))
         return f"{self.configs[0].env} [{parts}]"
 

@@ -6,7 +6,7 @@ written (:class:`~ctoprl.storage.logs.RunLogger` feeds both). wandb is an option
 wrong (it cannot start, a log call fails) costs the W&B copy only: one warning on stderr,
 and the run goes on.
 
-One W&B run per agent: its name is the run folder's (``<env>/<algo>/seed_<n>`` in the
+One W&B run per agent: its name is the run folder's (``<env>/<variant>/seed_<n>`` in the
 layout of a multi-agent run or a sweep), its group ``--wandb-group`` or the ``--out``
 folder of that layout, its config the resolved config. Every scalar is logged with
 ``env_step``, the x-axis of every chart (``define_metric``). Its files lie in
@@ -33,6 +33,7 @@ from typing import Any
 
 from ..config import ConfigError, TrainConfig, parse_tags
 from ..errors import describe
+from ..variants import variant_name
 from .files import read_json, write_json_atomic
 from .runfolder import WANDB_ID_FILE, env_folder
 
@@ -87,13 +88,14 @@ class Tracking:
 
 
 def run_names(run_dir: Path, config: TrainConfig) -> tuple[str, str | None]:
-    """(W&B name, default group): ``<out>/<env>/<algo>/seed_<n>`` (a multi-agent run, a
-    sweep) -> ("<env>/<algo>/seed_<n>", "<out>"'s name); another folder -> (its name, None)."""
+    """(W&B name, default group): ``<out>/<env>/<variant>/seed_<n>`` (a multi-agent run, a
+    sweep) -> ("<env>/<variant>/seed_<n>", "<out>"'s name); another folder -> (its name, None)."""
     path = Path(run_dir).resolve()
-    layout = (path.name == f"seed_{config.seed}" and path.parent.name == config.algo
+    variant = variant_name(config)
+    layout = (path.name == f"seed_{config.seed}" and path.parent.name == variant
               and path.parent.parent.name == env_folder(config.env))
     if layout:
-        return f"{config.env}/{config.algo}/{path.name}", path.parents[2].name or None
+        return f"{config.env}/{variant}/{path.name}", path.parents[2].name or None
     return path.name, None
 
 

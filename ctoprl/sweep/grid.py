@@ -12,6 +12,14 @@ from ..runs.packing import agent_dir, parse_seeds
 from ..storage.tracking import require_tracking
 from ..training.device import check_precision
 from ..training.envs import config_env
+from ..variants import (
+    Axis,
+    single_values,
+    unique_runs,
+    variant_config,
+    variant_name,
+    variant_options,
+)
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's Table 1: 3 algorithms x 3 tasks x 5 seeds, 1M env steps each.
@@ -26,6 +34,18 @@ PRESETS: dict[str, dict[str, Any]] = {
                 "walker-walk", "ball_in_cup-catch")),
             "seeds": "0-4", "total_steps": 1_000_000, "out": "results/dmc"},
 }
+# A preset's "variants" lists its runs' options (algo included) instead of a product of
+# "algos" (ctoprl.variants). SPEC section 8's learners side by side, to enable once the
+# fields spsa_schedule and spsa_sides and the algorithm ctop-bias are merged (and their
+# entries of ctoprl.variants.USED_WHEN uncommented):
+BETA_PRESET: dict[str, Any] = {
+    "variants": [{"algo": "top-td3"}, {"algo": "ctop"},
+                 {"algo": "ctop", "spsa_schedule": "spall"},
+                 {"algo": "ctop", "spsa_schedule": "spall", "spsa_sides": 2},
+                 {"algo": "ctop-bias"}],
+    "envs": "Hopper-v5,Walker2d-v5,HalfCheetah-v5", "seeds": "0-4",
+    "total_steps": 1_000_000, "out": "results/beta"}
+# PRESETS["beta"] = BETA_PRESET
 
 
 @dataclass
@@ -41,6 +61,7 @@ class GridSpec:
     seeds: str | None = None
     preset: str | None = None
     out: str | None = None
+    axes: list[Axis] = field(default_factory=list)  # --grid and a config file's grid:
 
 
 @dataclass
@@ -50,8 +71,14 @@ class Grid:
     seeds: list[int]
     base: TrainConfig
     out: Path
-    configs: list[TrainConfig]  # resolved, one per (env, algo, seed)
+    configs: list[TrainConfig]  # resolved, one per (env, variant, seed)
     run_dirs: list[Path]
+    variants: list[str] = field(default_factory=list)  # names, in grid order
+
+    @property
+    def plain(self) -> bool:
+        """No variant but the algorithms: the grid of --algos x --envs x --seeds."""
+        return all(c.variant is None for c in self.configs)
 
 
 def _split(text: str, option: str) -> list[str]:
@@ -88,20 +115,21 @@ def build_grid(spec: GridSpec) -> Grid:
     NON_NEGATIVE.check("--seed", base.seed)  # before --seeds' parser reads it as text
     if "total_steps" in preset and "total_steps" not in spec.given:
         base = replace(base, total_steps=preset["total_steps"])
-    algos = _split(_axis(spec, base, preset, "algos", "algo"), "--algos")
-    for a in algos:
-        if a not in ALGOS:
-            raise ConfigError(f"unknown algorithm {a!r} in --algos; choose from "
-                              f"{', '.join(ALGOS)}")
+    listed = preset.get("variants")
+    if listed and (spec.algos or "algo" in spec.given):
+        raise ConfigError(f"preset {spec.preset!r} lists its variants; leave --algos out")
+    algos = _algos(spec, base, preset)
     envs = _split(_axis(spec, base, preset, "envs", "env"), "--envs")
     seeds = parse_seeds(_axis(spec, base, preset, "seeds", "seed"))
     if any(s < 0 for s in seeds):
         raise ConfigError("--seeds must be non-negative")
-    configs = [replace(base, algo=a, env=e, seed=s).resolved()
-               for e in envs for a in algos for s in seeds]
+    base = replace(base, **single_values(spec.axes))
+    options = variant_options(algos, spec.axes, listed)
+    configs = unique_runs([variant_config(replace(base, env=e, seed=s), v)
+                           for e in envs for v in options for s in seeds])
     require_tracking(configs)  # --wandb without wandb installed
     check_precision(configs)  # bf16 where it is emulated (on this machine), unless allowed
-    for c in {c.env: c for c in configs}.values():
+    for c in {(c.env, c.env_kwargs): c for c in configs}.values():
         config_env(c).close()  # unknown ids, bad kwargs, non-Box or unbounded actions
     out_text = spec.out or preset.get("out")
     if not out_text:
@@ -109,4 +137,17 @@ def build_grid(spec: GridSpec) -> Grid:
     out = Path(out_text).expanduser().resolve()  # Ray workers get this very path
     if out.exists() and not out.is_dir():
         raise ConfigError(f"output path {str(out)!r} exists and is not a folder")
-    return Grid(algos, envs, seeds, base, out, configs, [agent_dir(out, c) for c in configs])
+    return Grid(list(dict.fromkeys(c.algo for c in configs)), envs, seeds, base, out,
+                configs, [agent_dir(out, c) for c in configs],
+                list(dict.fromkeys(variant_name(c) for c in configs)))
+
+
+def _algos(spec: GridSpec, base: TrainConfig, preset: dict) -> list[str]:
+    listed = preset.get("variants")
+    algos = ([str(v.get("algo", base.algo)) for v in listed] if listed
+             else _split(_axis(spec, base, preset, "algos", "algo"), "--algos"))
+    for a in algos:
+        if a not in ALGOS:
+            raise ConfigError(f"unknown algorithm {a!r} in --algos; choose from "
+                              f"{', '.join(ALGOS)}")
+    return algos

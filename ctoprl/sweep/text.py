@@ -13,9 +13,12 @@ def plan_text(plan: Plan, memory: tuple[int, int | None] | None = None) -> str:
     g, res = plan.grid, plan.resources
     counts = plan.counts()
     steps = sorted({c.total_steps for c in g.configs})
-    lines = [f"sweep: {len(g.algos)} algorithm(s) x {len(g.envs)} env(s) x {len(g.seeds)} "
+    what = (f"{len(g.algos)} algorithm(s)" if g.plain else f"{len(g.variants)} variant(s)")
+    lines = [f"sweep: {what} x {len(g.envs)} env(s) x {len(g.seeds)} "
              f"seed(s) = {len(g.configs)} run(s), {'/'.join(map(str, steps))} env steps each "
              f"-> {g.out}"]
+    if not g.plain:
+        lines += ["  variants:"] + [f"    {v}" for v in g.variants]
     words = {"skip": "finished (skipped)", "resume": "to resume", "redo": "to redo",
              "new": "new"}
     lines.append("  runs: " + ", ".join(f"{counts[k]} {words[k]}" for k in words if k in counts))

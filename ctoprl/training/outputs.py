@@ -13,6 +13,7 @@ from ..config import ConfigError
 from ..storage.logs import LogPositionError, RunLogger
 from ..storage.runfolder import RunState, clear_run_dir, is_run_dir
 from ..storage.tracking import start_agent_run
+from ..variants import variant_record
 from .agent import Agent
 from .models import save_model
 from .plots import plot_run
@@ -36,7 +37,9 @@ class RunOutputs:
                 clear_run_dir(agent.run_dir)
         for agent in self.agents:
             agent.logger = RunLogger(agent.run_dir, agent.controller.columns, self.tensorboard)
-            agent.logger.write_config(agent.config.to_dict(), self.dims, self.device)
+            agent.logger.write_config(agent.config.to_dict(),
+                                      {**self.dims, "variant": variant_record(agent.config)},
+                                      self.device)
             agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, self.dims, False)
             agent.logger.status(RunState.RUNNING, 0, agent.config.total_steps)
             agent.begin()
