@@ -60,7 +60,7 @@ def inert_fields(config: TrainConfig) -> frozenset[str]:
 FIELD_ORDER = tuple(f.name for f in fields(TrainConfig))
 _ROLES = {f.name: f.metadata["role"] for f in fields(TrainConfig)}
 _TYPES = {f.name: str(f.type) for f in fields(TrainConfig)}
-_OWN_AXES = {"algo": "--algos", "seed": "--seeds", "env": "--envs"}
+_OWN_AXES = {"algo": "--algos (train: --algo A,B)", "seed": "--seeds", "env": "--envs"}
 
 
 @dataclass(frozen=True)

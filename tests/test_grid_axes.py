@@ -40,8 +40,9 @@ from tests.test_sweep import grid_spec, parse
 PY = sys.executable
 # Pendulum cut to 20-step episodes, 60 env steps, one evaluation at the end: the sweep's
 # and train's tiny runs.
-TRAIN_OPTIONS = ["--env-kwargs", '{"max_episode_steps": 20}', "--total-steps", "60", "--random-steps", "30", "--learning-starts", "30",
-                 "--batch-size", "8", "--actor-hidden", "8", "--critic-hidden", "8",
+TRAIN_OPTIONS = ["--env-kwargs", '{"max_episode_steps": 20}', "--total-steps", "60",
+                 "--random-steps", "30", "--learning-starts", "30", "--batch-size", "8",
+                 "--actor-hidden", "8", "--critic-hidden", "8",
                  "--n-quantiles", "3", "--eval-every", "60", "--eval-episodes", "1",
                  "--checkpoint-every", "60", "--no-compile", "--threads", "1",
                  "--no-progress"]

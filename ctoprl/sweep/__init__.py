@@ -2,7 +2,8 @@
 cluster.
 
 Every run of the grid gets the same hyperparameters (the ``train`` options, ``--config``
-too) and writes ``<out>/<env>/<algo>/seed_<n>/`` (:func:`ctoprl.runs.packing.agent_dir`).
+too) and writes ``<out>/<env>/<variant>/seed_<n>/`` (:func:`ctoprl.runs.packing.agent_dir`;
+the variant is the algorithm, plus the ``--grid`` values a run reads: :mod:`ctoprl.variants`).
 
 Planning (nothing is written before it is done, and ``--dry-run`` stops after it):
 

@@ -133,6 +133,8 @@ def _write_sweep_file(grid: Grid, plan: Plan) -> None:
     data = {"format": "ctoprl-sweep-1", "algos": grid.algos, "envs": grid.envs,
             "seeds": grid.seeds, "runs": [str(d.relative_to(grid.out)) for d in grid.run_dirs],
             "config": grid.base.to_dict(), "history": (old.get("history") or [])[-49:] + [entry]}
+    if not grid.plain:
+        data["variants"] = grid.variants
     write_json_atomic(path, data)
 
 
