@@ -83,6 +83,9 @@ def test_help_lists_every_option_with_its_default(capsys):
                              flags=re.S))
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
+        if f.metadata.get("cli") is False:  # set by the program (a grid's variant), no option
+            assert f"{flag} " not in text, flag
+            continue
         assert flag in text, flag
         default = f.default if f.default is not MISSING else None
         shown = f.metadata.get("shown")  # the default in words (--wandb: off)

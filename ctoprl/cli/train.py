@@ -87,7 +87,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                            for v in variant_options(algos, axes) for s in seeds])
     require_tracking(configs)  # --wandb without wandb installed: one line, exit 2
     check_precision(configs)  # bf16 where it is emulated: one line, unless allowed
-    config_env(configs[0]).close()  # an unknown id, bad kwargs or an unfit env: one line
+    for c in {c.env_kwargs: c for c in configs}.values():  # --grid may vary the kwargs
+        config_env(c).close()  # an unknown id, bad kwargs or an unfit env: one line
     out = Path(args.out)
     solo = len(configs) == 1
     run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]
