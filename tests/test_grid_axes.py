@@ -290,8 +290,9 @@ def test_the_report_groups_a_real_sweep_by_variant(variant_sweep, monkeypatch, t
                                        "beta_ctop-spsa_lr=0.2_Pendulum-v1.png"]
 
 
-def _variant_run(root: Path, algo: str, seed: int, final: float, values: dict) -> None:
-    folder = make_run(root, "Hopper-v5", algo, seed, [0.0, final])
+def _variant_run(root: Path, algo: str, seed: int, final: float, values: dict,
+                 state: str = "finished") -> None:
+    folder = make_run(root, "Hopper-v5", algo, seed, [0.0, final], state=state)
     data = json.loads((folder / "config.json").read_text())
     name = name_of(algo, values)
     data["variant"] = {"name": name, "algo": algo, "values": values}
@@ -304,7 +305,8 @@ def test_report_aggregates_per_variant_and_keeps_the_paper_for_plain_algorithms(
         make_run(tmp_path / "plain", "Hopper-v5", "ctop", seed, [0.0, 3367.0 + seed])
         _variant_run(tmp_path / "a", "ctop", seed, 2 * 3367.0, {"spsa_lr": 0.05})
         _variant_run(tmp_path / "b", "ctop", seed, 3 * 3367.0, {"spsa_lr": 0.2})
-    _variant_run(tmp_path / "b2", "ctop", 2, 0.0, {"spsa_lr": 0.2})  # a duplicate seed
+    # the same variant and seed again, unfinished: the finished one counts, once
+    _variant_run(tmp_path / "b2", "ctop", 2, 0.0, {"spsa_lr": 0.2}, state="interrupted")
     runs = collect_runs(tmp_path)
     assert len(runs) == 9
     table = build_table(runs)
