@@ -28,6 +28,10 @@ from .config_values import (  # noqa: F401 - re-exported: the config's readers o
 from .errors import ConfigError  # re-exported here
 
 ALGOS = ("td3", "top-td3", "ctop")
+SPSA_SCHEDULES = ("ewma", "spall")
+SPSA_PERTURBATIONS = ("normal", "bernoulli")
+NO_BOUND = "none"  # beta_min/beta_max: no bound (None: the schedule's default bound)
+SPALL_BOUNDS = (-1.0, 1.0)  # cTOP's default beta_min, beta_max under spall (SPEC 8.1)
 
 
 @dataclass(frozen=True)
@@ -103,11 +107,12 @@ RESUME_MUTABLE_ROLES = (LENGTH, PROCESS, TRACKING)
 NOT_IDENTITY_ROLES = (LENGTH, EXECUTION, PROCESS, TRACKING)
 
 
-def _opt(default: Any, text: str, allowed: Range, role: str, cost: bool = False) -> Any:
+def _opt(default: Any, text: str, allowed: Range, role: str, cost: bool = False,
+         shown: str | None = None) -> Any:
     """A numeric config field: its help text, the range :meth:`TrainConfig.validate`
     checks, its role and whether it changes the cost of an update (``cost``)."""
-    return field(default=default,
-                 metadata={"help": text, "range": allowed, "role": role, "cost": cost})
+    return field(default=default, metadata={"help": text, "range": allowed, "role": role,
+                                            "cost": cost, "shown": shown})
 
 
 def _text(default: Any, text: str, role: str, cost: bool = False, shown: str | None = None
@@ -182,8 +187,28 @@ class TrainConfig:
     spsa_delta_clip: float = _opt(1.0, "clip of Delta ~ N(0,1)", POSITIVE, CONTROLLER)
     beta_init: str = _text("uniform(-1,1)", "initial beta_bar: uniform(a,b) or a number",
                            CONTROLLER)
-    beta_min: float | None = _opt(None, "lower bound of beta [ours]", FINITE, CONTROLLER)
-    beta_max: float | None = _opt(None, "upper bound of beta [ours]", FINITE, CONTROLLER)
+    # A bound: a number, NO_BOUND ("none": no bound) or None (the schedule's default).
+    beta_min: float | str | None = _opt(
+        None, "lower bound of beta, or none [ours] (ewma: none; spall: -1)", FINITE, CONTROLLER,
+        shown="per schedule")
+    beta_max: float | str | None = _opt(
+        None, "upper bound of beta, or none [ours] (ewma: none; spall: 1)", FINITE, CONTROLLER,
+        shown="per schedule")
+
+    # --- SPSA beyond the paper (SPEC 8.1, 8.2) ---
+    spsa_schedule: str = _text("ewma", "SPSA gains: ewma (the paper, SPEC 4) or spall (decaying "
+                                       "a_k, c_k; SPEC 8.1)", CONTROLLER)
+    spsa_stability: float | None = _opt(
+        None, "spall's stability constant A (default 0.1 * the SPSA iterations the env-step "
+              "budget allows, resolved once at the run's start)", NON_NEGATIVE, CONTROLLER,
+        shown="0.1 * (total_steps - random_steps) / (max_episode_steps * sides)")
+    spsa_lr_min: float = _opt(0.0, "spall's floor a_min of the step a_k", NON_NEGATIVE,
+                              CONTROLLER)
+    spsa_perturbation: str | None = _text(
+        None, "SPSA Delta: normal (clipped N(0,1)) or bernoulli (+-1; spall only)", CONTROLLER,
+        shown="ewma: normal; spall: bernoulli")
+    spsa_sides: int = _opt(1, "SPSA sides: 1, or 2 (pairs of episodes at beta_bar +- c_k "
+                              "Delta; SPEC 8.2)", Range(1, 2), CONTROLLER)
 
     # --- evaluation and logging (SPEC sections 5, 7) ---
     eval_every: int = _opt(5000, "env steps between evaluations", COUNT, SCHEDULE)
@@ -244,7 +269,8 @@ class TrainConfig:
         for key, value in defaults.items():
             if getattr(out, key) is None:
                 setattr(out, key, value)
-        if out.spsa_decay is None:
+        _resolve_spsa(out)
+        if out.spsa_decay is None and out.spsa_schedule != "spall":  # spall: no shrinkage
             if out.spsa_lr > 1.0:  # else the error would name an option never given
                 raise ConfigError(f"--spsa-lr {out.spsa_lr} above 1 needs --spsa-decay: its "
                                   "default 1 - spsa_lr would be negative")
@@ -255,8 +281,12 @@ class TrainConfig:
 
     def validate(self) -> None:
         for f in fields(self):
-            if "range" in f.metadata:
-                f.metadata["range"].check(f"--{kebab(f.name)}", getattr(self, f.name))
+            value = getattr(self, f.name)
+            if "range" in f.metadata and not (value == NO_BOUND and "str" in str(f.type)):
+                if isinstance(value, str):
+                    raise ConfigError(f"--{kebab(f.name)} must be a number or none, got "
+                                      f"{value!r}")
+                f.metadata["range"].check(f"--{kebab(f.name)}", value)
         if self.learning_starts is not None and self.batch_size > max(self.learning_starts, 1):
             if self.learning_starts < self.total_steps:
                 raise ConfigError(
@@ -268,8 +298,8 @@ class TrainConfig:
             raise ConfigError(f"--precision must be f32 or bf16, got {self.precision!r}")
         if self.device not in ("cpu", "cuda", "auto"):
             raise ConfigError(f"--device must be cpu, cuda or auto, got {self.device!r}")
-        if (self.beta_min is not None and self.beta_max is not None
-                and self.beta_min > self.beta_max):
+        bounds = [b for b in (self.beta_min, self.beta_max) if b not in (None, NO_BOUND)]
+        if len(bounds) == 2 and self.beta_min > self.beta_max:
             raise ConfigError(f"--beta-min {self.beta_min} must not exceed --beta-max "
                               f"{self.beta_max}")
         parse_sizes(self.actor_hidden, "actor-hidden")
@@ -279,6 +309,21 @@ class TrainConfig:
         check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
 
     # ---- serialisation ---------------------------------------------------
+    def spsa_value_errors(self) -> None:
+        """The section 8 SPSA choices that are no option (SPEC 8.1), one line each."""
+        if self.spsa_schedule not in SPSA_SCHEDULES:
+            raise ConfigError(f"--spsa-schedule must be ewma or spall, got "
+                              f"{self.spsa_schedule!r}")
+        if self.spsa_perturbation not in (None, *SPSA_PERTURBATIONS):
+            raise ConfigError(f"--spsa-perturbation must be normal or bernoulli, got "
+                              f"{self.spsa_perturbation!r}")
+        if self.spsa_schedule == "ewma" and self.spsa_perturbation == "bernoulli":
+            raise ConfigError("--spsa-perturbation bernoulli needs --spsa-schedule spall "
+                              "(ewma, the paper's rule, draws clip(N(0,1)))")
+        if self.spsa_schedule == "spall" and self.spsa_decay is not None:
+            raise ConfigError("--spsa-decay is not used by --spsa-schedule spall, which has no "
+                              "shrinkage (SPEC 8.1); leave it unset")
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -295,6 +340,27 @@ class TrainConfig:
         return cls(**normalised)
 
 
+def _resolve_spsa(config: TrainConfig) -> None:
+    """Fill in, in place, the SPSA defaults that follow the schedule (SPEC 8.1): the
+    perturbation, and cTOP's beta bounds under spall; "none" is no bound. Idempotent."""
+    config.spsa_value_errors()
+    spall = config.spsa_schedule == "spall"
+    if config.spsa_perturbation is None:
+        config.spsa_perturbation = "bernoulli" if spall else "normal"
+    defaults = SPALL_BOUNDS if spall and config.algo == "ctop" else (None, None)
+    for name, default in zip(("beta_min", "beta_max"), defaults):
+        value = getattr(config, name)
+        if value is None:
+            setattr(config, name, default)
+        elif value == NO_BOUND and default is None:  # one way to say "no bound" here
+            setattr(config, name, None)
+
+
+def beta_bound(value: float | str | None) -> float | None:
+    """A resolved beta_min/beta_max as a number, or None for no bound."""
+    return None if value in (None, NO_BOUND) else float(value)
+
+
 def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
     """A config-file value converted to its field's type, or a one-line ConfigError."""
     if value is None and "None" in annotation:
@@ -302,6 +368,8 @@ def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
     if name == "env_kwargs" and isinstance(value, dict):  # a mapping in a config file
         return json.dumps(value, sort_keys=True)
     kind = annotation.split("|")[0].strip()
+    if "str" in annotation and str(value).strip().lower() == NO_BOUND:  # a beta bound's word
+        return NO_BOUND
     bad = ConfigError(f"option {name!r} in {source} must be {kind}, got {value!r}")
     if kind == "bool":
         if isinstance(value, bool):
@@ -327,10 +395,12 @@ def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
 
 def saved_config(data: dict[str, Any]) -> dict[str, Any]:
     """A run's saved config with the fields added since filled in as that run used them:
-    before ``bandit_decay`` was an option, the bandit decayed by 1 - bandit_lr."""
-    if "bandit_decay" in data or "bandit_lr" not in data:
-        return data
-    return {**data, "bandit_decay": 1.0 - float(data["bandit_lr"])}
+    before ``bandit_decay`` was an option, the bandit decayed by 1 - bandit_lr; before
+    ``spsa_perturbation``, SPSA drew the clipped normal."""
+    filled = {"spsa_perturbation": "normal", **data}
+    if "bandit_decay" not in data and "bandit_lr" in data:
+        filled["bandit_decay"] = 1.0 - float(data["bandit_lr"])
+    return filled
 
 
 def field_names(*roles: str) -> tuple[str, ...]:
@@ -356,15 +426,29 @@ IDENTITY_FIELDS = tuple(n for n in field_names(*ROLES)
                         if n not in field_names(*NOT_IDENTITY_ROLES))
 
 
+# Fields a run resolves from its env when it starts (ctoprl.training.trainer) and keeps: a
+# config that leaves one unset takes the run's value, so an extended run keeps its A.
+RESOLVED_AT_START = ("spsa_stability",)
+
+
+def keep_run_values(config: TrainConfig, saved: dict[str, Any] | None) -> TrainConfig:
+    """``config`` with a run's saved values of the RESOLVED_AT_START fields it leaves unset."""
+    kept = {n: saved[n] for n in RESOLVED_AT_START
+            if getattr(config, n) is None and (saved or {}).get(n) is not None}
+    return dataclasses.replace(config, **kept) if kept else config
+
+
 def differences(saved: dict[str, Any], config: TrainConfig,
                 names: tuple[str, ...]) -> list[str]:
     """``--option (saved in the run, new now)`` for each of ``names`` whose value in a run's
     saved config (its missing keys: the defaults; see :func:`saved_config`) differs: the
-    one comparison of a saved run with a config (resume, sweep)."""
+    one comparison of a saved run with a config (resume, sweep). A RESOLVED_AT_START field
+    the config leaves unset takes the run's value (:func:`keep_run_values`): no difference."""
     defaults = {f.name: f.default for f in fields(TrainConfig)}
     saved, now = saved_config(saved), config.to_dict()
     return [f"--{kebab(n)} ({saved.get(n, defaults[n])!r} in the run, {now[n]!r} now)"
-            for n in names if saved.get(n, defaults[n]) != now[n]]
+            for n in names if saved.get(n, defaults[n]) != now[n]
+            and not (n in RESOLVED_AT_START and now[n] is None)]
 
 
 # What a resumed run must keep: every option but the resume-mutable ones.

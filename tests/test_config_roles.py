@@ -22,7 +22,8 @@ def other_value(name: str):
                "actor_hidden": "64,64", "critic_hidden": "64,64",
                "precision": "bf16", "device": "auto", "beta_init": "0.5",
                "bandit_arms": "-1,0,0.5", "algo": "top-td3", "wandb": True,
-               "wandb_project": "p", "wandb_group": "g", "wandb_tags": "a,b"}
+               "wandb_project": "p", "wandb_group": "g", "wandb_tags": "a,b",
+               "spsa_schedule": "spall", "spsa_perturbation": "bernoulli"}
     if name in special:
         return special[name]
     if isinstance(value, bool):
@@ -34,6 +35,12 @@ def other_value(name: str):
     if value is None:
         return 0.5
     raise AssertionError(f"no other value for {name}")
+
+
+# The fields an other value needs changed with it: spall leaves spsa_decay unset, and
+# bernoulli is spall's.
+COMPANIONS = {"spsa_schedule": {"spsa_decay": None},
+              "spsa_perturbation": {"spsa_schedule": "spall", "spsa_decay": None}}
 
 
 def test_every_field_has_a_known_role() -> None:
@@ -72,7 +79,8 @@ def test_per_agent_fields_do_not_split_a_stack(name: str) -> None:
     if name == "algo":  # cTOP and TOP-TD3 share a stack; TD3 does not
         other = replace(BASE, algo="top-td3").resolved()
     else:
-        other = replace(BASE, **{name: other_value(name)}).resolved()
+        other = replace(BASE, **{name: other_value(name)}, **COMPANIONS.get(name, {})
+                        ).resolved()
     assert cfg.stack_key(BASE) == cfg.stack_key(other)
     jobs = make_jobs([BASE, other], [Path("a"), Path("b")], processes=1)
     assert [len(j.configs) for j in jobs] == [2]

@@ -8,6 +8,12 @@ episode just played, keyed by ``columns``.
 * :class:`NoController` - TD3: beta is not used (0.0), no columns.
 * :class:`ExpWeightsBandit` - TOP-TD3's exponential-weights bandit over fixed arms (SPEC 3).
 * :class:`SPSAController` - cTOP's one-sided SPSA on a continuous beta (SPEC 4).
+* :class:`ctoprl.algo.spsa.ClockedSPSA` - cTOP's SPSA beyond the paper: Spall's gains and
+  two-sided pairs (SPEC 8.1, 8.2).
+
+``begin_episode(counted)`` says whether the episode counts for the learning clock (SPEC
+8.0: it starts at or after the random warm-up); the rules of SPEC 8 use it, those of
+sections 3 and 4 run from the first episode and ignore it.
 
 All randomness comes from the ``numpy.random.Generator`` handed in; each class documents its
 draws, so a run is reproducible from its seed and ``state_dict`` captures everything.
@@ -86,6 +92,12 @@ class OptimismController:
     def __init__(self) -> None:
         self._in_episode = False
         self._beta: float | None = None
+        self._counted = True
+
+    @property
+    def counted(self) -> bool:
+        """Whether the episode in progress (or the last one) counts for the learning clock."""
+        return self._counted
 
     @property
     def current_beta(self) -> float:
@@ -94,9 +106,10 @@ class OptimismController:
             raise RuntimeError("current_beta is undefined before the first begin_episode()")
         return self._beta
 
-    def begin_episode(self) -> float:
+    def begin_episode(self, counted: bool = True) -> float:
         if self._in_episode:
             raise RuntimeError("begin_episode() called twice without end_episode()")
+        self._counted = bool(counted)
         self._beta = float(self._begin())
         self._in_episode = True
         return self._beta
@@ -112,7 +125,8 @@ class OptimismController:
         return row
 
     def state_dict(self) -> dict[str, Any]:
-        base = {"name": self.name, "in_episode": self._in_episode, "beta": self._beta}
+        base = {"name": self.name, "in_episode": self._in_episode, "beta": self._beta,
+                "counted": self._counted}
         return _plain({**base, **self._state()})
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -120,6 +134,7 @@ class OptimismController:
             raise ValueError(f"state of controller {state.get('name')!r}, not {self.name!r}")
         self._in_episode = bool(state["in_episode"])
         self._beta = None if state["beta"] is None else float(state["beta"])
+        self._counted = bool(state.get("counted", True))  # saved before the clock: counted
         self._load(state)
 
     # Subclass hooks: draw this episode's beta / update and build the row / extra state.

@@ -13,7 +13,7 @@ import sys
 from dataclasses import MISSING, fields
 from typing import Any
 
-from ..config import ALGO_DEFAULTS, ALGOS, TrainConfig, kebab, load_config_file
+from ..config import ALGO_DEFAULTS, ALGOS, NO_BOUND, TrainConfig, kebab, load_config_file
 
 
 def _field_type(annotation: str):
@@ -52,15 +52,19 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
                                     "learners in one process")
         else:
             optional = "None" in str(f.type)
+            # a number or a word (beta bounds): "none" is the word, not "unset"
+            word = kind is float and "str" in str(f.type)
             group.add_argument(flag, dest=f.name, default=argparse.SUPPRESS,
-                               type=_optional(kind) if optional else kind, help=help_text,
+                               type=_optional(kind, word) if optional else kind, help=help_text,
                                metavar=kind.__name__.upper())
     parser.add_argument("--config", dest="config_file", default=None, metavar="FILE",
                         help="YAML or JSON file of options (keys as the option names)")
 
 
-def _optional(kind):
+def _optional(kind, word: bool = False):
     def convert(text: str):
+        if word and str(text).lower() == NO_BOUND:
+            return NO_BOUND
         return None if str(text).lower() in ("none", "null", "") else kind(text)
 
     convert.__name__ = kind.__name__

@@ -28,6 +28,7 @@ from ..config import (
     check_resume_config,
     differences,
     field_names,
+    keep_run_values,
 )
 from ..storage.checkpoints import latest_checkpoint, list_checkpoints
 from ..storage.files import read_json
@@ -86,11 +87,12 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
     found = latest_checkpoint(run_dir)
     if found is None:
         return RunDecision(config, run_dir, Disposition.REDO, f"{state}, no checkpoint")
-    # A resumed run keeps the execution options its checkpoints were written with.
+    # A resumed run keeps the execution options its checkpoints were written with, and the
+    # values it resolved when it started (spall's A).
     kept = {k: saved[k] for k in field_names(EXECUTION) if k in saved}
     why = {RunState.FINISHED: "extend", RunState.RUNNING: "killed"}.get(state, state)
-    return RunDecision(replace(config, **kept).resolved(), run_dir, Disposition.RESUME, why,
-                       found[0])
+    resumed = keep_run_values(replace(config, **kept), saved).resolved()
+    return RunDecision(resumed, run_dir, Disposition.RESUME, why, found[0])
 
 
 def finished(status: dict | None, config: TrainConfig) -> bool:

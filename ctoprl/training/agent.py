@@ -19,7 +19,7 @@ from ..algo.controllers import OptimismController
 from ..config import TrainConfig
 from ..storage.logs import RunLogger
 from ..storage.runfolder import RunState
-from .builder import make_controller
+from .builder import make_controller, resolve_stability
 from .envs import ActionScaler, config_env
 from .seeding import agent_seeds, env_rng_state, reset_seeded
 
@@ -67,7 +67,13 @@ class Agent:
         obs, seed = reset_seeded(self.env, self.env_seed)  # the seed the env took
         self.env_reset, self.env_actions = {"seed": seed}, []
         self.obs = flat_obs(obs)
-        self.beta = self.controller.begin_episode()
+        self.begin_controller_episode(0)
+
+    def begin_controller_episode(self, start_step: int) -> None:
+        """The beta of the episode that starts at env step ``start_step``; it counts for the
+        learning clock (SPEC 8.0) once the random warm-up is over."""
+        counted = start_step >= (self.config.random_steps or 0)
+        self.beta = self.controller.begin_episode(counted)
 
     def step_env(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool] | None:
         """Play ``action`` (in [-1, 1]): (next obs, reward, terminated, episode ended), or
@@ -98,7 +104,7 @@ class Agent:
         row.update(self.controller.end_episode(self.episode_return))
         self.logger.log_episode(row)
         self.episode_return, self.episode_length = 0.0, 0
-        self.beta = self.controller.begin_episode()
+        self.begin_controller_episode(env_step)
 
     # -- status --
     def fail(self, message: str, env_step: int) -> None:
@@ -156,6 +162,7 @@ def build_agent(config: TrainConfig, run_dir: Path) -> tuple[Agent, torch.Genera
     seeds = agent_seeds(config.seed)
     init_gen = torch.Generator().manual_seed(seeds["init"])
     env = config_env(config)
+    config = resolve_stability(config, env)  # a no-op where the trainer resolved it
     eval_envs = [config_env(config) for _ in range(config.eval_episodes)]
     agent = Agent(config=config, run_dir=Path(run_dir), env=env, eval_envs=eval_envs,
                   scaler=ActionScaler(env.action_space),

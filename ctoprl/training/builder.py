@@ -6,6 +6,8 @@ The one place that reads :class:`~ctoprl.config.TrainConfig` for the pure algori
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..algo.controllers import (
@@ -15,7 +17,17 @@ from ..algo.controllers import (
     SPSAController,
 )
 from ..algo.learner import LearnerSpec
-from ..config import ConfigError, TrainConfig, parse_arms, parse_beta_init, parse_sizes
+from ..algo.spsa import ClockedSPSA
+from ..config import (
+    ConfigError,
+    TrainConfig,
+    beta_bound,
+    parse_arms,
+    parse_beta_init,
+    parse_sizes,
+)
+
+DEFAULT_EPISODE_STEPS = 1000  # H of SPEC 8.1 for an env without a time limit
 
 
 def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec:
@@ -43,9 +55,36 @@ def make_controller(config: TrainConfig, rng: np.random.Generator) -> OptimismCo
                                 rng=rng)
     if config.algo == "ctop":
         kind, lo, hi = parse_beta_init(config.beta_init)
-        return SPSAController(eta=config.spsa_lr, rho=config.spsa_decay, c=config.spsa_c,
-                              delta_clip=config.spsa_delta_clip,
-                              beta_init=(lo, hi) if kind == "uniform" else lo,
-                              window=config.feedback_window, beta_min=config.beta_min,
-                              beta_max=config.beta_max, rng=rng)
+        common = dict(eta=config.spsa_lr, rho=config.spsa_decay, c=config.spsa_c,
+                      delta_clip=config.spsa_delta_clip,
+                      beta_init=(lo, hi) if kind == "uniform" else lo,
+                      window=config.feedback_window, beta_min=beta_bound(config.beta_min),
+                      beta_max=beta_bound(config.beta_max), rng=rng)
+        if config.spsa_schedule == "ewma" and config.spsa_sides == 1:  # SPEC 4, the paper
+            return SPSAController(**common)
+        if config.spsa_schedule == "spall" and config.spsa_stability is None:
+            raise ConfigError("spsa_stability is unresolved: resolve_stability(config, env) "
+                              "first")
+        return ClockedSPSA(schedule=config.spsa_schedule, sides=config.spsa_sides,
+                           perturbation=config.spsa_perturbation,
+                           stability=config.spsa_stability or 0.0,
+                           lr_min=config.spsa_lr_min, **common)
     raise ConfigError(f"no optimism controller for algorithm {config.algo!r}")
+
+
+def default_stability(config: TrainConfig, episode_steps: int | None) -> float:
+    """SPEC 8.1's A = 0.1 * K_est, K_est = (total_steps - random_steps) / (H * sides): the
+    SPSA iterations the env-step budget allows (H: the env's episode limit, else 1000)."""
+    horizon = episode_steps or DEFAULT_EPISODE_STEPS
+    budget = max(config.total_steps - (config.random_steps or 0), 0)
+    return 0.1 * (budget / (horizon * config.spsa_sides))
+
+
+def resolve_stability(config: TrainConfig, env) -> TrainConfig:
+    """``config`` with spall's A resolved from ``env``'s episode limit when it is unset:
+    done once, where a run starts; the value goes into config.json and a resume keeps it."""
+    spall = config.algo == "ctop" and config.spsa_schedule == "spall"
+    if not spall or config.spsa_stability is not None:
+        return config
+    limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)
+    return dataclasses.replace(config, spsa_stability=default_stability(config, limit))

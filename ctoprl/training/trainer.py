@@ -25,8 +25,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..config import ConfigError, TrainConfig, stack_key
+from ..config import ConfigError, TrainConfig, keep_run_values, stack_key
 from ..storage.checkpoints import checkpoint_path
+from ..storage.files import read_json
 from ..storage.runfolder import (
     RunState,
     check_new_run_dir,
@@ -35,7 +36,7 @@ from ..storage.runfolder import (
 )
 from ..storage.tracking import require_tracking
 from .agent import Agent, build_agent
-from .builder import learner_spec
+from .builder import learner_spec, resolve_stability
 from .checkpointer import Checkpointer
 from .device import check_precision, resolve_device
 from .envs import config_env, env_dims
@@ -94,6 +95,9 @@ class Trainer:
         self.device = resolve_device(self.c0.device)
         probe = config_env(self.c0)  # checks the env id, its kwargs and its spaces
         self.obs_dim, self.act_dim = env_dims(probe)
+        # spall's A, from the env's episode limit, once: config.json keeps it for a resume
+        self.configs = [resolve_stability(c, probe) for c in self.configs]
+        self.c0 = self.configs[0]
         probe.close()
         for d in self.run_dirs:
             if d.exists() and not d.is_dir():
@@ -137,6 +141,9 @@ class Trainer:
         anything but a larger ``total_steps``), to go on from there."""
         for d in map(Path, run_dirs):
             _check_not_running(d)
+        # an unset A is the run's own (resolved when it started), not one of the new budget
+        configs = [keep_run_values(c, (read_json(Path(d) / "config.json") or {}).get("config"))
+                   for c, d in zip(configs, run_dirs)]
         check_precision(configs, resume=True)  # in a resume's words (it keeps its precision)
         trainer = cls(configs, run_dirs, **options)
         trainer.restore(*Checkpointer.read(trainer.run_dirs))
