@@ -281,11 +281,11 @@ class TrainConfig:
 
     def validate(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if "range" in f.metadata and not (value == NO_BOUND and "str" in str(f.type)):
+            value, word = getattr(self, f.name), "str" in str(f.type)  # word: a bound's
+            if "range" in f.metadata and not (word and value == NO_BOUND):
                 if isinstance(value, str):
-                    raise ConfigError(f"--{kebab(f.name)} must be a number or none, got "
-                                      f"{value!r}")
+                    raise ConfigError(f"--{kebab(f.name)} must be a number"
+                                      f"{' or none' if word else ''}, got {value!r}")
                 f.metadata["range"].check(f"--{kebab(f.name)}", value)
         if self.learning_starts is not None and self.batch_size > max(self.learning_starts, 1):
             if self.learning_starts < self.total_steps:
@@ -308,8 +308,7 @@ class TrainConfig:
         parse_beta_init(self.beta_init)
         check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
 
-    # ---- serialisation ---------------------------------------------------
-    def spsa_value_errors(self) -> None:
+    def check_spsa_choices(self) -> None:
         """The section 8 SPSA choices that are no option (SPEC 8.1), one line each."""
         if self.spsa_schedule not in SPSA_SCHEDULES:
             raise ConfigError(f"--spsa-schedule must be ewma or spall, got "
@@ -324,6 +323,7 @@ class TrainConfig:
             raise ConfigError("--spsa-decay is not used by --spsa-schedule spall, which has no "
                               "shrinkage (SPEC 8.1); leave it unset")
 
+    # ---- serialisation ---------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -343,17 +343,18 @@ class TrainConfig:
 def _resolve_spsa(config: TrainConfig) -> None:
     """Fill in, in place, the SPSA defaults that follow the schedule (SPEC 8.1): the
     perturbation, and cTOP's beta bounds under spall; "none" is no bound. Idempotent."""
-    config.spsa_value_errors()
+    config.check_spsa_choices()
     spall = config.spsa_schedule == "spall"
     if config.spsa_perturbation is None:
         config.spsa_perturbation = "bernoulli" if spall else "normal"
     defaults = SPALL_BOUNDS if spall and config.algo == "ctop" else (None, None)
+    own = ALGO_DEFAULTS.get(config.algo, {})  # an algorithm's own default bounds stay its
     for name, default in zip(("beta_min", "beta_max"), defaults):
         value = getattr(config, name)
-        if value is None:
+        if value is None and name not in own:
             setattr(config, name, default)
-        elif value == NO_BOUND and default is None:  # one way to say "no bound" here
-            setattr(config, name, None)
+        elif value == NO_BOUND and default is None and name not in own:
+            setattr(config, name, None)  # "none" is the default here: one way to say it
 
 
 def beta_bound(value: float | str | None) -> float | None:
