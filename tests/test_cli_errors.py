@@ -95,6 +95,11 @@ OUT_OF_RANGE = [
     (["--beta-min", "nan"], "--beta-min must be a finite number, got nan"),
     (["--stop-at-return", "inf"], "--stop-at-return must be a finite number, got inf"),
     (["--beta-max", "inf"], "--beta-max must be a finite number, got inf"),
+    (["--spsa-stability", "-1"], "--spsa-stability must be >= 0, got -1.0"),
+    (["--spsa-lr-min", "-0.01"], "--spsa-lr-min must be >= 0, got -0.01"),
+    (["--spsa-lr-min", "nan"], "--spsa-lr-min must be a finite number, got nan"),
+    (["--spsa-sides", "0"], "--spsa-sides must lie in [1, 2], got 0"),
+    (["--spsa-sides", "3"], "--spsa-sides must lie in [1, 2], got 3"),
     (["--beta-init", "uniform(-inf,1)"],
      "--beta-init: the bounds must be finite, got 'uniform(-inf,1)'"),
     (["--beta-init", "nan"], "--beta-init must be a finite number, got 'nan'"),
@@ -127,7 +132,7 @@ def test_out_of_range_option_is_one_line_exit_2_and_writes_nothing(tmp_path, cap
 
 def test_every_numeric_option_has_a_range_in_the_table():
     numeric = [f for f in fields(TrainConfig) if str(f.type).split()[0] in ("int", "float")]
-    assert len(numeric) == 32  # the filter finds them all
+    assert len(numeric) == 35  # the filter finds them all
     tested = {a.split("=")[0] for extra, _ in OUT_OF_RANGE for a in extra if a.startswith("--")}
     for f in numeric:
         assert "range" in f.metadata, f.name  # what TrainConfig.validate checks
