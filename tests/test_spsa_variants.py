@@ -152,6 +152,33 @@ def test_a_pair_in_progress_is_not_an_update():
     assert ctl.state_dict() == other.state_dict() and ctl.k == 1
 
 
+def test_ewma_two_sided_pairs_draws_and_updates_by_hand():
+    """ewma with pairs: Delta = clip(N(0,1)) then the first sign, from the generator in that
+    order; c fixed; g = (d / s) Delta / (2 c m2), m2 = 0.5161; rho = 1 on the first update."""
+    cfg = TrainConfig(algo="ctop", spsa_sides=2, beta_init="0.3", spsa_c=0.5).resolved()
+    ctl = make_controller(cfg, np.random.default_rng(3))
+    assert isinstance(ctl, ClockedSPSA) and ctl.columns[-1] == "pair_sign"
+    assert type(make_controller(replace(cfg, spsa_sides=1), np.random.default_rng(3))
+                ).__name__ == "SPSAController"  # the paper's rule is the unchanged class
+    draws = np.random.default_rng(3)
+    m2 = perturbation_m2("normal", 1.0)
+    beta_bar, diffs = 0.3, []
+    for k, returns in enumerate([(5.0, 2.0), (1.0, 4.0)]):
+        delta = float(np.clip(draws.standard_normal(), -1, 1))
+        first = 1 if draws.random() < 0.5 else -1
+        rows_ = []
+        for sign, ret in zip((first, -first), returns):
+            assert ctl.begin_episode(counted=True) == beta_bar + sign * 0.5 * delta
+            rows_.append(ctl.end_episode(ret))
+        d = (returns[0] - returns[1]) * first
+        diffs.append(d)
+        g = d / math.sqrt(np.mean(np.square(diffs))) * delta / (2 * 0.5 * m2)
+        assert rows_[1]["grad"] == pytest.approx(g, rel=1e-12)
+        beta_bar = (1.0 if k == 0 else 0.9) * beta_bar + 0.1 * g
+        assert ctl.beta_bar == pytest.approx(beta_bar, rel=1e-12)
+        assert "spsa_a" not in rows_[1]  # spall's columns only
+
+
 def test_clipped_normal_m2_and_old_states_count_every_episode():
     """m2 = E[clip(N(0,1), -1, 1)^2] = 0.5161 (checked by sampling); a state saved before
     the learning clock loads as counted."""
