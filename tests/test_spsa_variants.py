@@ -301,4 +301,13 @@ def test_stacked_ctop_and_spall_two_sided_equal_solo(two_sided, tmp_path):
             rows(solo / "evals.csv")[0]["return_mean"]
     header = (tmp_path / "plain" / "episodes.csv").read_text().splitlines()[0]
     assert header == "episode,env_step,return,length,beta,beta_bar,delta,feedback_norm,grad"
+    # a run saved before the SPSA variants (config.json without their keys) is the same run
+    path = tmp_path / "plain" / "config.json"
+    data = json.loads(path.read_text())
+    for key in ("spsa_schedule", "spsa_stability", "spsa_lr_min", "spsa_perturbation",
+                "spsa_sides"):
+        del data["config"][key]
+    path.write_text(json.dumps(data))
+    decision = classify_run(replace(plain, total_steps=400).resolved(), tmp_path / "plain")
+    assert decision.disposition == "resume"
     assert saved(tmp_path / "g1")["spsa_stability"] == 0.5
