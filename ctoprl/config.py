@@ -199,8 +199,8 @@ class TrainConfig:
     spsa_schedule: str = _text("ewma", "SPSA gains: ewma (the paper, SPEC 4) or spall (decaying "
                                        "a_k, c_k; SPEC 8.1)", CONTROLLER)
     spsa_stability: float | None = _opt(
-        None, "spall's stability constant A (default 0.1 * the SPSA iterations the env-step "
-              "budget allows, resolved once at the run's start)", NON_NEGATIVE, CONTROLLER,
+        None, "spall's stability constant A, from the env-step budget when unset (resolved "
+              "once, at the run's start; config.json keeps it)", NON_NEGATIVE, CONTROLLER,
         shown="0.1 * (total_steps - random_steps) / (max_episode_steps * sides)")
     spsa_lr_min: float = _opt(0.0, "spall's floor a_min of the step a_k", NON_NEGATIVE,
                               CONTROLLER)
