@@ -16,11 +16,22 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from .errors import ConfigError, first_line  # ConfigError: re-exported here
+from .config_values import (  # noqa: F401 - re-exported: the config's readers of text values
+    check_wandb_names,
+    load_config_file,
+    parse_arms,
+    parse_beta_init,
+    parse_env_kwargs,
+    parse_sizes,
+    parse_tags,
+)
+from .errors import ConfigError  # re-exported here
 
 ALGOS = ("td3", "top-td3", "ctop", "ctop-bias")
+SPSA_SCHEDULES = ("ewma", "spall")
+SPSA_PERTURBATIONS = ("normal", "bernoulli")
+NO_BOUND = "none"  # beta_min/beta_max: no bound (None: the schedule's default bound)
+SPALL_BOUNDS = (-1.0, 1.0)  # cTOP's default beta_min, beta_max under spall (SPEC 8.1)
 
 
 @dataclass(frozen=True)
@@ -95,11 +106,12 @@ RESUME_MUTABLE_ROLES = (LENGTH, PROCESS, TRACKING)
 NOT_IDENTITY_ROLES = (LENGTH, EXECUTION, PROCESS, TRACKING)
 
 
-def _opt(default: Any, text: str, allowed: Range, role: str, cost: bool = False) -> Any:
+def _opt(default: Any, text: str, allowed: Range, role: str, cost: bool = False,
+         shown: str | None = None) -> Any:
     """A numeric config field: its help text, the range :meth:`TrainConfig.validate`
     checks, its role and whether it changes the cost of an update (``cost``)."""
-    return field(default=default,
-                 metadata={"help": text, "range": allowed, "role": role, "cost": cost})
+    return field(default=default, metadata={"help": text, "range": allowed, "role": role,
+                                            "cost": cost, "shown": shown})
 
 
 def _text(default: Any, text: str, role: str, cost: bool = False, shown: str | None = None
@@ -177,10 +189,30 @@ class TrainConfig:
     spsa_delta_clip: float = _opt(1.0, "clip of Delta ~ N(0,1)", POSITIVE, CONTROLLER)
     beta_init: str | None = _text(None, "initial beta_bar: uniform(a,b) or a number", CONTROLLER,
                                   shown="'uniform(-1,1)'; ctop-bias 0")
-    beta_min: float | None = _opt(None, "lower bound of beta [ours]", FINITE, CONTROLLER)
-    beta_max: float | None = _opt(None, "upper bound of beta [ours]", FINITE, CONTROLLER)
+    # A bound: a number, NO_BOUND ("none": no bound) or None (the schedule's default).
+    beta_min: float | str | None = _opt(
+        None, "lower bound of beta, or none [ours] (ewma: none; spall: -1)", FINITE, CONTROLLER,
+        shown="per schedule")
+    beta_max: float | str | None = _opt(
+        None, "upper bound of beta, or none [ours] (ewma: none; spall: 1)", FINITE, CONTROLLER,
+        shown="per schedule")
     bias_lr: float = _opt(0.05, "ctop-bias step in beta_bar -= bias_lr * b / S (SPEC 8.3)",
                           POSITIVE, CONTROLLER)
+
+    # --- SPSA beyond the paper (SPEC 8.1, 8.2) ---
+    spsa_schedule: str = _text("ewma", "SPSA gains: ewma (the paper, SPEC 4) or spall (decaying "
+                                       "a_k, c_k; SPEC 8.1)", CONTROLLER)
+    spsa_stability: float | None = _opt(
+        None, "spall's stability constant A, from the env-step budget when unset (resolved "
+              "once, at the run's start; config.json keeps it)", NON_NEGATIVE, CONTROLLER,
+        shown="0.1 * (total_steps - random_steps) / (max_episode_steps * sides)")
+    spsa_lr_min: float = _opt(0.0, "spall's floor a_min of the step a_k", NON_NEGATIVE,
+                              CONTROLLER)
+    spsa_perturbation: str | None = _text(
+        None, "SPSA Delta: normal (clipped N(0,1)) or bernoulli (+-1; spall only)", CONTROLLER,
+        shown="ewma: normal; spall: bernoulli")
+    spsa_sides: int = _opt(1, "SPSA sides: 1, or 2 (pairs of episodes at beta_bar +- c_k "
+                              "Delta; SPEC 8.2)", Range(1, 2), CONTROLLER)
 
     # --- evaluation and logging (SPEC sections 5, 7) ---
     eval_every: int = _opt(5000, "env steps between evaluations", COUNT, SCHEDULE)
@@ -241,7 +273,8 @@ class TrainConfig:
         for key, value in {"beta_init": "uniform(-1,1)", **defaults}.items():
             if getattr(out, key) is None:
                 setattr(out, key, value)
-        if out.spsa_decay is None:
+        _resolve_spsa(out)
+        if out.spsa_decay is None and out.spsa_schedule != "spall":  # spall: no shrinkage
             if out.spsa_lr > 1.0:  # else the error would name an option never given
                 raise ConfigError(f"--spsa-lr {out.spsa_lr} above 1 needs --spsa-decay: its "
                                   "default 1 - spsa_lr would be negative")
@@ -252,8 +285,12 @@ class TrainConfig:
 
     def validate(self) -> None:
         for f in fields(self):
-            if "range" in f.metadata:
-                f.metadata["range"].check(f"--{kebab(f.name)}", getattr(self, f.name))
+            value, word = getattr(self, f.name), "str" in str(f.type)  # word: a bound's
+            if "range" in f.metadata and not (word and value == NO_BOUND):
+                if isinstance(value, str):
+                    raise ConfigError(f"--{kebab(f.name)} must be a number"
+                                      f"{' or none' if word else ''}, got {value!r}")
+                f.metadata["range"].check(f"--{kebab(f.name)}", value)
         if self.learning_starts is not None and self.batch_size > max(self.learning_starts, 1):
             if self.learning_starts < self.total_steps:
                 raise ConfigError(
@@ -265,8 +302,8 @@ class TrainConfig:
             raise ConfigError(f"--precision must be f32 or bf16, got {self.precision!r}")
         if self.device not in ("cpu", "cuda", "auto"):
             raise ConfigError(f"--device must be cpu, cuda or auto, got {self.device!r}")
-        if (self.beta_min is not None and self.beta_max is not None
-                and self.beta_min > self.beta_max):
+        bounds = [b for b in (self.beta_min, self.beta_max) if b not in (None, NO_BOUND)]
+        if len(bounds) == 2 and self.beta_min > self.beta_max:
             raise ConfigError(f"--beta-min {self.beta_min} must not exceed --beta-max "
                               f"{self.beta_max}")
         parse_sizes(self.actor_hidden, "actor-hidden")
@@ -275,6 +312,21 @@ class TrainConfig:
         if parse_beta_init(self.beta_init)[0] == "uniform" and self.algo == "ctop-bias":
             raise ConfigError(f"--beta-init of ctop-bias must be a number, got {self.beta_init!r}")
         check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
+
+    def check_spsa_choices(self) -> None:
+        """The section 8 SPSA choices that are no option (SPEC 8.1), one line each."""
+        if self.spsa_schedule not in SPSA_SCHEDULES:
+            raise ConfigError(f"--spsa-schedule must be ewma or spall, got "
+                              f"{self.spsa_schedule!r}")
+        if self.spsa_perturbation not in (None, *SPSA_PERTURBATIONS):
+            raise ConfigError(f"--spsa-perturbation must be normal or bernoulli, got "
+                              f"{self.spsa_perturbation!r}")
+        if self.spsa_schedule == "ewma" and self.spsa_perturbation == "bernoulli":
+            raise ConfigError("--spsa-perturbation bernoulli needs --spsa-schedule spall "
+                              "(ewma, the paper's rule, draws clip(N(0,1)))")
+        if self.spsa_schedule == "spall" and self.spsa_decay is not None:
+            raise ConfigError("--spsa-decay is not used by --spsa-schedule spall, which has no "
+                              "shrinkage (SPEC 8.1); leave it unset")
 
     # ---- serialisation ---------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -293,6 +345,28 @@ class TrainConfig:
         return cls(**normalised)
 
 
+def _resolve_spsa(config: TrainConfig) -> None:
+    """Fill in, in place, the SPSA defaults that follow the schedule (SPEC 8.1): the
+    perturbation, and cTOP's beta bounds under spall; "none" is no bound. Idempotent."""
+    config.check_spsa_choices()
+    spall = config.spsa_schedule == "spall"
+    if config.spsa_perturbation is None:
+        config.spsa_perturbation = "bernoulli" if spall else "normal"
+    defaults = SPALL_BOUNDS if spall and config.algo == "ctop" else (None, None)
+    own = ALGO_DEFAULTS.get(config.algo, {})  # an algorithm's own default bounds stay its
+    for name, default in zip(("beta_min", "beta_max"), defaults):
+        value = getattr(config, name)
+        if value is None and name not in own:
+            setattr(config, name, default)
+        elif value == NO_BOUND and default is None and name not in own:
+            setattr(config, name, None)  # "none" is the default here: one way to say it
+
+
+def beta_bound(value: float | str | None) -> float | None:
+    """A resolved beta_min/beta_max as a number, or None for no bound."""
+    return None if value in (None, NO_BOUND) else float(value)
+
+
 def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
     """A config-file value converted to its field's type, or a one-line ConfigError."""
     if value is None and "None" in annotation:
@@ -300,6 +374,8 @@ def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
     if name == "env_kwargs" and isinstance(value, dict):  # a mapping in a config file
         return json.dumps(value, sort_keys=True)
     kind = annotation.split("|")[0].strip()
+    if "str" in annotation and str(value).strip().lower() == NO_BOUND:  # a beta bound's word
+        return NO_BOUND
     bad = ConfigError(f"option {name!r} in {source} must be {kind}, got {value!r}")
     if kind == "bool":
         if isinstance(value, bool):
@@ -325,10 +401,12 @@ def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
 
 def saved_config(data: dict[str, Any]) -> dict[str, Any]:
     """A run's saved config with the fields added since filled in as that run used them:
-    before ``bandit_decay`` was an option, the bandit decayed by 1 - bandit_lr."""
-    if "bandit_decay" in data or "bandit_lr" not in data:
-        return data
-    return {**data, "bandit_decay": 1.0 - float(data["bandit_lr"])}
+    before ``bandit_decay`` was an option, the bandit decayed by 1 - bandit_lr; before
+    ``spsa_perturbation``, SPSA drew the clipped normal."""
+    filled = {"spsa_perturbation": "normal", **data}
+    if "bandit_decay" not in data and "bandit_lr" in data:
+        filled["bandit_decay"] = 1.0 - float(data["bandit_lr"])
+    return filled
 
 
 def field_names(*roles: str) -> tuple[str, ...]:
@@ -354,15 +432,29 @@ IDENTITY_FIELDS = tuple(n for n in field_names(*ROLES)
                         if n not in field_names(*NOT_IDENTITY_ROLES))
 
 
+# Fields a run resolves from its env when it starts (ctoprl.training.trainer) and keeps: a
+# config that leaves one unset takes the run's value, so an extended run keeps its A.
+RESOLVED_AT_START = ("spsa_stability",)
+
+
+def keep_run_values(config: TrainConfig, saved: dict[str, Any] | None) -> TrainConfig:
+    """``config`` with a run's saved values of the RESOLVED_AT_START fields it leaves unset."""
+    kept = {n: saved[n] for n in RESOLVED_AT_START
+            if getattr(config, n) is None and (saved or {}).get(n) is not None}
+    return dataclasses.replace(config, **kept) if kept else config
+
+
 def differences(saved: dict[str, Any], config: TrainConfig,
                 names: tuple[str, ...]) -> list[str]:
     """``--option (saved in the run, new now)`` for each of ``names`` whose value in a run's
     saved config (its missing keys: the defaults; see :func:`saved_config`) differs: the
-    one comparison of a saved run with a config (resume, sweep)."""
+    one comparison of a saved run with a config (resume, sweep). A RESOLVED_AT_START field
+    the config leaves unset takes the run's value (:func:`keep_run_values`): no difference."""
     defaults = {f.name: f.default for f in fields(TrainConfig)}
     saved, now = saved_config(saved), config.to_dict()
     return [f"--{kebab(n)} ({saved.get(n, defaults[n])!r} in the run, {now[n]!r} now)"
-            for n in names if saved.get(n, defaults[n]) != now[n]]
+            for n in names if saved.get(n, defaults[n]) != now[n]
+            and not (n in RESOLVED_AT_START and now[n] is None)]
 
 
 # What a resumed run must keep: every option but the resume-mutable ones.
@@ -398,105 +490,3 @@ ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
 
 def kebab(name: str) -> str:
     return name.replace("_", "-")
-
-
-def parse_sizes(text: str | None, option: str = "hidden") -> tuple[int, ...]:
-    if text is None:
-        return ()
-    try:
-        sizes = tuple(int(s) for s in str(text).split(",") if s.strip())
-    except ValueError:
-        raise ConfigError(f"--{option} must be comma-separated integers, got {text!r}") from None
-    if not sizes or any(s <= 0 for s in sizes):
-        raise ConfigError(f"--{option} must be positive integers, got {text!r}")
-    return sizes
-
-
-def parse_tags(text: str | None, option: str = "--wandb-tags") -> tuple[str, ...]:
-    """``a,b`` -> ("a", "b"), each once; W&B takes tags of 1 to 64 characters."""
-    if text is None:
-        return ()
-    tags = tuple(dict.fromkeys(t.strip() for t in str(text).split(",") if t.strip()))
-    if not tags or any(len(t) > 64 for t in tags):
-        raise ConfigError(f"{option} must be comma-separated tags of 1 to 64 characters, "
-                          f"got {text!r}")
-    return tags
-
-
-def check_wandb_names(project: str | None, group: str | None, tags: str | None) -> None:
-    """The names W&B refuses, refused here first (one line, before any work)."""
-    bad = [c for c in "/\\#?%:" if c in str(project)]
-    if project is not None and (not str(project).strip() or len(project) > 128 or bad):
-        raise ConfigError("--wandb-project must be 1 to 128 characters without any of "
-                          f"/ \\ # ? % :, got {project!r}")
-    if group is not None and (not str(group).strip() or len(group) > 128):
-        raise ConfigError(f"--wandb-group must be 1 to 128 characters, got {group!r}")
-    parse_tags(tags)
-
-
-def parse_env_kwargs(text: str | dict) -> dict[str, Any]:
-    """``--env-kwargs``: a JSON object (or a mapping from a config file) as a dict."""
-    if isinstance(text, dict):
-        return dict(text)
-    try:
-        value = json.loads(text)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"--env-kwargs must be a JSON object, got {text!r} ({exc})") from None
-    if not isinstance(value, dict):
-        raise ConfigError(f"--env-kwargs must be a JSON object, got {text!r}")
-    return value
-
-
-def parse_arms(text: str) -> tuple[float, ...]:
-    try:
-        arms = tuple(float(s) for s in str(text).split(",") if s.strip())
-    except ValueError:
-        raise ConfigError(f"--bandit-arms must be comma-separated numbers, got {text!r}") from None
-    if not arms:
-        raise ConfigError("--bandit-arms needs at least one arm")
-    if not all(math.isfinite(a) for a in arms):
-        raise ConfigError(f"--bandit-arms must be finite numbers, got {text!r}")
-    return arms
-
-
-def parse_beta_init(text: str | float) -> tuple[str, float, float]:
-    """``uniform(a,b)`` -> ("uniform", a, b); a number x -> ("fixed", x, x)."""
-    s = str(text).strip().replace(" ", "")
-    if s.startswith("uniform(") and s.endswith(")"):
-        try:
-            lo, hi = (float(v) for v in s[len("uniform("):-1].split(","))
-        except ValueError:
-            raise ConfigError(f"--beta-init: cannot read {text!r}") from None
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise ConfigError(f"--beta-init: the bounds must be finite, got {text!r}")
-        if lo > hi:
-            raise ConfigError(f"--beta-init: empty interval in {text!r}")
-        return ("uniform", lo, hi)
-    try:
-        x = float(s)
-    except ValueError:
-        raise ConfigError(f"--beta-init must be uniform(a,b) or a number, got {text!r}") from None
-    if not math.isfinite(x):
-        raise ConfigError(f"--beta-init must be a finite number, got {text!r}")
-    return ("fixed", x, x)
-
-
-def load_config_file(path: str | Path) -> dict[str, Any]:
-    """Read a YAML or JSON file of options (keys in snake or kebab case)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file {str(path)!r} does not exist")
-    text = path.read_text()
-    try:
-        if path.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            data = yaml.safe_load(text)
-    except Exception as exc:  # noqa: BLE001 - any parse error becomes one line
-        first = first_line(exc) or type(exc).__name__
-        raise ConfigError(f"cannot parse config file {str(path)!r}: {first}") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(path)!r} must hold a mapping of options")
-    return data
