@@ -39,15 +39,14 @@ USED_WHEN: dict[str, Callable[[TrainConfig], bool]] = {
     **dict.fromkeys(("n_quantiles", "kappa", "sigma_eps"), _algo_in(TOP_ALGOS)),
     **dict.fromkeys(("bandit_arms", "bandit_lr", "bandit_decay"), _algo_in(BANDIT_ALGOS)),
     "feedback_window": _algo_in(BANDIT_ALGOS + SPSA_ALGOS),  # f's normaliser, both
-    **dict.fromkeys(("spsa_lr", "spsa_decay", "spsa_c", "spsa_delta_clip"),
+    **dict.fromkeys(("spsa_lr", "spsa_c", "spsa_schedule", "spsa_sides"),
                     _algo_in(SPSA_ALGOS)),
     **dict.fromkeys(("beta_init", "beta_min", "beta_max"), _algo_in(BETA_BAR_ALGOS)),
-    # To enable with the fields of SPEC section 8 (their branches):
-    # "spsa_schedule": _algo_in(SPSA_ALGOS),
-    # "spsa_stability": lambda c: c.algo in SPSA_ALGOS and c.spsa_schedule == "spall",
-    # "spsa_lr_min": lambda c: c.algo in SPSA_ALGOS and c.spsa_schedule == "spall",
-    # "spsa_perturbation": lambda c: c.algo in SPSA_ALGOS and c.spsa_schedule == "spall",
-    # "spsa_sides": _algo_in(SPSA_ALGOS),
+    "spsa_decay": lambda c: c.algo in SPSA_ALGOS and c.spsa_schedule == "ewma",  # rho
+    # spall's own gains and its choice of Delta (under ewma Delta is always the normal)
+    **dict.fromkeys(("spsa_stability", "spsa_lr_min", "spsa_perturbation"),
+                    lambda c: c.algo in SPSA_ALGOS and c.spsa_schedule == "spall"),
+    "spsa_delta_clip": lambda c: c.algo in SPSA_ALGOS and c.spsa_perturbation == "normal",
     "bias_lr": _algo_in(("ctop-bias",)),
 }
 

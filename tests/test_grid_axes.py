@@ -155,13 +155,13 @@ def test_a_preset_may_list_its_variants(monkeypatch, tmp_path):
                                               "--grid", "spsa_lr=0.1,0.3"])))
 
 
-def test_beta_preset_is_written_for_the_lead_to_enable():
-    preset = sweep_mod.grid.BETA_PRESET
-    assert "beta" not in sweep_mod.PRESETS  # its fields and ctop-bias are not merged yet
-    assert [v["algo"] for v in preset["variants"]] == ["top-td3", "ctop", "ctop", "ctop",
-                                                      "ctop-bias"]
-    assert (preset["seeds"], preset["total_steps"], preset["out"]) == ("0-4", 1_000_000,
-                                                                       "results/beta")
+def test_the_beta_preset_lists_the_ways_to_learn_beta():
+    preset = sweep_mod.PRESETS["beta"]
+    assert preset["variants"] == [
+        {"algo": "top-td3"}, {"algo": "ctop"}, {"algo": "ctop", "spsa_schedule": "spall"},
+        {"algo": "ctop", "spsa_schedule": "spall", "spsa_sides": 2}, {"algo": "ctop-bias"}]
+    assert (preset["envs"], preset["seeds"], preset["total_steps"], preset["out"]) == (
+        "Hopper-v5,Walker2d-v5,HalfCheetah-v5", "0-4", 1_000_000, "results/beta")
 
 
 # --------------------------------------------------------------------------- values

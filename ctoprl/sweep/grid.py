@@ -35,17 +35,15 @@ PRESETS: dict[str, dict[str, Any]] = {
             "seeds": "0-4", "total_steps": 1_000_000, "out": "results/dmc"},
 }
 # A preset's "variants" lists its runs' options (algo included) instead of a product of
-# "algos" (ctoprl.variants). SPEC section 8's learners side by side, to enable once the
-# fields spsa_schedule and spsa_sides and the algorithm ctop-bias are merged (and their
-# entries of ctoprl.variants.USED_WHEN uncommented):
-BETA_PRESET: dict[str, Any] = {
+# "algos" (ctoprl.variants). "beta": SPEC section 8's ways to learn beta side by side, with
+# TOP-TD3's bandit and the paper's cTOP as the baselines, on Table 1's tasks.
+PRESETS["beta"] = {
     "variants": [{"algo": "top-td3"}, {"algo": "ctop"},
                  {"algo": "ctop", "spsa_schedule": "spall"},
                  {"algo": "ctop", "spsa_schedule": "spall", "spsa_sides": 2},
                  {"algo": "ctop-bias"}],
     "envs": "Hopper-v5,Walker2d-v5,HalfCheetah-v5", "seeds": "0-4",
     "total_steps": 1_000_000, "out": "results/beta"}
-# PRESETS["beta"] = BETA_PRESET
 
 
 @dataclass
