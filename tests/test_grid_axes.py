@@ -105,14 +105,21 @@ def test_a_plain_run_keeps_todays_folder_and_names():
 
 
 def test_inert_fields_follow_the_algorithm():
-    td3, top, ctop = (replace(BASE, algo=a).resolved() for a in ("td3", "top-td3", "ctop"))
-    spsa = {"spsa_lr", "spsa_decay", "spsa_c", "spsa_delta_clip", "beta_init", "beta_min",
-            "beta_max"}
+    td3, top, ctop, bias = (replace(BASE, algo=a).resolved()
+                            for a in ("td3", "top-td3", "ctop", "ctop-bias"))
+    spall = replace(BASE, algo="ctop", spsa_schedule="spall").resolved()
+    spsa = {"spsa_lr", "spsa_decay", "spsa_c", "spsa_delta_clip", "spsa_schedule",
+            "spsa_sides"}
+    spall_only = {"spsa_stability", "spsa_lr_min", "spsa_perturbation"}
+    beta_bar = {"beta_init", "beta_min", "beta_max"}
     bandit = {"bandit_arms", "bandit_lr", "bandit_decay"}
-    assert inert_fields(td3) == spsa | bandit | {"n_quantiles", "kappa", "sigma_eps",
-                                                 "feedback_window"}
-    assert inert_fields(top) == spsa
-    assert inert_fields(ctop) == bandit
+    assert inert_fields(td3) == spsa | spall_only | beta_bar | bandit | {
+        "n_quantiles", "kappa", "sigma_eps", "feedback_window", "bias_lr"}
+    assert inert_fields(top) == spsa | spall_only | beta_bar | {"bias_lr"}
+    assert inert_fields(ctop) == bandit | spall_only | {"bias_lr"}
+    # spall: no shrinkage rho; Bernoulli Delta by default, so no clip of a normal
+    assert inert_fields(spall) == bandit | {"bias_lr", "spsa_decay", "spsa_delta_clip"}
+    assert inert_fields(bias) == spsa | spall_only | bandit | {"feedback_window"}
 
 
 def test_the_product_collapses_where_a_learner_ignores_an_option():

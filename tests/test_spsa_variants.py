@@ -290,17 +290,24 @@ def test_a_checkpoint_between_the_two_episodes_of_a_pair_resumes_exactly(two_sid
 
 
 def test_stacked_ctop_and_spall_two_sided_equal_solo(two_sided, tmp_path):
-    """Plain cTOP and spall two-sided cTOP in one stack: each as when trained alone."""
+    """Plain cTOP, spall two-sided cTOP and ctop-bias in one stack: each as when trained
+    alone (ctop-bias's own bias rule is checked on a terminating task in test_bias.py)."""
     plain = TrainConfig(**dict(SHORT, seed=0))
+    bias = TrainConfig(**dict(SHORT, algo="ctop-bias", seed=2, beta_init="0"))
     quiet_train(plain, tmp_path / "plain")
-    train_group([plain, TrainConfig(**SPALL_2)], [tmp_path / "g0", tmp_path / "g1"],
+    quiet_train(bias, tmp_path / "bias")
+    train_group([plain, TrainConfig(**SPALL_2), bias],
+                [tmp_path / "g0", tmp_path / "g1", tmp_path / "g2"],
                 progress=False, tensorboard=False)
-    for solo, member in ((tmp_path / "plain", tmp_path / "g0"), (two_sided, tmp_path / "g1")):
+    for solo, member in ((tmp_path / "plain", tmp_path / "g0"), (two_sided, tmp_path / "g1"),
+                         (tmp_path / "bias", tmp_path / "g2")):
         assert rows(member / "episodes.csv") == rows(solo / "episodes.csv")
         assert rows(member / "evals.csv")[0]["return_mean"] == \
             rows(solo / "evals.csv")[0]["return_mean"]
     header = (tmp_path / "plain" / "episodes.csv").read_text().splitlines()[0]
-    assert header == "episode,env_step,return,length,beta,beta_bar,delta,feedback_norm,grad"
+    # plain cTOP's columns as before, then every learner's q_bias (SPEC 8.4)
+    assert header == ("episode,env_step,return,length,beta,beta_bar,delta,feedback_norm,grad,"
+                      "q_bias")
     # a run saved before the SPSA variants (config.json without their keys) is the same run
     path = tmp_path / "plain" / "config.json"
     data = json.loads(path.read_text())
