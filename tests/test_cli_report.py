@@ -24,9 +24,11 @@ def test_report_prints_the_table_and_writes_files(tmp_path, capsys):
     assert "cTOP (paper)" in out and "IQM" in out
     assert (tmp_path / "table.md").read_text() in out
     for name in ("table.md", "table.tex", "table.csv", "aggregate.md", "aggregate.csv",
-                 "aggregate.png", "curves_Hopper-v5.png", "beta_ctop_Hopper-v5.png"):
+                 "aggregate.png", "curves_Hopper-v5.png", "beta_ctop_Hopper-v5.png",
+                 "beta_stability.csv", "beta_spread_Hopper-v5.png"):
         assert (tmp_path / name).is_file(), name
-    assert f"report: wrote 15 file(s) to {tmp_path}" in out
+    # 15 files, and cTOP's 3 seeds give beta_stability.csv and a spread figure per task (3)
+    assert f"report: wrote 19 file(s) to {tmp_path}" in out
 
 
 def test_report_options_last_k_no_plots_and_out(tmp_path, capsys):

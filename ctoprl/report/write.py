@@ -8,6 +8,8 @@ into the first root (or ``out``):
   :mod:`.render`).
 - ``curves_<task>.png``, ``beta_<variant>_<task>.png`` (cTOP's: ``beta_ctop_<task>.png``),
   ``arms_<variant>_<task>.png``, ``q_bias_<task>.png`` (:mod:`.figures`).
+- ``beta_spread_<task>.png``, ``beta_stability.csv``: the across-seed spread of beta_bar
+  per variant beside Spall's no-signal band (:mod:`.stability`).
 - ``aggregate.md``, ``aggregate.csv``, ``aggregate.png``: IQM of normalised scores per
   algorithm and the probability that cTOP improves on each other algorithm, with
   95% stratified-bootstrap confidence intervals (:mod:`.aggregate`, :mod:`.stats`).
@@ -41,6 +43,7 @@ from .compare import render_compare
 from .figures import plot_aggregate, write_figures
 from .load import scan_root
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
+from .stability import STABILITY_COLUMNS, stability_rows, write_spread_figures
 from .table import ResultsTable, build_table
 from .tracking import log_report
 
@@ -103,6 +106,7 @@ def write_report(
     agg = compute_aggregate(table, references, bootstrap_reps, confidence, seed)
     aggregate_md = render_aggregate_md(agg)
     paths += _write_aggregate_files(agg, aggregate_md, out)
+    paths += _write_stability_file(table, out)
     if plots:
         paths += _write_figure_files(table, agg, out)
     compare_md = None
@@ -145,8 +149,14 @@ def _write_aggregate_files(agg: Aggregate, aggregate_md: str, out: Path) -> list
             _write_csv(out / "aggregate.csv", aggregate_csv_rows(agg), AGGREGATE_COLUMNS)]
 
 
+def _write_stability_file(table: ResultsTable, out: Path) -> list[Path]:
+    """beta_stability.csv where some variant learns a beta_bar over two or more seeds."""
+    rows = stability_rows(table)
+    return [_write_csv(out / "beta_stability.csv", rows, STABILITY_COLUMNS)] if rows else []
+
+
 def _write_figure_files(table: ResultsTable, agg: Aggregate, out: Path) -> list[Path]:
-    paths = write_figures(table, out)
+    paths = write_figures(table, out) + write_spread_figures(table, out)
     png = plot_aggregate(agg, out / "aggregate.png")
     return paths + ([png] if png else [])
 
