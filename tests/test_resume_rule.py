@@ -1,6 +1,6 @@
 """The resume rule itself (ctoprl.runs.resume): ``classify_run`` on run folders built by
-hand (a config.json, a status.json and minimal valid checkpoints), and ``stack_disposition``
-on stacks of them. No training runs here."""
+hand (a config.json, a status.json and minimal valid checkpoints), and ``plan_stacks``, the
+one rule for a stack built on it, on stacks of them. No training runs here."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 
 from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.runs.packing import StackJob
-from ctoprl.runs.resume import classify_run, stack_disposition
+from ctoprl.runs.resume import classify_run, classify_runs, plan_stacks
 from ctoprl.storage import checkpoints as ckpt
 
 TOTAL = 600
@@ -125,32 +125,58 @@ def test_another_config_a_longer_run_or_a_live_process_is_refused(tmp_path):
         decide(live)
 
 
-# --------------------------------------------------------------------------- stack_disposition
-def job(*dirs: Path, totals: tuple[int, ...] | None = None) -> StackJob:
+# --------------------------------------------------------------------------- plan_stacks
+def member(folder: Path, seed: int, state: str, env_step: int,
+           checkpoints: tuple[int, ...] = (), **status) -> Path:
+    """A run of agent ``seed`` of one stack (its config.json names that seed)."""
+    return make_run(folder, state, env_step, checkpoints, saved=config(seed=seed), **status)
+
+
+def plan(*dirs: Path, totals: tuple[int, ...] | None = None, threads: int | None = None):
+    """The stacks the one rule makes of one stack of ``dirs`` (a folder's seed: its
+    config.json's; a folder without one: its place in the stack)."""
     totals = totals or (TOTAL,) * len(dirs)
-    return StackJob([config(seed=k, total_steps=t).resolved() for k, t in enumerate(totals)],
-                    list(dirs), threads=1)
+    seeds = [json.loads((d / "config.json").read_text())["config"]["seed"] if d.is_dir()
+             else k for k, d in enumerate(dirs)]
+    stack = StackJob([config(seed=s, total_steps=t).resolved() for s, t in zip(seeds, totals)],
+                     list(dirs), threads=2)
+    runs = classify_runs([stack])
+    return [([c.seed for c in j.configs], j.disposition, j.step, j.threads)
+            for j in plan_stacks([stack], runs, threads)]
 
 
-def test_stack_disposition(tmp_path):
-    def run(name, state, step, checkpoints, **status):
-        return make_run(tmp_path / name, state, step, checkpoints, **status)
+def test_done_members_leave_the_stack_and_the_rest_resume_together(tmp_path):
+    done = member(tmp_path / "done", 0, "finished", TOTAL, (400, TOTAL))
+    stop = member(tmp_path / "stop", 1, "stopped", 300, (200, 300), message="target")
+    assert plan(done, stop) == []  # all done: nothing to run
+    a = member(tmp_path / "a", 2, "interrupted", 450, (200, 400))
+    b = member(tmp_path / "b", 3, "running", 430, (200, 400))  # killed
+    assert plan(done, stop, a, b) == [([2, 3], "resume", 400, 2)]
+    # a finished member asked for more steps goes on from its final checkpoint
+    more = member(tmp_path / "more", 1, "finished", TOTAL, (400, TOTAL))
+    assert plan(done, more, totals=(TOTAL, 800)) == [([1], "resume", TOTAL, 2)]
 
-    a = run("a", "finished", TOTAL, (400, TOTAL))
-    b = run("b", "finished", TOTAL, (400, TOTAL))
-    s = run("s", "stopped", 300, (200, 300))
-    assert stack_disposition(job(a, b)) == "skip"
-    assert stack_disposition(job(a, s)) == "skip"  # finished and stopped: all done
-    assert stack_disposition(job(a, b, totals=(TOTAL, 800))) == "resume"  # b is extended
-    # "finished" without its final checkpoint (a kill after the status was written)
-    early = run("early", "finished", TOTAL, (400,))
-    assert stack_disposition(job(a, early)) == "resume"
-    # nothing past a first checkpoint: started over
-    none, first = run("none", "running", 150, ()), run("first", "running", 250, (200,))
-    assert stack_disposition(job(none, first)) == "new"
-    assert stack_disposition(job(none, run("none2", "interrupted", 50, ()))) == "new"
-    # one member with two checkpoints, the other none: the common step is a resume's
-    # business (which refuses the stack), not a fresh start
-    two = run("two", "interrupted", 450, (200, 400))
-    assert stack_disposition(job(none, two)) == "resume"
-    assert stack_disposition(job(first, two)) == "resume"
+
+def test_a_failed_or_corrupt_member_is_trained_again_apart_from_the_others(tmp_path):
+    failed = member(tmp_path / "failed", 0, "failed", 450, (200, 400), message="diverged")
+    ok = member(tmp_path / "ok", 1, "interrupted", 450, (200, 400))
+    lost = member(tmp_path / "lost", 2, "interrupted", 450, (400,))
+    ckpt.checkpoint_path(lost, 400).write_bytes(b"garbage")  # its only checkpoint: corrupt
+    assert plan(failed, ok, lost) == [([0, 2], "redo", 0, 2), ([1], "resume", 400, 2)]
+    # a damaged newest checkpoint: that member resumes from its previous one, on its own
+    older = member(tmp_path / "older", 3, "interrupted", 450, (200, 400))
+    newest = ckpt.checkpoint_path(older, 400)
+    newest.write_bytes(newest.read_bytes()[:50])
+    assert plan(ok, older) == [([1], "resume", 400, 2), ([3], "resume", 200, 2)]
+
+
+def test_a_member_without_checkpoint_beside_one_with_two_is_redone_not_refused(tmp_path):
+    """The bug of the old list-based rule: it said "resume" for this stack, and the resume
+    then refused it, since the first member holds no checkpoint."""
+    none = member(tmp_path / "none", 0, "running", 150)
+    two = member(tmp_path / "two", 1, "interrupted", 450, (200, 400))
+    assert plan(none, two) == [([0], "redo", 0, 2), ([1], "resume", 400, 2)]
+    # killed before any checkpoint, or not started at all: from scratch, together
+    first = member(tmp_path / "first", 1, "interrupted", 50)
+    assert plan(none, first, tmp_path / "absent", threads=1) == [([0, 1, 2], "redo", 0, 1)]
+    assert plan(tmp_path / "absent", tmp_path / "absent2") == [([0, 1], "new", 0, 2)]

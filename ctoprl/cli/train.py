@@ -8,17 +8,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, TrainConfig
+from ..runs.executor import run_jobs
 from ..runs.manifest import run_configs, write_manifest
-from ..runs.packing import (
-    Disposition,
-    agent_dir,
-    check_jobs_memory,
-    make_jobs,
-    parse_seeds,
-    plan_text,
-)
-from ..runs.resume import resume_changes, resume_jobs
-from ..runs.workers import run_jobs
+from ..runs.packing import Disposition, agent_dir, check_jobs_memory, make_jobs, parse_seeds
+from ..runs.resume import classify_runs, plan_stacks, resume_changes, resume_jobs
+from ..runs.text import train_plan_text
+from ..runs.workers import skipped_results
 from ..storage.runfolder import DONE_STATES, RunState, check_new_run_dir
 from ..storage.tracking import require_tracking
 from ..training.device import check_precision
@@ -81,19 +76,30 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     solo = len(configs) == 1
     run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]
-    jobs = make_jobs(configs, run_dirs, args.processes)
-    processes = args.processes or len(jobs)
+    canonical = make_jobs(configs, run_dirs, args.processes)
+    processes = args.processes or len(canonical)
     for d in run_dirs:
         check_new_run_dir(d, args.overwrite)
+    # A sweep of one grid: every agent new (or redone with --overwrite), the same planner.
+    runs = classify_runs(canonical, overwrite=args.overwrite)
+    jobs = plan_stacks(canonical, runs)
     check_jobs_memory(jobs)
     if not solo or args.verbose:
-        print(plan_text(jobs, processes), flush=True)
+        print(train_plan_text(list(runs.values()), jobs, processes, out), flush=True)
     if not solo:  # what `train --resume` and `status` need to find the agents again
-        write_manifest(out, jobs, processes)
-    results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=args.overwrite,
+        write_manifest(out, canonical, processes)
+    return _train(canonical, jobs, runs, processes, args, out, overwrite=args.overwrite)
+
+
+def _train(canonical: list, jobs: list, runs: dict, processes: int,
+           args: argparse.Namespace, out: Path, overwrite: bool) -> int:
+    """Train the planned stacks and print every agent's result, in the stacks' order."""
+    results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=overwrite,
                        resume_hint=f"resume with ctoprl train --resume {out}",
-                       progress_every=args.progress_every)
-    return print_results(results)
+                       progress_every=args.progress_every, runs=list(runs.values()))
+    results += skipped_results(list(runs.values()))
+    order = {str(d): k for k, d in enumerate(d for j in canonical for d in j.run_dirs)}
+    return print_results(sorted(results, key=lambda r: order.get(str(r["run_dir"]), 0)))
 
 
 def cmd_resume(args: argparse.Namespace) -> int:
@@ -111,18 +117,18 @@ def cmd_resume(args: argparse.Namespace) -> int:
     resumed = [replace(c, **resume_changes(changes)) for c in saved]
     require_tracking(resumed)  # before run.json changes
     check_precision(resumed, resume=True)
-    jobs, processes = resume_jobs(run, changes, args.processes)
+    canonical, runs, processes = resume_jobs(run, changes, args.processes)
+    jobs = plan_stacks(canonical, runs)  # the one rule for a stack, as a sweep's
     check_jobs_memory(jobs)
     if len(saved) > 1 or args.verbose:
-        print(plan_text(jobs, processes), flush=True)
+        print(train_plan_text(list(runs.values()), jobs, processes, run), flush=True)
     for job in jobs:
-        if job.disposition == Disposition.NEW:
-            print(f"ctoprl: no checkpoint yet for {job.label}: starting it from the "
-                  "beginning", flush=True)
-    results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=True,
-                       resume_hint=f"resume with ctoprl train --resume {run}",
-                       progress_every=args.progress_every)
-    return print_results(results)
+        if job.disposition != Disposition.RESUME:
+            why = "; ".join(dict.fromkeys(runs[d].reason for d in job.run_dirs
+                                          if runs[d].reason)) or "not started"
+            print(f"ctoprl: nothing to resume {job.label} from ({why}): starting it from "
+                  "the beginning", flush=True)
+    return _train(canonical, jobs, runs, processes, args, run, overwrite=True)
 
 
 def _check_same_agents(run: Path, saved: list[TrainConfig], changes: dict,

@@ -1,5 +1,5 @@
 """Packing agents into stacks: which agents train together, in which worker, how many
-threads; the plan text and the replay memory it needs.
+threads, and the replay memory they need (the plan text is :mod:`ctoprl.runs.text`).
 
 Agents whose configs share :func:`ctoprl.config.stack_key` (cTOP and TOP-TD3 on one env
 do) form one group, trained as one stack. A group may be split over worker processes, each
@@ -118,7 +118,7 @@ def make_jobs(configs: list[TrainConfig], run_dirs: list[Path],
 
 
 # ---------------------------------------------------------------------------
-# Memory and the plan
+# Memory
 
 
 def available_memory() -> int | None:
@@ -155,16 +155,3 @@ def check_memory(need: int, what: str, advice: str) -> None:
 def check_jobs_memory(jobs: list[StackJob]) -> None:
     check_memory(replay_bytes(jobs), "the replay buffers",
                  "lower --buffer-size or train fewer agents at once")
-
-
-def plan_text(jobs: list[StackJob], processes: int) -> str:
-    lines = [f"plan: {sum(len(j.configs) for j in jobs)} agent(s) in {len(jobs)} stack(s), "
-             f"{min(processes, len(jobs))} worker process(es)"]
-    for job in jobs:
-        lines.append(f"  stack {job.label}: {len(job.configs)} agent(s), "
-                     f"{job.threads} thread(s)")
-    need = replay_bytes(jobs)
-    free = available_memory()
-    lines.append(f"  replay memory: {need / 2**30:.2f} GiB"
-                 + (f" (available: {free / 2**30:.1f} GiB)" if free else ""))
-    return "\n".join(lines)

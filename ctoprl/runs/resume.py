@@ -1,22 +1,26 @@
 """The one resume policy: what to do with a run folder, and with a stack of them.
 
-Used by ``ctoprl train --resume`` and by ``ctoprl sweep``, both of which decide when they
-plan, so that a worker only carries the decision out.
+Used by ``ctoprl train --resume`` and by ``ctoprl sweep`` alike, both of which decide when
+they plan, so that a worker only carries the decision out.
 
 Per run folder (:func:`classify_run`): *skip* (finished, ``env_step >= total_steps``, or
 stopped by an evaluation hook: done, never trained further, even with a larger
 ``total_steps``), *resume* (interrupted, killed while running, or finished and extended,
-with a valid checkpoint; it keeps the execution options its checkpoints were written
-with), *redo* (failed, or no checkpoint: from scratch) or *new* (no run there). A folder
-holding a run with other options (the config's identity fields) is refused, as is one
-still trained by a live process. Per stack of ``train --resume`` (:func:`stack_disposition`):
-the stack as it was laid out resumes from the newest checkpoint all its members hold (a
-failed member comes back failed), unless every member is finished or stopped ("skip") or
-none got past its first checkpoint ("new": killed before or while writing it).
+from its newest checkpoint that reads back CRC-valid; it keeps the execution options its
+checkpoints were written with), *redo* (failed, or no valid checkpoint: from scratch) or
+*new* (no run there). A folder holding a run with other options (the config's identity
+fields) is refused, as is one still trained by a live process.
+
+Per stack (:func:`plan_stacks`), built on that: the done members leave it, the members
+that resume from one checkpoint step go on together, and the members trained from scratch
+(new, or redone: a *failed* member, or one whose checkpoints are all missing or *corrupt*)
+train together as a stack of their own. A failed or corrupt member therefore never holds
+the others back, and is never carried along failed: it is trained again from scratch.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -28,8 +32,9 @@ from ..config import (
     check_resume_config,
     differences,
     field_names,
+    stack_key,
 )
-from ..storage.checkpoints import latest_checkpoint, list_checkpoints
+from ..storage.checkpoints import latest_checkpoint
 from ..storage.files import read_json
 from ..storage.runfolder import RunState, is_run_dir, read_status, running_elsewhere
 from .manifest import run_configs, write_manifest
@@ -82,7 +87,7 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
                            f"failed: {status.get('message') or '?'}")
     if running_elsewhere(status):
         raise ConfigError(f"run {str(run_dir)!r} is being trained by process "
-                          f"{status.get('pid')}; stop it before sweeping into {run_dir.parent}")
+                          f"{status.get('pid')}; stop it before training it again")
     found = latest_checkpoint(run_dir)
     if found is None:
         return RunDecision(config, run_dir, Disposition.REDO, f"{state}, no checkpoint")
@@ -112,34 +117,46 @@ def _check_same_run(saved: dict, config: TrainConfig, run_dir: Path) -> None:
                           f"{saved_total}); use another --out, or --overwrite")
 
 
-def stopped(status: dict | None) -> bool:
-    """A run stopped by an evaluation hook (a target reached, a callback): done."""
-    return (status or {}).get("state") == RunState.STOPPED
+def plan_stacks(canonical: list[StackJob], runs: Mapping[Path, RunDecision],
+                threads: int | None = None) -> list[StackJob]:
+    """The one rule for a stack: its members, each classified by :func:`classify_run`,
+    leave it when done ("skip"); those that resume from one checkpoint step go on together
+    as one stack, and those trained from scratch ("new", "redo": a failed member, or one
+    without a valid checkpoint) as another. Each part keeps the stack's threads (or
+    ``threads``), so an agent trains as it would have in the whole stack."""
+    jobs: list[StackJob] = []
+    for stack in canonical:
+        parts: dict[tuple, list[RunDecision]] = {}
+        for d in stack.run_dirs:
+            r = runs[d]
+            if r.disposition == Disposition.SKIP:
+                continue
+            key = ("resume", r.step) if r.disposition == Disposition.RESUME else ("fresh", 0)
+            parts.setdefault(key + (stack_key(r.config),), []).append(r)
+        for (kind, step, _), members in parts.items():
+            disposition = Disposition.RESUME if kind == "resume" else (
+                Disposition.REDO if any(r.disposition == Disposition.REDO for r in members)
+                else Disposition.NEW)
+            jobs.append(StackJob([r.config for r in members], [r.run_dir for r in members],
+                                 threads or stack.threads, disposition, step))
+    return jobs
 
 
-def stack_disposition(job: StackJob) -> Disposition:
-    """How ``train --resume`` goes on with a stack: "resume" from its checkpoints, "skip"
-    (every agent finished at its total_steps or stopped by an evaluation hook), or "new"
-    (no checkpoint written yet: a stack not started, or killed before or during its first
-    checkpoint)."""
-    found = [list_checkpoints(d) for d in job.run_dirs]  # listed, not read: a resume reads them
-    statuses = [read_status(d) for d in job.run_dirs]
-    if all(stopped(s) or (finished(s, c) and f and f[0][0] == c.total_steps)
-           for c, s, f in zip(job.configs, statuses, found)):
-        return Disposition.SKIP
-    if any(not f for f in found) and all(len(f) <= 1 for f in found):
-        return Disposition.NEW
-    return Disposition.RESUME
+def classify_runs(jobs: list[StackJob], overwrite: bool = False) -> dict[Path, RunDecision]:
+    """Every member of ``jobs`` classified, by folder, in the stacks' order."""
+    return {d: classify_run(c, d, overwrite) for j in jobs for c, d in zip(j.configs,
+                                                                            j.run_dirs)}
 
 
 def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
-                ) -> tuple[list[StackJob], int]:
-    """The stacks of a run folder to resume, with ``changes`` (options given again)
-    applied, each with its disposition (:func:`stack_disposition`).
+                ) -> tuple[list[StackJob], dict[Path, RunDecision], int]:
+    """The stacks of a run folder as laid out (from run.json), with ``changes`` (options
+    given again) applied, and every agent classified (:func:`classify_run`); the stacks
+    left to train are ``plan_stacks(jobs, runs)``.
 
-    The agents keep their stacks and threads (from run.json); ``changes`` may only raise
-    ``total_steps`` (or set ``threads``); anything else that differs is a ConfigError.
-    ``allow_slow_bf16`` is the resuming command's (default off), not the run's."""
+    ``changes`` may only raise ``total_steps`` (or set ``threads``); anything else that
+    differs is a ConfigError. ``allow_slow_bf16`` is the resuming command's (default off),
+    not the run's."""
     run_dir, changes = Path(run_dir), resume_changes(changes)
     dirs, saved, manifest = run_configs(run_dir)
     configs = []
@@ -157,6 +174,4 @@ def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
     else:
         jobs = make_jobs(configs, dirs, processes)
         procs = processes or len(jobs)
-    for job in jobs:
-        job.disposition = stack_disposition(job)
-    return jobs, procs
+    return jobs, classify_runs(jobs), procs

@@ -1,27 +1,31 @@
-"""Where a sweep's stacks run: worker processes on this machine, or tasks on a Ray
-cluster; both behind one interface (``resources()``, ``run(jobs, workers, events)``,
-``close()``)."""
+"""Where a sweep's stacks run: worker processes on this machine (the one local executor of
+:mod:`ctoprl.runs.executor`, which ``ctoprl train`` uses too), or tasks on a Ray cluster;
+both behind one interface (``resources()``, ``run(plan, events)`` returning the stop
+signal received, ``close()``)."""
 
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import os
-import signal
 import socket
-import time
-from multiprocessing.connection import wait
 from typing import Any
 
 from ..config import ConfigError
-from ..runs.workers import local_worker, one_line, stack_task
+from ..runs.executor import LocalExecutor
+from ..runs.progress import status_report
+from ..runs.workers import SWEEP_WORKER, one_line, stack_task
+from ..training import stopping
 from .plan import Plan, Resources
-from .progress import POLL_S, Progress
+from .progress import Progress
 
 STOP_WAIT_S = 60.0  # how long a stopped sweep waits for its workers to write their status
+STATUS_POLL_S = 2.0  # how often the Ray driver reads its tasks' status files
 
 
 class LocalBackend:
+    """Worker processes on this machine: the one local executor
+    (:class:`ctoprl.runs.executor.LocalExecutor`) with the sweep's worker options."""
+
     name = "local"
 
     def resources(self) -> Resources:
@@ -31,78 +35,10 @@ class LocalBackend:
             cores = os.cpu_count() or 1
         return Resources("local", cores)
 
-    def run(self, plan: Plan, events: Progress) -> None:
-        """Each planned stack in a fresh worker process, ``plan.workers`` at once."""
-        jobs, workers = plan.jobs, plan.workers
-        ctx = mp.get_context("spawn")  # fresh interpreters: no forked torch thread pools
-        pending = list(range(len(jobs)))
-        running: dict[int, tuple[Any, Any]] = {}
-        try:
-            while pending or running:
-                while pending and len(running) < workers:
-                    i = pending.pop(0)
-                    recv, send = ctx.Pipe(duplex=False)
-                    sj = jobs[i]
-                    proc = ctx.Process(target=local_worker, name=f"ctoprl-sweep-{i}",
-                                       args=(send, sj, os.getpid()))
-                    proc.start()
-                    send.close()
-                    running[i] = (proc, recv)
-                    events.started(i)
-                wait([c for _, c in running.values()] + [p.sentinel for p, _ in running.values()],
-                     timeout=POLL_S)
-                for i, (proc, conn) in list(running.items()):
-                    message = self._collect(proc, conn)
-                    if message is not None:
-                        del running[i]
-                        events.finished(i, *message)
-                events.poll()
-        except KeyboardInterrupt:
-            self._stop(running, events)
-            raise
-        finally:
-            for proc, _ in running.values():  # an unexpected error in the sweep itself
-                if proc.is_alive():
-                    proc.terminate()
-
-    @staticmethod
-    def _collect(proc, conn) -> tuple[str, Any] | None:
-        """The worker's result once it has sent it (or died without); else None."""
-        message = None
-        if conn.poll():  # a message, or the end of the pipe
-            try:
-                message = conn.recv()
-            except (EOFError, OSError):
-                message = None
-        elif proc.is_alive():
-            return None
-        proc.join(timeout=STOP_WAIT_S)
-        conn.close()
-        if message is None:
-            code = proc.exitcode
-            why = " (killed: out of memory?)" if code == -signal.SIGKILL else ""
-            message = ("error", f"worker process exited with code {code}{why}")
-        return message
-
-    def _stop(self, running: dict, events: Progress) -> None:
-        events.say(f"sweep: stopping {len(running)} running stack(s) (they write their "
-                   "status and exit)")
-        for proc, _ in running.values():
-            with contextlib.suppress(OSError):
-                os.kill(proc.pid, signal.SIGTERM)
-        deadline = time.monotonic() + STOP_WAIT_S
-        try:
-            for i, (proc, conn) in list(running.items()):
-                proc.join(timeout=max(0.1, deadline - time.monotonic()))
-                message = None if proc.is_alive() else self._collect(proc, conn)
-                if message is not None:
-                    events.finished(i, *message)
-        except KeyboardInterrupt:
-            pass
-        for proc, _ in running.values():
-            if proc.is_alive():
-                proc.kill()
-                proc.join(timeout=5)
+    def run(self, plan: Plan, events: Progress) -> int | None:
+        """Each planned stack in a fresh worker process, ``plan.workers`` at once; the stop
+        signal received, if any."""
+        return LocalExecutor(plan.workers, SWEEP_WORKER, STOP_WAIT_S).run(plan.jobs, events)
 
 
 def token_refusal(where: str, reason: str) -> str:
@@ -168,15 +104,17 @@ class RayBackend:
         note = f", {len(nodes)} node(s)"
         return Resources("ray", cpus, float(total.get("GPU", 0)), node_cpus, note)
 
-    def run(self, plan: Plan, events: Progress) -> None:
-        """Each planned stack as one Ray task, ``plan.workers`` at once."""
+    def run(self, plan: Plan, events: Progress) -> int | None:
+        """Each planned stack as one Ray task, ``plan.workers`` at once; the stop signal
+        received, if any. The tasks' progress is read from their runs' status.json (a
+        worker on another node shares no memory with this driver)."""
         jobs, workers, gpus_per_job = plan.jobs, plan.workers, plan.gpus_per_job
         ray = self.ray
         task = ray.remote(stack_task)
         pending = list(range(len(jobs)))
         refs: dict[Any, int] = {}
-        try:
-            while pending or refs:
+        with stopping.stop_on_signals():
+            while (pending or refs) and stopping.requested() is None:
                 while pending and len(refs) < workers:
                     i = pending.pop(0)
                     sj = jobs[i]
@@ -186,31 +124,37 @@ class RayBackend:
                         options["num_gpus"] = gpus_per_job
                     refs[task.options(**options).remote(sj)] = i
                     events.started(i)
-                ready, _ = ray.wait(list(refs), num_returns=1, timeout=POLL_S)
+                ready, _ = ray.wait(list(refs), num_returns=1, timeout=STATUS_POLL_S)
                 for ref in ready:
                     i = refs.pop(ref)
                     events.finished(i, *self._result(ref))
+                for i in refs.values():
+                    events.report(i, *status_report(jobs[i]))
                 events.poll()
-        except KeyboardInterrupt:
-            events.say(f"sweep: stopping {len(refs)} running stack(s) (they write their "
-                       "status and exit)")
-            # ray.cancel simulates a SIGINT in the task's main thread: a stack that trains
-            # records it and stops after a checkpoint of its env step (ctoprl.stopping).
-            for ref in refs:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref)
-            with contextlib.suppress(Exception, KeyboardInterrupt):
-                ray.wait(list(refs), num_returns=len(refs), timeout=STOP_WAIT_S)
-            for i in refs.values():
-                events.finished(i, "interrupted", None)
-            raise
+            stop = stopping.requested()
+            if stop is not None:
+                self._cancel(refs, events)
+        return stop
+
+    def _cancel(self, refs: dict[Any, int], events: Progress) -> None:
+        ray = self.ray
+        events.stopping(len(refs))
+        # ray.cancel simulates a SIGINT in the task's main thread: a stack that trains
+        # records it and stops after a checkpoint of its env step (ctoprl.stopping).
+        for ref in refs:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref)
+        with contextlib.suppress(Exception):
+            ray.wait(list(refs), num_returns=len(refs), timeout=STOP_WAIT_S)
+        for i in refs.values():
+            events.finished(i, "stopped", None)
 
     def _result(self, ref) -> tuple[str, Any]:
         try:
             return self.ray.get(ref)
         except Exception as exc:  # noqa: BLE001 - a crashed worker or a lost node
             cause = getattr(exc, "cause", None)
-            return "error", one_line(cause if isinstance(cause, BaseException) else exc)
+            return "error", (one_line(cause if isinstance(cause, BaseException) else exc), None)
 
     def close(self) -> None:
         with contextlib.suppress(Exception):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, cost_key
 from ..runs.locks import SWEEP_LOCK, locked, release, try_lock, wait_for_run_locks
 from ..runs.packing import check_memory
-from ..runs.workers import SCHEDULER_SIGNALS, one_line
+from ..runs.workers import one_line
 from ..storage.files import read_json, write_json_atomic
 from ..storage.runfolder import DONE_STATES
 from ..storage.tracking import Tracking
@@ -146,30 +146,18 @@ def report_command(grid: Grid) -> str:
     return " ".join([f"ctoprl report {grid.out} --wandb", *named])
 
 
-def _interrupt(signum, frame) -> None:
-    for sig in SCHEDULER_SIGNALS:  # one clean stop; no second interrupt
-        signal.signal(sig, signal.SIG_IGN)
-    raise KeyboardInterrupt
-
-
 def _execute(plan: Plan, backend, bar: bool, every_s: float | None = None) -> int:
     progress = Progress(plan, bar=bar, every_s=every_s)
-    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, *SCHEDULER_SIGNALS)}
     # Ctrl-C, ``kill -INT`` (even where a shell started us with SIGINT ignored) and a
-    # scheduler's SIGTERM or SIGUSR1 all stop the sweep cleanly.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    for sig in SCHEDULER_SIGNALS:
-        signal.signal(sig, _interrupt)
-    interrupted = False
+    # scheduler's SIGTERM or SIGUSR1 all stop the sweep cleanly: the backend records them
+    # (ctoprl.training.stopping) and stops its stacks.
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        backend.run(plan, progress)
-    except KeyboardInterrupt:
-        interrupted = True
+        stop = backend.run(plan, progress)
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        signal.signal(signal.SIGINT, old)
         progress.close()
-    return _summary(plan, progress, interrupted)
+    return _summary(plan, progress, stop is not None)
 
 
 def _summary(plan: Plan, progress: Progress, interrupted: bool) -> int:

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import torch
 
-from ..config import ConfigError, TrainConfig, stack_key
-from ..runs.packing import Disposition, StackJob, available_memory, make_jobs, replay_bytes
-from ..runs.resume import RunDecision, classify_run
+from ..config import ConfigError, TrainConfig
+from ..runs.packing import StackJob, available_memory, make_jobs, replay_bytes
+from ..runs.resume import RunDecision, classify_run, plan_stacks
 from .grid import Grid
 
 
@@ -79,24 +78,8 @@ def make_plan(grid: Grid, resources: Resources, processes: int | None = None,
     if resources.backend == "ray" and not cuda:
         workers = max(1, resources.slots // threads)
 
-    runs: dict[Path, RunDecision] = {}
-    for c, d in zip(grid.configs, grid.run_dirs):
-        runs[d] = classify_run(c, d, overwrite)
-    jobs: list[StackJob] = []
-    for cj in canonical:
-        parts: dict[tuple, list[RunDecision]] = {}
-        for d in cj.run_dirs:
-            r = runs[d]
-            if r.disposition == Disposition.SKIP:
-                continue
-            key = ("resume", r.step) if r.disposition == Disposition.RESUME else ("fresh", 0)
-            parts.setdefault(key + (stack_key(r.config),), []).append(r)
-        for (kind, step, _), members in parts.items():
-            disposition = Disposition.RESUME if kind == "resume" else (
-                Disposition.REDO if any(r.disposition == Disposition.REDO for r in members)
-                else Disposition.NEW)
-            jobs.append(StackJob([r.config for r in members], [r.run_dir for r in members],
-                                 threads, disposition, step))
+    runs = {d: classify_run(c, d, overwrite) for c, d in zip(grid.configs, grid.run_dirs)}
+    jobs = plan_stacks(canonical, runs, threads)  # the one rule for a stack, as a resume's
     workers = max(1, min(workers, len(jobs))) if jobs else max(1, workers)
     return Plan(grid, resources, [runs[d] for d in grid.run_dirs], jobs, workers, threads,
                 processes or len(canonical), gpus_per_job or (1.0 if cuda else 0.0))

@@ -1,8 +1,9 @@
-"""The sweep's words: durations and the plan as printed before it runs."""
+"""The sweep's words: durations and the plan as printed before it runs (its runs,
+stacks and memory in the words of :mod:`ctoprl.runs.text`, as ``ctoprl train``'s)."""
 
 from __future__ import annotations
 
-from ..runs.packing import Disposition
+from ..runs.text import memory_line, runs_lines, stack_lines
 from ..training.progress import fmt_duration
 from .plan import Plan
 
@@ -11,33 +12,19 @@ __all__ = ["fmt_duration", "plan_text"]
 
 def plan_text(plan: Plan, memory: tuple[int, int | None] | None = None) -> str:
     g, res = plan.grid, plan.resources
-    counts = plan.counts()
     steps = sorted({c.total_steps for c in g.configs})
     lines = [f"sweep: {len(g.algos)} algorithm(s) x {len(g.envs)} env(s) x {len(g.seeds)} "
              f"seed(s) = {len(g.configs)} run(s), {'/'.join(map(str, steps))} env steps each "
              f"-> {g.out}"]
-    words = {"skip": "finished (skipped)", "resume": "to resume", "redo": "to redo",
-             "new": "new"}
-    lines.append("  runs: " + ", ".join(f"{counts[k]} {words[k]}" for k in words if k in counts))
-    for r in plan.runs:
-        if r.disposition in (Disposition.RESUME, Disposition.REDO):
-            at = f" at step {r.step}" if r.disposition == Disposition.RESUME else ""
-            lines.append(f"    {r.disposition}{at}: {r.run_dir.relative_to(g.out)} ({r.reason})")
+    lines += runs_lines(plan.runs, g.out)
     where = (f"{res.slots} core(s)" if res.backend == "local"
              else f"Ray cluster, {res.slots} CPU(s), {res.gpus:g} GPU(s)")
     gpu = f", {plan.gpus_per_job:g} GPU(s) per stack" if plan.gpus_per_job else ""
     lines.append(f"  backend: {res.backend} ({where}{res.note}): {plan.workers} stack(s) at "
                  f"once, {plan.threads} thread(s) each{gpu}")
-    lines.append(f"  stacks: {len(plan.jobs)} to run")
-    for i, sj in enumerate(plan.jobs, 1):
-        what = (f"resume at {sj.step}" if sj.disposition == Disposition.RESUME
-                else str(sj.disposition))
-        est = f"  ~{fmt_duration(sj.estimate_s)}" if sj.estimate_s is not None else ""
-        lines.append(f"    [{i:>2}] {sj.label}: {len(sj.configs)} agent(s), {what}{est}")
+    lines += stack_lines(plan.jobs)
     if memory is not None:
-        need, free = memory
-        lines.append(f"  replay memory: up to {need / 2**30:.2f} GiB at once"
-                     + (f" (available: {free / 2**30:.1f} GiB)" if free else ""))
+        lines.append(memory_line(*memory, at_once=True))
     if plan.calibration:
         parts = []
         for rates in plan.calibration.values():

@@ -8,27 +8,24 @@ checkpoint of that step and raises :class:`Stopped`, which the command line turn
 exit code 128 + the signal's number. Recording is all a handler does, so a second signal
 while the run stops changes nothing.
 
-Pool workers of a multi-agent run also follow their parent's stop through a shared
-integer (:func:`follow`), so that a signal sent to the parent alone stops them all.
+The worker processes of a multi-agent run or a sweep record signals for their whole life
+(:func:`record_for_life`); their parent records its own and passes the first one on to
+them (:mod:`ctoprl.runs.executor`), so that a signal sent to the parent alone stops them
+all.
 """
 
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 import threading
 from collections.abc import Iterator
 
 STOP_SIGNALS: tuple[int, ...] = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGUSR1") if hasattr(signal, name))
-ABORT = -1  # in the shared integer: the parent ends the pool; workers die on its SIGTERM
-
 _requested: int | None = None  # the first stop signal this process received
-_shared = None  # a pool worker: its parent's shared integer (the parent's stop signal)
-_share = None  # a parent: the shared integer its handler writes its stop signal to
 _depth = 0  # nested stop_on_signals blocks; only the outermost installs and restores
-_for_life = False  # handlers installed for the process's life (pool workers)
+_for_life = False  # handlers installed for the process's life (worker processes)
 
 
 def signal_name(signum: int) -> str:
@@ -58,24 +55,14 @@ class Stopped(KeyboardInterrupt):
 
 
 def requested() -> int | None:
-    """The stop signal received by this process (or by its parent, in a pool worker)."""
-    if _requested is not None:
-        return _requested
-    if _shared is not None and _shared.value > 0:
-        return int(_shared.value)
-    return None
+    """The stop signal received by this process (its parent passes its own on)."""
+    return _requested
 
 
 def _record(signum, frame) -> None:
     global _requested
-    if _shared is not None and _shared.value == ABORT:
-        signal.signal(signum, signal.SIG_DFL)  # the parent is ending us: die as by default
-        os.kill(os.getpid(), signum)
-        return
     if _requested is None:
         _requested = int(signum)
-        if _share is not None and _share.value == 0:
-            _share.value = int(signum)
 
 
 def _install() -> dict[int, object]:
@@ -93,31 +80,28 @@ def _install() -> dict[int, object]:
 
 
 @contextlib.contextmanager
-def stop_on_signals(share=None) -> Iterator[None]:
+def stop_on_signals() -> Iterator[None]:
     """Record stop signals while the block runs, then restore the previous handlers.
 
     Only the main thread can install handlers: elsewhere, and inside another such block,
-    this does nothing. ``share``: a shared integer (``multiprocessing`` ``RawValue("i")``)
-    that the first stop signal is also written to, for pool workers to follow."""
-    global _depth, _requested, _share
+    this does nothing."""
+    global _depth, _requested
     if _for_life or _depth or threading.current_thread() is not threading.main_thread():
         yield
         return
     old = _install()
-    _depth, _share = 1, share
-    if share is not None and _requested is not None:
-        share.value = _requested
+    _depth = 1
     try:
         yield
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
-        _depth, _share, _requested = 0, None, None
+        _depth, _requested = 0, None
 
 
-def follow(shared) -> None:
-    """A pool worker: record stop signals for the process's life, and stop also when the
-    parent writes its stop signal to ``shared``."""
-    global _shared, _for_life
-    _shared, _for_life = shared, True
+def record_for_life() -> None:
+    """A worker process: record stop signals for the process's life (its parent passes
+    its own stop on as a signal)."""
+    global _for_life
+    _for_life = True
     _install()
