@@ -37,8 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ctoprl.algo.networks import MLPLayout  # noqa: E402
 from ctoprl.config import ConfigError, TrainConfig, parse_sizes  # noqa: E402
 from ctoprl.hardware import describe  # noqa: E402
+from ctoprl.runs.executor import run_jobs  # noqa: E402
 from ctoprl.runs.packing import StackJob  # noqa: E402
-from ctoprl.runs.workers import run_jobs  # noqa: E402
 from ctoprl.training.device import check_precision  # noqa: E402
 from ctoprl.training.envs import env_dims, make_env  # noqa: E402
 

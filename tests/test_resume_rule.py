@@ -163,11 +163,26 @@ def test_a_failed_or_corrupt_member_is_trained_again_apart_from_the_others(tmp_p
     lost = member(tmp_path / "lost", 2, "interrupted", 450, (400,))
     ckpt.checkpoint_path(lost, 400).write_bytes(b"garbage")  # its only checkpoint: corrupt
     assert plan(failed, ok, lost) == [([0, 2], "redo", 0, 2), ([1], "resume", 400, 2)]
-    # a damaged newest checkpoint: that member resumes from its previous one, on its own
+    # a damaged newest checkpoint of one member: the stack stays whole and goes on from
+    # the step before, the newest that every member holds intact
     older = member(tmp_path / "older", 3, "interrupted", 450, (200, 400))
     newest = ckpt.checkpoint_path(older, 400)
     newest.write_bytes(newest.read_bytes()[:50])
-    assert plan(ok, older) == [([1], "resume", 400, 2), ([3], "resume", 200, 2)]
+    runs = {d: classify_run(config(seed=s).resolved(), d) for s, d in ((1, ok), (3, older))}
+    assert [r.step for r in runs.values()] == [400, 200]
+    assert plan(ok, older) == [([1, 3], "resume", 200, 2)]
+
+
+def test_members_resume_together_from_their_newest_common_step_or_apart(tmp_path):
+    """Killed while the stack wrote its checkpoint of step 400: one member holds it, the
+    other not yet; they go on together from 200. Holding no step in common (each resumed
+    alone before), each goes on from its own."""
+    ahead = member(tmp_path / "ahead", 0, "running", 410, (200, 400))
+    behind = member(tmp_path / "behind", 1, "running", 410, (200,))
+    assert plan(ahead, behind) == [([0, 1], "resume", 200, 2)]
+    alone = member(tmp_path / "alone", 2, "interrupted", 450, (400,))
+    apart = member(tmp_path / "apart", 3, "interrupted", 250, (200,))
+    assert plan(alone, apart) == [([2], "resume", 400, 2), ([3], "resume", 200, 2)]
 
 
 def test_a_member_without_checkpoint_beside_one_with_two_is_redone_not_refused(tmp_path):

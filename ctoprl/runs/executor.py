@@ -31,7 +31,7 @@ from .progress import SLOTS, StackProgress, read_slots
 from .resume import RunDecision
 from .workers import WorkerOptions, run_here, stopped_error, worker_main
 
-POLL_S = 0.5  # how often the parent reads its workers' progress and its own stop
+POLL_S = 0.1  # how often the parent reads its workers' progress and its own stop signal
 
 
 class LocalExecutor:

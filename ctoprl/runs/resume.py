@@ -11,11 +11,14 @@ checkpoints were written with), *redo* (failed, or no valid checkpoint: from scr
 *new* (no run there). A folder holding a run with other options (the config's identity
 fields) is refused, as is one still trained by a live process.
 
-Per stack (:func:`plan_stacks`), built on that: the done members leave it, the members
-that resume from one checkpoint step go on together, and the members trained from scratch
-(new, or redone: a *failed* member, or one whose checkpoints are all missing or *corrupt*)
-train together as a stack of their own. A failed or corrupt member therefore never holds
-the others back, and is never carried along failed: it is trained again from scratch.
+Per stack (:func:`plan_stacks`), built on that: the done members leave it; the members
+that resume go on together from the newest checkpoint step they all hold intact (a
+damaged newest checkpoint of one: the step before, for all), so that the stack stays as it
+was laid out, or in one stack per step where they hold none in common; the members trained
+from scratch (new, or redone: a *failed* member, or one whose checkpoints are all missing
+or *corrupt*) train together as a stack of their own. A failed or corrupt member therefore
+never holds the others back, and is never carried along failed: it is trained again from
+scratch.
 """
 
 from __future__ import annotations
@@ -34,7 +37,13 @@ from ..config import (
     field_names,
     stack_key,
 )
-from ..storage.checkpoints import latest_checkpoint
+from ..storage.checkpoints import (
+    CheckpointError,
+    UnsafeFileError,
+    latest_checkpoint,
+    list_checkpoints,
+    read_agent_checkpoint,
+)
 from ..storage.files import read_json
 from ..storage.runfolder import RunState, is_run_dir, read_status, running_elsewhere
 from .manifest import run_configs, write_manifest
@@ -119,27 +128,58 @@ def _check_same_run(saved: dict, config: TrainConfig, run_dir: Path) -> None:
 
 def plan_stacks(canonical: list[StackJob], runs: Mapping[Path, RunDecision],
                 threads: int | None = None) -> list[StackJob]:
-    """The one rule for a stack: its members, each classified by :func:`classify_run`,
-    leave it when done ("skip"); those that resume from one checkpoint step go on together
-    as one stack, and those trained from scratch ("new", "redo": a failed member, or one
-    without a valid checkpoint) as another. Each part keeps the stack's threads (or
-    ``threads``), so an agent trains as it would have in the whole stack."""
+    """The one rule for a stack, built on its members' :func:`classify_run`: the done ones
+    ("skip") leave it; those that resume go on together from the newest checkpoint step
+    they all hold intact (their decisions' ``step`` becomes it), so that the stack stays
+    as it was laid out, or, holding none in common, in one stack per checkpoint step; those
+    trained from scratch ("new", "redo": a failed member, or one without an intact
+    checkpoint) form a stack of their own. Each part keeps the stack's threads (or
+    ``threads``)."""
     jobs: list[StackJob] = []
     for stack in canonical:
+        members = [runs[d] for d in stack.run_dirs]
+        resuming = [r for r in members if r.disposition == Disposition.RESUME]
+        common = common_step(resuming)
         parts: dict[tuple, list[RunDecision]] = {}
-        for d in stack.run_dirs:
-            r = runs[d]
+        for r in members:
             if r.disposition == Disposition.SKIP:
                 continue
-            key = ("resume", r.step) if r.disposition == Disposition.RESUME else ("fresh", 0)
+            if r.disposition == Disposition.RESUME:
+                r.step = r.step if common is None else common
+                key = ("resume", r.step)
+            else:
+                key = ("fresh", 0)
             parts.setdefault(key + (stack_key(r.config),), []).append(r)
-        for (kind, step, _), members in parts.items():
+        for (kind, step, _), part in parts.items():
             disposition = Disposition.RESUME if kind == "resume" else (
-                Disposition.REDO if any(r.disposition == Disposition.REDO for r in members)
+                Disposition.REDO if any(r.disposition == Disposition.REDO for r in part)
                 else Disposition.NEW)
-            jobs.append(StackJob([r.config for r in members], [r.run_dir for r in members],
+            jobs.append(StackJob([r.config for r in part], [r.run_dir for r in part],
                                  threads or stack.threads, disposition, step))
     return jobs
+
+
+def common_step(resuming: list[RunDecision]) -> int | None:
+    """The newest checkpoint step that every run of ``resuming`` holds and reads back
+    intact, at most each one's newest intact step (None: none, or fewer than two runs)."""
+    if len(resuming) < 2:
+        return None
+    held = set.intersection(*({s for s, _ in list_checkpoints(r.run_dir)} for r in resuming))
+    for step in sorted(held, reverse=True):
+        if step <= min(r.step for r in resuming) and all(
+                r.step == step or _intact(r.run_dir, step) for r in resuming):
+            return step
+    return None
+
+
+def _intact(run_dir: Path, step: int) -> bool:
+    try:
+        read_agent_checkpoint(run_dir, step)
+    except UnsafeFileError:
+        raise
+    except CheckpointError:
+        return False
+    return True
 
 
 def classify_runs(jobs: list[StackJob], overwrite: bool = False) -> dict[Path, RunDecision]:

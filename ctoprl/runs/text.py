@@ -47,7 +47,7 @@ def memory_line(need: int, free: int | None, at_once: bool = False) -> str:
 
 def train_plan_text(runs: Sequence[RunDecision], jobs: list[StackJob], processes: int,
                     root: Path) -> str:
-    """``ctoprl train``'s plan (its replay memory: every stack's, as a pool holds them)."""
+    """``ctoprl train``'s plan (the replay memory of every stack at once: an upper bound)."""
     lines = [f"plan: {len(runs)} agent(s) in {len(jobs)} stack(s), "
              f"{max(1, min(processes, len(jobs)))} worker process(es)"]
     lines += runs_lines(runs, root) + stack_lines(jobs)

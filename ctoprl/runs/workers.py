@@ -26,6 +26,7 @@ from ..errors import describe, first_line
 from ..storage.runfolder import RunState, read_status
 from ..training import stopping
 from ..training.api import train_group
+from ..training.progress import OwnDisplay
 from .locks import lock_runs, release
 from .packing import Disposition, StackJob
 from .progress import Report, slot_reporter
@@ -61,8 +62,8 @@ def run_job(job: StackJob, progress: bool = False, overwrite: bool = False,
     if signum is not None:  # stopped before this stack began: it is left as it is
         raise stopped_error(signum, hint)
     configs = [replace(c, threads=job.threads) for c in job.configs]
-    options = {"progress": progress, "write_plots": True, "resume_hint": hint,
-               "progress_every": progress_every, "report": report}
+    shown = report or (OwnDisplay(progress_every) if progress else False)
+    options = {"progress": shown, "write_plots": True, "resume_hint": hint}
     if job.disposition == Disposition.RESUME:
         return train_group(configs, job.run_dirs, resume=True, **options)
     redo = job.disposition == Disposition.REDO or overwrite

@@ -15,14 +15,16 @@ Planning (nothing is written before it is done, and ``--dry-run`` stops after it
    results are deterministic for a fixed thread count, so a rerun, a resume and a Ray run
    reproduce a local run bit for bit.
 3. Each run folder is classified by the one resume policy
-   (:func:`ctoprl.runs.resume.classify_run`): skip, resume, redo or new; agents of one
-   stack that hold the same checkpoint step resume together.
+   (:func:`ctoprl.runs.resume.classify_run`): skip, resume, redo or new; the one rule for
+   a stack (:func:`ctoprl.runs.resume.plan_stacks`, as ``train --resume``'s) resumes the
+   agents of a stack together from the newest checkpoint step they all hold.
 4. A calibration times real updates of each stack kind (:mod:`.estimate`), and a cost
    model turns them into a time per stack and, by longest-first list scheduling over the
    workers, into a wall-time estimate.
 
 Execution (:mod:`.backends`, :mod:`.execute`): ``--backend local`` runs each stack in a
-fresh worker process (at most ``--processes`` at once); ``--backend ray`` submits each
+fresh worker process (at most ``--processes`` at once; the local executor of
+:mod:`ctoprl.runs.executor`, as ``ctoprl train``'s); ``--backend ray`` submits each
 stack as one Ray task that asks for ``num_cpus`` = its threads (and ``--gpus-per-job``
 GPUs with ``--device cuda``). Ray workers write the run folders themselves, so the output
 folder must be the same path on every node (a shared filesystem); it is made absolute

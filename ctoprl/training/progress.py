@@ -19,6 +19,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from ..config import ConfigError
 
@@ -161,3 +162,27 @@ class ProgressDisplay:
             self.bar = None
         elif self.mode == "lines" and self.done != self.line_done:
             self._print_line()
+
+
+@dataclass(frozen=True)
+class OwnDisplay:
+    """A trainer's own display (``every_s``: seconds between plain lines; None:
+    :func:`default_every_s`)."""
+
+    every_s: float | None = None
+
+
+Report = Callable[[int, float, int], None]
+# What a trainer does with its progress: True (its own display, OwnDisplay()), an
+# OwnDisplay, False (nothing), or a Report called every 100 env steps with its agents' env
+# steps, the sum of their last evaluations and how many, for a display elsewhere.
+Progress = bool | OwnDisplay | Report
+
+
+def own_display(progress: Progress) -> OwnDisplay | None:
+    """The display a trainer draws itself for ``progress`` (its interval checked now)."""
+    if progress is True:
+        progress = OwnDisplay()
+    if not isinstance(progress, OwnDisplay):
+        return None
+    return OwnDisplay(default_every_s() if progress.every_s is None else progress.every_s)

@@ -43,7 +43,7 @@ from .evaluation import evaluate_policies
 from .hooks import Callback, Evaluation, check_callbacks, stop_reason
 from .metrics import TrainMetrics
 from .outputs import RunOutputs
-from .progress import ProgressDisplay, default_every_s
+from .progress import Progress, ProgressDisplay, own_display
 from .snapshot import (
     LoopCounters,
     agent_snapshot,
@@ -68,25 +68,24 @@ class Trainer:
     """Trains a stack of agents whose configs share :func:`ctoprl.config.stack_key`.
 
     Build one with :meth:`fresh` or :meth:`resumed`; every check runs before anything is
-    written. ``progress``: a progress display (:mod:`ctoprl.training.progress`: a bar on a
-    terminal, else a plain line every ``progress_every`` seconds); ``report``: called
-    instead with (agent env steps, sum of the last evaluations, how many) every 100 env
-    steps, for a display in another process; ``write_plots``: the run's plots at the end;
+    written. ``progress`` (:data:`ctoprl.training.progress.Progress`): True for a display of
+    its own (a bar on a terminal, else a plain line every 30 s; an
+    :class:`~ctoprl.training.progress.OwnDisplay` names the interval), False for none, or a
+    callable given (agent env steps, sum of the last evaluations, how many) every 100 env
+    steps, for a display elsewhere; ``write_plots``: the run's plots at the end;
     ``resume_hint``: how to go on after a stop by a signal, for the status message;
     ``callbacks``: called after each evaluation of each active agent, able to stop it
     (:mod:`ctoprl.training.hooks`)."""
 
     def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
-                 progress: bool = True, tensorboard: bool = True, write_plots: bool = False,
-                 resume_hint: str | None = None, progress_every: float | None = None,
-                 report: Callable[[int, float, int], None] | None = None,
+                 progress: Progress = True, tensorboard: bool = True,
+                 write_plots: bool = False, resume_hint: str | None = None,
                  callbacks: Sequence[Callback] | None = None):
         self.configs, self.run_dirs = _checked_stack(configs, run_dirs)
         self.callbacks = check_callbacks(callbacks)
-        self.progress, self.tensorboard, self.write_plots = progress, tensorboard, write_plots
-        if progress and report is None and progress_every is None:
-            progress_every = default_every_s()  # checked before anything is written
-        self.progress_every, self.report = progress_every, report
+        self.tensorboard, self.write_plots = tensorboard, write_plots
+        self.display = own_display(progress)  # its interval checked before any write
+        self.report = progress if callable(progress) else None
         self.resume_hint = resume_hint or (
             f"resume with ctoprl train --resume {self.run_dirs[0]}" if len(self.run_dirs) == 1
             else "resume with train_group(..., resume=True)")
@@ -371,11 +370,11 @@ class Trainer:
 
     # -- progress and the end --
     def _progress_bar(self) -> ProgressDisplay | None:
-        if not self.progress or self.report is not None:
+        if self.display is None:
             return None
         return ProgressDisplay(self.c0.total_steps, initial=self.env_step, unit="step",
                                desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))}"
-                                    f" {self.c0.env}", every_s=self.progress_every)
+                                    f" {self.c0.env}", every_s=self.display.every_s)
 
     def _show_progress(self, bar: ProgressDisplay | None) -> None:
         """The display of this process, or the report to another's (reads counts only)."""
