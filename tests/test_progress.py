@@ -12,11 +12,15 @@ import subprocess
 import sys
 import termios
 import time
+from pathlib import Path
 
 import pytest
 
 from ctoprl.cli import main
 from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.runs.packing import Disposition, StackJob
+from ctoprl.runs.progress import StackProgress
+from ctoprl.runs.resume import RunDecision
 from ctoprl.training.api import train
 from ctoprl.training.progress import (
     DEFAULT_EVERY_S,
@@ -126,6 +130,29 @@ def test_progress_does_not_change_the_results(tmp_path, monkeypatch, capsys):
     evals = [[row.rsplit(",", 1)[0] for row in (tmp_path / d / "evals.csv").read_text()
               .splitlines()] for d in ("shown", "quiet")]  # all but the wall_s column
     assert evals[0] == evals[1] and len(evals[0]) == 2
+
+
+# --------------------------------------------------------------------------- many stacks
+def test_one_display_over_planned_stacks_by_hand(capsys):
+    """StackProgress, the one channel's display of train and sweep: a skipped run counts
+    its steps, a resumed stack begins at its checkpoint, each stack adds what it reports
+    (a stale, lower report changes nothing), evaluations average over the reports."""
+    config = TrainConfig(env="Pendulum-v1", total_steps=400)
+    done, resumed, fresh = (Path(f"/x/{k}") for k in range(3))
+    runs = [RunDecision(config, done, Disposition.SKIP, "finished", 400),
+            RunDecision(config, resumed, Disposition.RESUME, "killed", 200),
+            RunDecision(config, fresh, Disposition.NEW)]
+    jobs = [StackJob([config], [resumed], 1, Disposition.RESUME, 200),
+            StackJob([config], [fresh], 1, Disposition.NEW)]
+    shown = StackProgress(runs, jobs, "train", every_s=1e-9)
+    assert (shown.display.total, shown.display.done) == (1200, 600)
+    shown.report(0, 250, 10.0, 1)
+    shown.report(1, 100, 20.0, 1)
+    shown.poll()
+    shown.report(0, 150, 10.0, 1)
+    shown.poll()
+    lines = capsys.readouterr().out.splitlines()
+    assert [LINE.match(line).group(1, 2, 6) for line in lines] == [("750", "1200", "15.0")] * 2
 
 
 # --------------------------------------------------------------------------- ctoprl train
