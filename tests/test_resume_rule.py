@@ -1,6 +1,7 @@
 """The resume rule itself (ctoprl.runs.resume): ``classify_run`` on run folders built by
 hand (a config.json, a status.json and minimal valid checkpoints), and ``plan_stacks``, the
-one rule for a stack built on it, on stacks of them. No training runs here."""
+one rule for a stack built on it (through ``plan_runs``, the one planner), on stacks of
+them. No training runs here."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 
 from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.runs.packing import StackJob
-from ctoprl.runs.resume import classify_run, classify_runs, plan_stacks
+from ctoprl.runs.resume import classify_run, plan_runs
 from ctoprl.storage import checkpoints as ckpt
 
 TOTAL = 600
@@ -140,9 +141,8 @@ def plan(*dirs: Path, totals: tuple[int, ...] | None = None, threads: int | None
              else k for k, d in enumerate(dirs)]
     stack = StackJob([config(seed=s, total_steps=t).resolved() for s, t in zip(seeds, totals)],
                      list(dirs), threads=2)
-    runs = classify_runs([stack])
-    return [([c.seed for c in j.configs], j.disposition, j.step, j.threads)
-            for j in plan_stacks([stack], runs, threads)]
+    _, jobs = plan_runs([stack], threads=threads)
+    return [([c.seed for c in j.configs], j.disposition, j.step, j.threads) for j in jobs]
 
 
 def test_done_members_leave_the_stack_and_the_rest_resume_together(tmp_path):

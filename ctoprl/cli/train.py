@@ -11,7 +11,7 @@ from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, TrainConfig
 from ..runs.executor import run_jobs
 from ..runs.manifest import run_configs, write_manifest
 from ..runs.packing import Disposition, agent_dir, check_jobs_memory, make_jobs, parse_seeds
-from ..runs.resume import classify_runs, plan_stacks, resume_changes, resume_jobs
+from ..runs.resume import plan_runs, resume_changes, resume_jobs
 from ..runs.text import train_plan_text
 from ..runs.workers import skipped_results
 from ..storage.runfolder import DONE_STATES, RunState, check_new_run_dir
@@ -81,8 +81,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     for d in run_dirs:
         check_new_run_dir(d, args.overwrite)
     # A sweep of one grid: every agent new (or redone with --overwrite), the same planner.
-    runs = classify_runs(canonical, overwrite=args.overwrite)
-    jobs = plan_stacks(canonical, runs)
+    runs, jobs = plan_runs(canonical, overwrite=args.overwrite)
     check_jobs_memory(jobs)
     if not solo or args.verbose:
         print(train_plan_text(list(runs.values()), jobs, processes, out), flush=True)
@@ -117,8 +116,8 @@ def cmd_resume(args: argparse.Namespace) -> int:
     resumed = [replace(c, **resume_changes(changes)) for c in saved]
     require_tracking(resumed)  # before run.json changes
     check_precision(resumed, resume=True)
-    canonical, runs, processes = resume_jobs(run, changes, args.processes)
-    jobs = plan_stacks(canonical, runs)  # the one rule for a stack, as a sweep's
+    canonical, processes = resume_jobs(run, changes, args.processes)
+    runs, jobs = plan_runs(canonical)  # the one planner and rule for a stack, as a sweep's
     check_jobs_memory(jobs)
     if len(saved) > 1 or args.verbose:
         print(train_plan_text(list(runs.values()), jobs, processes, run), flush=True)

@@ -182,17 +182,21 @@ def _intact(run_dir: Path, step: int) -> bool:
     return True
 
 
-def classify_runs(jobs: list[StackJob], overwrite: bool = False) -> dict[Path, RunDecision]:
-    """Every member of ``jobs`` classified, by folder, in the stacks' order."""
-    return {d: classify_run(c, d, overwrite) for j in jobs for c, d in zip(j.configs,
-                                                                            j.run_dirs)}
+def plan_runs(canonical: list[StackJob], overwrite: bool = False, threads: int | None = None
+              ) -> tuple[dict[Path, RunDecision], list[StackJob]]:
+    """The one planner of ``train`` (fresh or ``--resume``) and ``sweep``: every member of
+    the stacks as laid out classified (by folder, in the stacks' order), and the stacks left
+    to train (:func:`plan_stacks`)."""
+    runs = {d: classify_run(c, d, overwrite) for j in canonical
+            for c, d in zip(j.configs, j.run_dirs)}
+    return runs, plan_stacks(canonical, runs, threads)
 
 
 def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
-                ) -> tuple[list[StackJob], dict[Path, RunDecision], int]:
-    """The stacks of a run folder as laid out (from run.json), with ``changes`` (options
-    given again) applied, and every agent classified (:func:`classify_run`); the stacks
-    left to train are ``plan_stacks(jobs, runs)``.
+                ) -> tuple[list[StackJob], int]:
+    """The stacks of a run folder as laid out (from run.json, else packed again), with
+    ``changes`` (options given again) applied, and the worker processes; the plan is
+    ``plan_runs(jobs)``.
 
     ``changes`` may only raise ``total_steps`` (or set ``threads``); anything else that
     differs is a ConfigError. ``allow_slow_bf16`` is the resuming command's (default off),
@@ -214,4 +218,4 @@ def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
     else:
         jobs = make_jobs(configs, dirs, processes)
         procs = processes or len(jobs)
-    return jobs, classify_runs(jobs), procs
+    return jobs, procs

@@ -10,7 +10,7 @@ import torch
 
 from ..config import ConfigError, TrainConfig
 from ..runs.packing import StackJob, available_memory, make_jobs, replay_bytes
-from ..runs.resume import RunDecision, classify_run, plan_stacks
+from ..runs.resume import RunDecision, plan_runs
 from .grid import Grid
 
 
@@ -78,8 +78,7 @@ def make_plan(grid: Grid, resources: Resources, processes: int | None = None,
     if resources.backend == "ray" and not cuda:
         workers = max(1, resources.slots // threads)
 
-    runs = {d: classify_run(c, d, overwrite) for c, d in zip(grid.configs, grid.run_dirs)}
-    jobs = plan_stacks(canonical, runs, threads)  # the one rule for a stack, as a resume's
+    runs, jobs = plan_runs(canonical, overwrite, threads)  # the one planner, as train's
     workers = max(1, min(workers, len(jobs))) if jobs else max(1, workers)
     return Plan(grid, resources, [runs[d] for d in grid.run_dirs], jobs, workers, threads,
                 processes or len(canonical), gpus_per_job or (1.0 if cuda else 0.0))
