@@ -10,8 +10,15 @@ from pathlib import Path
 from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, TrainConfig
 from ..runs.executor import run_jobs
 from ..runs.manifest import run_configs, write_manifest
-from ..runs.packing import Disposition, agent_dir, check_jobs_memory, make_jobs, parse_seeds
-from ..runs.resume import plan_runs, resume_changes, resume_jobs
+from ..runs.packing import (
+    Disposition,
+    StackJob,
+    agent_dir,
+    check_jobs_memory,
+    make_jobs,
+    parse_seeds,
+)
+from ..runs.resume import RunDecision, plan_runs, resume_changes, resume_jobs
 from ..runs.text import train_plan_text
 from ..runs.workers import skipped_results
 from ..storage.runfolder import DONE_STATES, RunState, check_new_run_dir
@@ -90,8 +97,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     return _train(canonical, jobs, runs, processes, args, out, overwrite=args.overwrite)
 
 
-def _train(canonical: list, jobs: list, runs: dict, processes: int,
-           args: argparse.Namespace, out: Path, overwrite: bool) -> int:
+def _train(canonical: list[StackJob], jobs: list[StackJob], runs: dict[Path, RunDecision],
+           processes: int, args: argparse.Namespace, out: Path, overwrite: bool) -> int:
     """Train the planned stacks and print every agent's result, in the stacks' order."""
     results = run_jobs(jobs, processes, progress=not args.no_progress, overwrite=overwrite,
                        resume_hint=f"resume with ctoprl train --resume {out}",
