@@ -153,9 +153,16 @@ def test_finished_run_extends_and_corrupt_checkpoint_falls_back(runs, tmp_path, 
         ckpt.read_checkpoint(path)
     ckpt.checkpoint_path(run, newer).write_bytes(b"not a checkpoint")
     (run / "status.json").write_text(json.dumps({"state": "interrupted"}))
-    assert cli_main(["train", "--resume", str(run), "--no-progress"]) == 2
-    err = capsys.readouterr().err
-    last = err.strip().splitlines()[-1]
-    assert last.startswith("ctoprl: error: no valid checkpoint") and "step_" in last
-    assert "Traceback" not in err
     assert ckpt.latest_checkpoint(run) is None
+    # no intact checkpoint left: the one rule of `train --resume` and `sweep`
+    # (ctoprl.runs.resume) trains the run again from scratch, and says so
+    capsys.readouterr()
+    assert cli_main(["train", "--resume", str(run), "--no-progress"]) == 0
+    out, err = capsys.readouterr()
+    assert "nothing to resume" in out and "(interrupted, no checkpoint)" in out, out
+    assert "ctoprl: error" not in err and "Traceback" not in err
+    status = read_status(run)
+    assert (status["state"], status["env_step"]) == ("finished", TOTAL + 2 * EVAL)
+    assert [r[0] for r in without_wall(run / "evals.csv")] == \
+        [r[0] for r in without_wall(ext / "evals.csv")]
+    assert ckpt.latest_checkpoint(run)[0] == TOTAL + 2 * EVAL
