@@ -1,22 +1,29 @@
 """The one resume policy: what to do with a run folder, and with a stack of them.
 
-Used by ``ctoprl train --resume`` and by ``ctoprl sweep``, both of which decide when they
-plan, so that a worker only carries the decision out.
+Used by ``ctoprl train --resume`` and by ``ctoprl sweep`` alike, both of which decide when
+they plan, so that a worker only carries the decision out.
 
 Per run folder (:func:`classify_run`): *skip* (finished, ``env_step >= total_steps``, or
 stopped by an evaluation hook: done, never trained further, even with a larger
 ``total_steps``), *resume* (interrupted, killed while running, or finished and extended,
-with a valid checkpoint; it keeps the execution options its checkpoints were written
-with), *redo* (failed, or no checkpoint: from scratch) or *new* (no run there). A folder
-holding a run with other options (the config's identity fields) is refused, as is one
-still trained by a live process. Per stack of ``train --resume`` (:func:`stack_disposition`):
-the stack as it was laid out resumes from the newest checkpoint all its members hold (a
-failed member comes back failed), unless every member is finished or stopped ("skip") or
-none got past its first checkpoint ("new": killed before or while writing it).
+from its newest checkpoint that reads back CRC-valid; it keeps the execution options its
+checkpoints were written with), *redo* (failed, or no valid checkpoint: from scratch) or
+*new* (no run there). A folder holding a run with other options (the config's identity
+fields) is refused, as is one still trained by a live process.
+
+Per stack (:func:`plan_stacks`), built on that: the done members leave it; the members
+that resume go on together from the newest checkpoint step they all hold intact (a
+damaged newest checkpoint of one: the step before, for all), so that the stack stays as it
+was laid out, or in one stack per step where they hold none in common; the members trained
+from scratch (new, or redone: a *failed* member, or one whose checkpoints are all missing
+or *corrupt*) train together as a stack of their own. A failed or corrupt member therefore
+never holds the others back, and is never carried along failed: it is trained again from
+scratch.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -29,8 +36,15 @@ from ..config import (
     differences,
     field_names,
     keep_run_values,
+    stack_key,
 )
-from ..storage.checkpoints import latest_checkpoint, list_checkpoints
+from ..storage.checkpoints import (
+    CheckpointError,
+    UnsafeFileError,
+    latest_checkpoint,
+    list_checkpoints,
+    read_agent_checkpoint,
+)
 from ..storage.files import read_json
 from ..storage.runfolder import RunState, is_run_dir, read_status, running_elsewhere
 from .manifest import run_configs, write_manifest
@@ -83,7 +97,7 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
                            f"failed: {status.get('message') or '?'}")
     if running_elsewhere(status):
         raise ConfigError(f"run {str(run_dir)!r} is being trained by process "
-                          f"{status.get('pid')}; stop it before sweeping into {run_dir.parent}")
+                          f"{status.get('pid')}; stop it before training it again")
     found = latest_checkpoint(run_dir)
     if found is None:
         return RunDecision(config, run_dir, Disposition.REDO, f"{state}, no checkpoint")
@@ -114,34 +128,81 @@ def _check_same_run(saved: dict, config: TrainConfig, run_dir: Path) -> None:
                           f"{saved_total}); use another --out, or --overwrite")
 
 
-def stopped(status: dict | None) -> bool:
-    """A run stopped by an evaluation hook (a target reached, a callback): done."""
-    return (status or {}).get("state") == RunState.STOPPED
+def plan_stacks(canonical: list[StackJob], runs: Mapping[Path, RunDecision],
+                threads: int | None = None) -> list[StackJob]:
+    """The one rule for a stack, built on its members' :func:`classify_run`: the done ones
+    ("skip") leave it; those that resume go on together from the newest checkpoint step
+    they all hold intact (their decisions' ``step`` becomes it), so that the stack stays
+    as it was laid out, or, holding none in common, in one stack per checkpoint step; those
+    trained from scratch ("new", "redo": a failed member, or one without an intact
+    checkpoint) form a stack of their own. Each part keeps the stack's threads (or
+    ``threads``)."""
+    jobs: list[StackJob] = []
+    for stack in canonical:
+        members = [runs[d] for d in stack.run_dirs]
+        resuming = [r for r in members if r.disposition == Disposition.RESUME]
+        common = common_step(resuming)
+        parts: dict[tuple, list[RunDecision]] = {}
+        for r in members:
+            if r.disposition == Disposition.SKIP:
+                continue
+            if r.disposition == Disposition.RESUME:
+                r.step = r.step if common is None else common
+                key = ("resume", r.step)
+            else:
+                key = ("fresh", 0)
+            parts.setdefault(key + (stack_key(r.config),), []).append(r)
+        for (kind, step, _), part in parts.items():
+            disposition = Disposition.RESUME if kind == "resume" else (
+                Disposition.REDO if any(r.disposition == Disposition.REDO for r in part)
+                else Disposition.NEW)
+            jobs.append(StackJob([r.config for r in part], [r.run_dir for r in part],
+                                 threads or stack.threads, disposition, step))
+    return jobs
 
 
-def stack_disposition(job: StackJob) -> Disposition:
-    """How ``train --resume`` goes on with a stack: "resume" from its checkpoints, "skip"
-    (every agent finished at its total_steps or stopped by an evaluation hook), or "new"
-    (no checkpoint written yet: a stack not started, or killed before or during its first
-    checkpoint)."""
-    found = [list_checkpoints(d) for d in job.run_dirs]  # listed, not read: a resume reads them
-    statuses = [read_status(d) for d in job.run_dirs]
-    if all(stopped(s) or (finished(s, c) and f and f[0][0] == c.total_steps)
-           for c, s, f in zip(job.configs, statuses, found)):
-        return Disposition.SKIP
-    if any(not f for f in found) and all(len(f) <= 1 for f in found):
-        return Disposition.NEW
-    return Disposition.RESUME
+def common_step(resuming: list[RunDecision]) -> int | None:
+    """The newest checkpoint step that every run of ``resuming`` holds and reads back
+    intact, at most each one's newest intact step (None: none, or fewer than two runs)."""
+    if len(resuming) < 2:
+        return None
+    held = set.intersection(*({s for s, _ in list_checkpoints(r.run_dir)} for r in resuming))
+    for step in sorted(held, reverse=True):
+        if step <= min(r.step for r in resuming) and all(
+                r.step == step or _intact(r.run_dir, step) for r in resuming):
+            return step
+    return None
+
+
+def _intact(run_dir: Path, step: int) -> bool:
+    try:
+        read_agent_checkpoint(run_dir, step)
+    except UnsafeFileError:
+        raise
+    except CheckpointError:
+        return False
+    return True
+
+
+def plan_runs(canonical: list[StackJob], overwrite: bool = False, threads: int | None = None
+              ) -> tuple[dict[Path, RunDecision], list[StackJob]]:
+    """The one planner of ``train`` (fresh or ``--resume``) and ``sweep``: every member of
+    the stacks as laid out classified (by folder, in the stacks' order), and the stacks left
+    to train (:func:`plan_stacks`)."""
+    runs = {d: classify_run(c, d, overwrite) for j in canonical
+            for c, d in zip(j.configs, j.run_dirs)}
+    return runs, plan_stacks(canonical, runs, threads)
 
 
 def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
                 ) -> tuple[list[StackJob], int]:
-    """The stacks of a run folder to resume, with ``changes`` (options given again)
-    applied, each with its disposition (:func:`stack_disposition`).
+    """The stacks of a run folder as laid out (from run.json, else packed again), with
+    ``changes`` (options given again) applied, and the worker processes; the plan is
+    ``plan_runs(jobs)``.
 
-    The agents keep their stacks and threads (from run.json); ``changes`` may only raise
-    ``total_steps`` (or set ``threads``); anything else that differs is a ConfigError.
-    ``allow_slow_bf16`` is the resuming command's (default off), not the run's."""
+    ``changes`` may only raise ``total_steps`` (or set ``threads``); anything else that
+    differs is a ConfigError. ``allow_slow_bf16`` is the resuming command's (default off),
+    not the run's."""
     run_dir, changes = Path(run_dir), resume_changes(changes)
     dirs, saved, manifest = run_configs(run_dir)
     configs = []
@@ -159,6 +220,4 @@ def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None
     else:
         jobs = make_jobs(configs, dirs, processes)
         procs = processes or len(jobs)
-    for job in jobs:
-        job.disposition = stack_disposition(job)
     return jobs, procs
