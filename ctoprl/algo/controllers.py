@@ -43,6 +43,21 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def check_bounds(beta_min: float | None, beta_max: float | None) -> None:
+    """ValueError unless the bounds of beta (None: unbounded) are in order."""
+    if beta_min is not None and beta_max is not None and beta_min > beta_max:
+        raise ValueError("beta_min must not exceed beta_max")
+
+
+def clip_beta(x: float, beta_min: float | None, beta_max: float | None) -> float:
+    """``x`` within the bounds of beta that are set (None: unbounded on that side)."""
+    if beta_min is not None:
+        x = max(x, float(beta_min))
+    if beta_max is not None:
+        x = min(x, float(beta_max))
+    return x
+
+
 class FeedbackNormaliser:
     """Feedback f_m = R_m - R_{m-1} (R_0 = 0), standardised over the last ``window`` feedbacks.
 
@@ -280,8 +295,7 @@ class SPSAController(OptimismController):
         super().__init__()
         if c <= 0 or delta_clip <= 0:  # a clip of 0 makes every Delta, hence g, zero
             raise ValueError(f"need c > 0 and delta_clip > 0, got c={c}, clip={delta_clip}")
-        if beta_min is not None and beta_max is not None and beta_min > beta_max:
-            raise ValueError("beta_min must not exceed beta_max")
+        check_bounds(beta_min, beta_max)
         self.eta = float(eta)
         self.rho = 1.0 - self.eta if rho is None else float(rho)
         self.c = float(c)
@@ -300,11 +314,7 @@ class SPSAController(OptimismController):
         self._episode_beta_bar = self.beta_bar
 
     def _clip(self, x: float) -> float:
-        if self.beta_min is not None:
-            x = max(x, float(self.beta_min))
-        if self.beta_max is not None:
-            x = min(x, float(self.beta_max))
-        return x
+        return clip_beta(x, self.beta_min, self.beta_max)
 
     def _begin(self) -> float:
         self._delta = float(np.clip(self.rng.standard_normal(), -self.delta_clip,
@@ -353,8 +363,7 @@ class BiasController(OptimismController):
     def __init__(self, lr: float = 0.05, beta_init: float = 0.0,
                  beta_min: float | None = -2.0, beta_max: float | None = 1.0) -> None:
         super().__init__()
-        if beta_min is not None and beta_max is not None and beta_min > beta_max:
-            raise ValueError("beta_min must not exceed beta_max")
+        check_bounds(beta_min, beta_max)
         self.lr, self.beta_min, self.beta_max = float(lr), beta_min, beta_max
         self.beta_bar = self._clip(float(beta_init))
         self.scale = 0.0  # S, the running mean of |b|
@@ -362,11 +371,7 @@ class BiasController(OptimismController):
         self._bias: float | None = None
 
     def _clip(self, x: float) -> float:
-        if self.beta_min is not None:
-            x = max(x, float(self.beta_min))
-        if self.beta_max is not None:
-            x = min(x, float(self.beta_max))
-        return x
+        return clip_beta(x, self.beta_min, self.beta_max)
 
     def observe_bias(self, bias: float | None) -> None:
         """The critic bias b_m of the episode in progress (or None), before it ends."""

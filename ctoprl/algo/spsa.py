@@ -20,7 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from .controllers import FeedbackNormaliser, OptimismController, SPSAController
+from .controllers import (
+    FeedbackNormaliser,
+    OptimismController,
+    SPSAController,
+    check_bounds,
+    clip_beta,
+)
 
 SPALL_ALPHA = 0.602  # Spall (1998): a_k's decay exponent
 SPALL_GAMMA = 0.101  # Spall (1998): c_k's decay exponent
@@ -77,8 +83,7 @@ class ClockedSPSA(OptimismController):
             raise ValueError(f"no SPSA rule {schedule!r}, {perturbation!r}, sides {sides}")
         if c <= 0 or delta_clip <= 0 or stability < 0 or lr_min < 0:
             raise ValueError("need c > 0, delta_clip > 0, stability >= 0 and lr_min >= 0")
-        if beta_min is not None and beta_max is not None and beta_min > beta_max:
-            raise ValueError("beta_min must not exceed beta_max")
+        check_bounds(beta_min, beta_max)
         self.schedule, self.sides, self.perturbation = schedule, int(sides), perturbation
         self.eta, self.c, self.delta_clip = float(eta), float(c), float(delta_clip)
         self.rho = 1.0 - self.eta if rho is None else float(rho)
@@ -109,11 +114,7 @@ class ClockedSPSA(OptimismController):
                 self.c / (k + 1.0) ** SPALL_GAMMA)
 
     def _clip(self, x: float) -> float:
-        if self.beta_min is not None:
-            x = max(x, float(self.beta_min))
-        if self.beta_max is not None:
-            x = min(x, float(self.beta_max))
-        return x
+        return clip_beta(x, self.beta_min, self.beta_max)
 
     def _draw_delta(self) -> float:
         if self.perturbation == "bernoulli":
