@@ -10,6 +10,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import signal
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,11 +25,19 @@ from ctoprl.cli.options import config_from_args
 from ctoprl.config import NO_BOUND, TrainConfig
 from ctoprl.runs.resume import classify_run
 from ctoprl.storage import checkpoints as ckpt
+from ctoprl.storage.files import KILL_AT_ENV
 from ctoprl.training.api import train_group
 from ctoprl.training.builder import default_stability, make_controller, resolve_stability
 from ctoprl.training.envs import make_env
 
-from .helpers import assert_same_run, copy_run, ctoprl_cli, one_error_line, quiet_train
+from .helpers import (
+    assert_same_run,
+    copy_run,
+    ctoprl_cli,
+    one_error_line,
+    pythonpath_env,
+    quiet_train,
+)
 
 SHORT = dict(env="Pendulum-v1", env_kwargs='{"max_episode_steps": 25}', algo="ctop",
              total_steps=300, random_steps=50, learning_starts=50, batch_size=8,
@@ -285,6 +296,24 @@ def test_a_checkpoint_between_the_two_episodes_of_a_pair_resumes_exactly(two_sid
     (run / "status.json").write_text(json.dumps({"state": "interrupted"}))
     state = ckpt.read_checkpoint(ckpt.checkpoint_path(run, 225))["controller"]
     assert state["pair_open"] and state["in_episode"] and state["k"] == 3
+    quiet_train(TrainConfig(**SPALL_2), run, resume=True)
+    assert_same_run(two_sided, run)
+
+
+def test_kill_9_between_the_two_episodes_of_a_pair_resumes_exactly(two_sided, tmp_path):
+    """A real SIGKILL just after the step-225 checkpoint (the 3rd, the pair's first episode
+    just ended): resumed, the run equals the uninterrupted one."""
+    run = tmp_path / "run"
+    code = ("import json, sys; from pathlib import Path; from ctoprl.config import TrainConfig; "
+            "from tests.helpers import quiet_train; "
+            "quiet_train(TrainConfig(**json.loads(sys.argv[1])), Path(sys.argv[2]))")
+    env = {**pythonpath_env(), KILL_AT_ENV: "checkpoint:3:after"}
+    proc = subprocess.run([sys.executable, "-c", code, json.dumps(SPALL_2), str(run)],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert [s for s, _ in ckpt.list_checkpoints(run)][0] == 225
+    state = ckpt.read_checkpoint(ckpt.checkpoint_path(run, 225))["controller"]
+    assert state["pair_open"] and state["in_episode"]
     quiet_train(TrainConfig(**SPALL_2), run, resume=True)
     assert_same_run(two_sided, run)
 
