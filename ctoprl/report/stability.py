@@ -3,9 +3,10 @@
 For every variant that learns a beta_bar (cTOP and its section 8 variants, ctop-bias):
 the across-seed std of beta_bar over env steps, and for the variants that log Spall's
 gains (``spsa_a``) the *no-signal band* beside it: the spread that a beta_bar whose feedback
-carried no signal would reach, a random walk with the run's own steps,
-sqrt(E[g^2] * sum_{k<K} a_k^2), E[g^2] the mean of the logged ``grad`` squared over the
-variant's runs (SPEC 8.1; the bounds cut the real walk, the band is unbounded). A measured
+carried no signal would reach, a random walk with the run's own steps from the seeds' own
+starts, sqrt(Var(beta_bar_0) + E[g^2] * sum_{k<K} a_k^2), Var(beta_bar_0) the across-seed
+variance of the first logged beta_bar and E[g^2] the mean of the logged ``grad`` squared over
+the variant's runs (SPEC 8.1; the bounds cut the real walk, the band is unbounded). A measured
 spread well below the band says beta_bar is pulled by its signal; at the band, it drifts.
 
 - ``beta_spread_<task>.png``: those curves, one colour per variant.
@@ -39,22 +40,24 @@ def beta_spread(cell: Cell) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def no_signal_band(cell: Cell) -> tuple[np.ndarray, np.ndarray] | None:
-    """(env steps, sqrt(E[g^2] * cumulative sum of a_k^2)) from the runs' logged gains,
-    the steps of their first run; None when the variant logs no ``spsa_a``."""
-    steps, squares, grads = None, [], []
+    """(env steps, sqrt(Var(beta_bar_0) + E[g^2] * cumulative sum of a_k^2)) from the
+    runs' logged gains, the steps of their first run; None when the variant logs no
+    ``spsa_a``."""
+    steps, squares, grads, starts = None, [], [], []
     for run in cell.runs:
         cols = run.episodes()
         if "spsa_a" not in cols or "grad" not in cols:
             continue
         a, g = cols["spsa_a"], cols["grad"]
         grads.append(g[~np.isnan(g)])
+        starts.append(cols["beta_bar"][0])
         if steps is None:  # an iteration's a_k appears once per episode of it; its update
             done = ~np.isnan(g)  # is on the episode that logs its grad
             steps, squares = cols["env_step"][done], a[done] ** 2
     if steps is None or not steps.size:
         return None
     g2 = float(np.mean(np.concatenate(grads) ** 2))
-    return steps, np.sqrt(g2 * np.cumsum(squares))
+    return steps, np.sqrt(float(np.var(starts)) + g2 * np.cumsum(squares))
 
 
 def plot_beta_spread(task: str, cells: Sequence[Cell], path: Path) -> Path | None:

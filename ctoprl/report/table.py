@@ -145,7 +145,9 @@ class ResultsTable:
 
     @property
     def paper_algos(self) -> list[str]:
-        return [a for a in self.algos if a in ALGO_LABELS] if self.show_paper else []
+        # the plain algorithms that Table 1 holds: not a grid's variants, not ctop-bias
+        paper = {algo for _, algo in PAPER_TABLE}
+        return [a for a in self.algos if a in paper] if self.show_paper else []
 
     def cell(self, task: str, algo: str) -> Cell:
         return self.cells[(task, algo)]
