@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -222,8 +223,11 @@ def test_report_draws_q_bias_per_algorithm_and_task(tmp_path):
 
 
 def test_one_line_when_no_episode_can_give_a_bias(tmp_path, capsys):
-    """Pendulum's 25-step episodes never terminate and are shorter than H_b = 459."""
-    config = TrainConfig(algo="td3", seed=0, **{**SHORT, "gamma": 0.99, "total_steps": 50})
+    """Pendulum's 25-step episodes never terminate and are shorter than H_b = 459: a
+    ctop-bias run says so in one line; for the other learners q_bias is only a diagnostic,
+    left empty without a word."""
+    config = TrainConfig(algo="ctop-bias", seed=0, **{**SHORT, "gamma": 0.99,
+                                                      "total_steps": 50})
     quiet_train(config, tmp_path / "run")
     lines = [x for x in capsys.readouterr().err.splitlines() if "q_bias" in x]
     assert lines == ["ctoprl: q_bias comes only from episodes that terminate here "
@@ -231,3 +235,6 @@ def test_one_line_when_no_episode_can_give_a_bias(tmp_path, capsys):
                      "gamma 0.99): an env that never terminates logs none, and ctop-bias's "
                      "beta does not move"]
     assert all(r["q_bias"] == "" for r in read_rows(tmp_path / "run" / "episodes.csv"))
+    quiet_train(replace(config, algo="td3"), tmp_path / "td3")
+    assert "q_bias" not in capsys.readouterr().err
+    assert all(r["q_bias"] == "" for r in read_rows(tmp_path / "td3" / "episodes.csv"))

@@ -201,7 +201,8 @@ class Trainer:
         self._t0 = time.perf_counter() - self.loop.wall_s
         try:
             self._open_logs()
-            self.episode_bias.note()
+            if any(c.algo == "ctop-bias" for c in self.configs):  # the one it stalls
+                self.episode_bias.note()
             self._loop()
         except Stopped as exc:
             self._finish_all(RunState.INTERRUPTED, str(exc))
