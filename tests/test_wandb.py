@@ -234,7 +234,7 @@ def test_report_logs_its_tables_and_figures_to_one_wandb_run(tmp_path):
         for got, want in zip(logged["data"], body):
             assert len(got) == len(want) and all(map(cell_matches, got, want)), (got, want)
     pngs = sorted(p.stem for p in results.glob("*.png"))
-    assert len(pngs) == 4  # curves, beta, arms, aggregate
+    assert len(pngs) == 5  # curves, beta, arms, beta_spread (3 cTOP seeds), aggregate
     assert sorted({k.split("/")[1] for k in row if k.startswith("figures/")}) == pngs
     for stem in pngs:
         assert row[f"figures/{stem}/_type"] == "image-file"
