@@ -32,6 +32,10 @@ SPSA_SCHEDULES = ("ewma", "spall")
 SPSA_PERTURBATIONS = ("normal", "bernoulli")
 NO_BOUND = "none"  # beta_min/beta_max: no bound (None: the schedule's default bound)
 SPALL_BOUNDS = (-1.0, 1.0)  # cTOP's default beta_min, beta_max under spall (SPEC 8.1)
+# beta_init of a rule on the learning clock (SPEC 8.0): beta is held through warm-up, so it
+# starts neutral. cTOP under spall resolves it where a run starts (RESOLVED_AT_START): a run
+# begun before this default keeps the draw its config.json holds.
+CLOCKED_BETA_INIT = "0"
 
 
 @dataclass(frozen=True)
@@ -187,8 +191,10 @@ class TrainConfig:
     spsa_c: float = _opt(1.0, "SPSA perturbation size c", POSITIVE, CONTROLLER)
     # > 0: with a clip of 0 every Delta is 0, so g = f~ Delta / c is 0 and beta never learns
     spsa_delta_clip: float = _opt(1.0, "clip of Delta ~ N(0,1)", POSITIVE, CONTROLLER)
-    beta_init: str | None = _text(None, "initial beta_bar: uniform(a,b) or a number", CONTROLLER,
-                                  shown="'uniform(-1,1)'; ctop-bias 0")
+    beta_init: str | None = _text(
+        None, "initial beta_bar: uniform(a,b) or a number; spall and ctop-bias start at 0, "
+              "since beta is held through warm-up (SPEC 8.0)", CONTROLLER,
+        shown="'uniform(-1,1)'; spall, ctop-bias 0")
     # A bound: a number, NO_BOUND ("none": no bound) or None (the schedule's default).
     beta_min: float | str | None = _opt(
         None, "lower bound of beta, or none [ours] (ewma: none; spall: -1)", FINITE, CONTROLLER,
@@ -264,14 +270,21 @@ class TrainConfig:
     def is_top(self) -> bool:
         return self.algo in ("top-td3", "ctop", "ctop-bias")
 
+    @property
+    def beta_init_at_start(self) -> bool:
+        """cTOP under spall: its unset beta_init is CLOCKED_BETA_INIT, resolved at the run's
+        start (ctoprl.training.builder.resolve_at_start), so a resumed run keeps its own."""
+        return self.algo == "ctop" and self.spsa_schedule == "spall"
+
     def resolved(self) -> TrainConfig:
         """A copy with every algorithm-dependent default filled in and checked."""
         if self.algo not in ALGOS:
             raise ConfigError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
         defaults = ALGO_DEFAULTS[self.algo]
         out = dataclasses.replace(self)
+        at_start = {"beta_init"} if out.beta_init_at_start else set()  # left for the start
         for key, value in {"beta_init": "uniform(-1,1)", **defaults}.items():
-            if getattr(out, key) is None:
+            if getattr(out, key) is None and key not in at_start:
                 setattr(out, key, value)
         _resolve_spsa(out)
         if out.spsa_decay is None and out.spsa_schedule != "spall":  # spall: no shrinkage
@@ -309,7 +322,9 @@ class TrainConfig:
         parse_sizes(self.actor_hidden, "actor-hidden")
         parse_sizes(self.critic_hidden, "critic-hidden")
         parse_arms(self.bandit_arms)
-        if parse_beta_init(self.beta_init)[0] == "uniform" and self.algo == "ctop-bias":
+        # None: resolved where the run starts (beta_init_at_start)
+        drawn = self.beta_init is not None and parse_beta_init(self.beta_init)[0] == "uniform"
+        if drawn and self.algo == "ctop-bias":
             raise ConfigError(f"--beta-init of ctop-bias must be a number, got {self.beta_init!r}")
         check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
 
@@ -432,9 +447,10 @@ IDENTITY_FIELDS = tuple(n for n in field_names(*ROLES)
                         if n not in field_names(*NOT_IDENTITY_ROLES))
 
 
-# Fields a run resolves from its env when it starts (ctoprl.training.trainer) and keeps: a
-# config that leaves one unset takes the run's value, so an extended run keeps its A.
-RESOLVED_AT_START = ("spsa_stability",)
+# Fields a run resolves when it starts (ctoprl.training.builder.resolve_at_start) and keeps:
+# a config that leaves one unset takes the run's value, so an extended run keeps its A, and a
+# spall run begun before beta_init's default of 0 keeps the draw it started from.
+RESOLVED_AT_START = ("spsa_stability", "beta_init")
 
 
 def keep_run_values(config: TrainConfig, saved: dict[str, Any] | None) -> TrainConfig:

@@ -23,12 +23,15 @@ from ctoprl.algo.spsa import ClockedSPSA, perturbation_m2
 from ctoprl.cli import build_parser
 from ctoprl.cli.options import config_from_args
 from ctoprl.config import NO_BOUND, TrainConfig
+from ctoprl.report import figures
+from ctoprl.report.load import load_run
 from ctoprl.runs.resume import classify_run
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.files import KILL_AT_ENV
 from ctoprl.training.api import train_group
-from ctoprl.training.builder import default_stability, make_controller, resolve_stability
+from ctoprl.training.builder import default_stability, make_controller, resolve_at_start
 from ctoprl.training.envs import make_env
+from ctoprl.training.seeding import agent_seeds
 
 from .helpers import (
     assert_same_run,
@@ -211,12 +214,12 @@ def test_stability_default_from_the_env_step_budget():
     cfg = TrainConfig(algo="ctop", env="Hopper-v5", spsa_schedule="spall").resolved()
     assert cfg.spsa_stability is None  # resolved where the env is known
     env = make_env("Hopper-v5")
-    assert resolve_stability(cfg, env).spsa_stability == 97.5
-    assert resolve_stability(replace(cfg, spsa_sides=2), env).spsa_stability == 48.75
+    assert resolve_at_start(cfg, env).spsa_stability == 97.5
+    assert resolve_at_start(replace(cfg, spsa_sides=2), env).spsa_stability == 48.75
     given = replace(cfg, spsa_stability=3.0)
-    assert resolve_stability(given, env).spsa_stability == 3.0
+    assert resolve_at_start(given, env).spsa_stability == 3.0
     ewma = TrainConfig(algo="ctop", env="Hopper-v5").resolved()
-    assert resolve_stability(ewma, env).spsa_stability is None  # ewma has no A
+    assert resolve_at_start(ewma, env).spsa_stability is None  # ewma has no A
     env.close()
     assert default_stability(cfg, None) == 97.5  # no time limit: H = 1000
 
@@ -347,3 +350,76 @@ def test_stacked_ctop_and_spall_two_sided_equal_solo(two_sided, tmp_path):
     decision = classify_run(replace(plain, total_steps=400).resolved(), tmp_path / "plain")
     assert decision.disposition == "resume"
     assert saved(tmp_path / "g1")["spsa_stability"] == 0.5
+
+
+# --------------------------------------------------------------------------- a neutral start
+def test_spall_starts_at_a_neutral_beta_init_one_and_two_sided(tmp_path, capsys):
+    """SPEC 8.0: spall's unset beta_init is 0, resolved where the run starts, stored in
+    config.json and held until the learning clock starts; no warning for the default."""
+    unset = TrainConfig(**dict(SHORT, spsa_schedule="spall")).resolved()
+    assert unset.beta_init is None  # left for the run's start, as spall's A
+    assert TrainConfig(**SHORT).resolved().beta_init == "uniform(-1,1)"  # section 4 unchanged
+    for sides in (1, 2):
+        run = tmp_path / f"sides{sides}"
+        quiet_train(TrainConfig(**dict(SHORT, spsa_schedule="spall", spsa_sides=sides)), run)
+        assert saved(run)["beta_init"] == "0"
+        eps = rows(run / "episodes.csv")
+        assert [float(r["beta"]) for r in eps[:2]] == [0.0, 0.0]  # warm-up: held at 0
+        assert float(eps[2]["beta_bar"]) == 0.0 and float(eps[2]["beta"]) != 0.0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_a_drawn_beta_init_under_spall_trains_with_one_warning(tmp_path, capsys):
+    """An explicit uniform(a,b) still wins under spall: drawn once, held, one warning line."""
+    cfg = TrainConfig(**dict(SPALL_2, beta_init="uniform(-1,1)", total_steps=100))
+    quiet_train(cfg, tmp_path / "run")
+    err = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(err) == 1 and "--beta-init uniform(-1,1)" in err[0] and "SPEC 8.0" in err[0]
+    eps = rows(tmp_path / "run" / "episodes.csv")
+    # the controller's stream draws beta_bar_1 first
+    drawn = np.random.default_rng(agent_seeds(1)["controller"]).uniform(-1.0, 1.0)
+    assert float(eps[0]["beta_bar"]) == drawn != 0.0
+
+
+def test_a_spall_run_begun_with_a_draw_keeps_it_on_resume(two_sided_drawn, tmp_path):
+    """A spall run whose config.json holds uniform(-1,1) (as every run begun before the
+    neutral default did) is the same run to a config that leaves beta_init unset: the
+    sweep's decision and the API's resume keep the run's value, and it goes on exactly."""
+    run = copy_run(two_sided_drawn, tmp_path / "run")
+    longer = TrainConfig(**dict(SPALL_2, total_steps=400))  # beta_init unset: the default
+    decision = classify_run(longer.resolved(), run)
+    assert decision.disposition == "resume"
+    assert decision.config.beta_init == "uniform(-1,1)"
+    quiet_train(longer, run, resume=True)
+    assert saved(run)["beta_init"] == "uniform(-1,1)" and saved(run)["total_steps"] == 400
+    straight = tmp_path / "straight"  # with the run's A of its 300-step budget
+    quiet_train(replace(longer, beta_init="uniform(-1,1)", spsa_stability=0.5), straight)
+    assert_same_run(straight, run)
+
+
+@pytest.fixture(scope="module")
+def two_sided_drawn(tmp_path_factory) -> Path:
+    """SPALL_2 begun from a uniform(-1,1) draw, as a spall run before SPEC 8.0's default."""
+    run = tmp_path_factory.mktemp("drawn") / "run"
+    quiet_train(TrainConfig(**dict(SPALL_2, beta_init="uniform(-1,1)")), run)
+    return run
+
+
+def test_the_report_beta_figure_shows_spall_gains_on_a_second_axis(two_sided, tmp_path,
+                                                                    monkeypatch):
+    """beta_<variant>_<task>.png of a spall run draws spsa_a (a_k) on a log axis beside
+    beta_bar, from its first to its last logged value; an ewma run's figure has one axis."""
+    drawn = {}
+    monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.setdefault(path.name, fig))
+    ewma = tmp_path / "ewma"
+    quiet_train(TrainConfig(**dict(SHORT, total_steps=150)), ewma)
+    for name, run in (("spall", two_sided), ("ewma", ewma)):
+        figures.plot_ctop_beta("Pendulum-v1", [load_run(run)], tmp_path / f"{name}.png")
+    assert len(drawn["ewma.png"].axes) == 1
+    beta_axis, gain_axis = drawn["spall.png"].axes
+    assert gain_axis.get_yscale() == "log" and "spsa_a" in gain_axis.get_ylabel()
+    logged = [float(r["spsa_a"]) for r in rows(two_sided / "episodes.csv") if r["spsa_a"]]
+    (line,) = gain_axis.get_lines()
+    assert line.get_ydata()[0] == pytest.approx(logged[0], rel=1e-9)
+    assert line.get_ydata()[-1] == pytest.approx(logged[-1], rel=1e-9)
+    assert logged[-1] < logged[0]  # the gains decay over the run

@@ -139,8 +139,23 @@ def plot_ctop_beta(task: str, runs: Sequence[RunRecord], path: Path,
         ax.plot(grid, row, color="C0", lw=0.6, alpha=0.35)
     _band(ax, grid, values, "C0", f"mean ± std (n={len(series)})")
     ax.axhline(0.0, color="k", lw=0.6, alpha=0.5)
-    ax.legend(loc="best")
+    handles = _plot_gain(ax, runs)
+    ax.legend(handles=ax.get_legend_handles_labels()[0] + handles, loc="best")
     return _save(fig, path)
+
+
+def _plot_gain(ax: Any, runs: Sequence[RunRecord]) -> list[Any]:
+    """Spall's step a_k (``spsa_a``, SPEC 8.1) on a second, logarithmic axis, so that the
+    figure shows when the gains have decayed; nothing for the rules that log no a_k."""
+    series = _episode_series([r.episodes() for r in runs], "spsa_a")
+    if not series:
+        return []
+    grid, values = _interp_on_grid(series)
+    gain = ax.twinx()
+    gain.set(ylabel="spsa_a (SPSA step a_k)", yscale="log")
+    line, = gain.plot(grid, np.nanmean(values, axis=0), color="C3", ls="--",
+                      label=f"spsa_a, mean (n={len(series)})")
+    return [line]
 
 
 def _arm_values(runs: Sequence[RunRecord]) -> list[str]:

@@ -19,7 +19,7 @@ from ..algo.controllers import OptimismController
 from ..config import TrainConfig
 from ..storage.logs import RunLogger
 from ..storage.runfolder import RunState
-from .builder import make_controller, resolve_stability
+from .builder import make_controller, resolve_at_start
 from .envs import ActionScaler, config_env
 from .seeding import agent_seeds, env_rng_state, reset_seeded
 
@@ -166,7 +166,7 @@ def build_agent(config: TrainConfig, run_dir: Path) -> tuple[Agent, torch.Genera
     seeds = agent_seeds(config.seed)
     init_gen = torch.Generator().manual_seed(seeds["init"])
     env = config_env(config)
-    config = resolve_stability(config, env)  # a no-op where the trainer resolved it
+    config = resolve_at_start(config, env)  # a no-op where the trainer resolved it
     eval_envs = [config_env(config) for _ in range(config.eval_episodes)]
     agent = Agent(config=config, run_dir=Path(run_dir), env=env, eval_envs=eval_envs,
                   scaler=ActionScaler(env.action_space),

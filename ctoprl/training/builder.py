@@ -20,6 +20,7 @@ from ..algo.controllers import (
 from ..algo.learner import LearnerSpec
 from ..algo.spsa import ClockedSPSA
 from ..config import (
+    CLOCKED_BETA_INIT,
     ConfigError,
     TrainConfig,
     beta_bound,
@@ -64,7 +65,7 @@ def make_controller(config: TrainConfig, rng: np.random.Generator) -> OptimismCo
         if config.spsa_schedule == "ewma" and config.spsa_sides == 1:  # SPEC 4, the paper
             return SPSAController(**common)
         if config.spsa_schedule == "spall" and config.spsa_stability is None:
-            raise ConfigError("spsa_stability is unresolved: resolve_stability(config, env) "
+            raise ConfigError("spsa_stability is unresolved: resolve_at_start(config, env) "
                               "first")
         return ClockedSPSA(schedule=config.spsa_schedule, sides=config.spsa_sides,
                            perturbation=config.spsa_perturbation,
@@ -85,11 +86,25 @@ def default_stability(config: TrainConfig, episode_steps: int | None) -> float:
     return 0.1 * (budget / (horizon * config.spsa_sides))
 
 
-def resolve_stability(config: TrainConfig, env) -> TrainConfig:
-    """``config`` with spall's A resolved from ``env``'s episode limit when it is unset:
-    done once, where a run starts; the value goes into config.json and a resume keeps it."""
+def resolve_at_start(config: TrainConfig, env) -> TrainConfig:
+    """``config`` with the RESOLVED_AT_START fields it leaves unset filled in: spall's A
+    from ``env``'s episode limit, and its neutral beta_init (SPEC 8.0). Done once, where a
+    run starts; the values go into config.json and a resume keeps them."""
+    changes: dict = {}
+    if config.beta_init is None and config.beta_init_at_start:
+        changes["beta_init"] = CLOCKED_BETA_INIT
     spall = config.algo == "ctop" and config.spsa_schedule == "spall"
-    if not spall or config.spsa_stability is not None:
-        return config
-    limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)
-    return dataclasses.replace(config, spsa_stability=default_stability(config, limit))
+    if spall and config.spsa_stability is None:
+        limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)
+        changes["spsa_stability"] = default_stability(config, limit)
+    return dataclasses.replace(config, **changes) if changes else config
+
+
+def held_draw_warning(config: TrainConfig) -> str | None:
+    """The one-line warning for a drawn beta_init under spall, held through warm-up."""
+    if not (config.beta_init_at_start and config.beta_init is not None
+            and parse_beta_init(config.beta_init)[0] == "uniform"):
+        return None
+    return (f"ctoprl: warning: --beta-init {config.beta_init} under --spsa-schedule spall "
+            "draws a beta that is held, unperturbed, through the whole warm-up (SPEC 8.0); "
+            "the default 0 starts neutral")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -38,7 +39,7 @@ from ..storage.schema import Snapshot
 from ..storage.tracking import require_tracking
 from .agent import Agent, build_agent
 from .bias import EpisodeBias
-from .builder import learner_spec, resolve_stability
+from .builder import held_draw_warning, learner_spec, resolve_at_start
 from .checkpointer import Checkpointer
 from .device import check_precision, resolve_device
 from .envs import config_env, env_dims
@@ -97,7 +98,7 @@ class Trainer:
         probe = config_env(self.c0)  # checks the env id, its kwargs and its spaces
         self.obs_dim, self.act_dim = env_dims(probe)
         # spall's A, from the env's episode limit, once: config.json keeps it for a resume
-        self.configs = [resolve_stability(c, probe) for c in self.configs]
+        self.configs = [resolve_at_start(c, probe) for c in self.configs]
         self.c0 = self.configs[0]
         max_episode_steps = getattr(probe.spec, "max_episode_steps", None)
         probe.close()
@@ -136,6 +137,8 @@ class Trainer:
         ``overwrite`` (its run's files are removed when training starts)."""
         for d in run_dirs:
             check_new_run_dir(d, overwrite)
+        for warning in sorted({w for w in map(held_draw_warning, configs) if w}):
+            print(warning, file=sys.stderr)
         return cls(configs, run_dirs, **options)
 
     @classmethod
