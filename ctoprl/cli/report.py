@@ -16,15 +16,31 @@ from ..storage.tracking import Tracking
 from .options import error
 
 
-def _reference(text: str) -> tuple[str, float]:
+def _reference(text: str) -> tuple[str, float] | str:
+    """TASK=SCORE (a normaliser of the aggregates) as (task, score); anything else (none,
+    top, a results folder) as the text: the reference curves."""
     task, sep, value = text.partition("=")
+    if not sep or "/" in task or "\\" in task:
+        return text
     try:
-        if not sep or not task.strip():
+        if not task.strip():
             raise ValueError
         return task.strip(), float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected TASK=SCORE (e.g. Hopper=3367), got {text!r}") from None
+
+
+def _split_references(
+    values: list[tuple[str, float] | str] | None,
+) -> tuple[dict[str, float] | None, str]:
+    """The normalisers (TASK=SCORE) and the one curve reference (default: top)."""
+    scores = dict(v for v in values or [] if isinstance(v, tuple))
+    curves = [v for v in values or [] if isinstance(v, str)]
+    if len(curves) > 1:
+        raise ConfigError(f"--reference: one reference curve set (none, top or a results "
+                          f"folder), got {len(curves)}: {', '.join(curves)}")
+    return scores or None, curves[0] if curves else "top"
 
 
 def add_report_parser(sub) -> argparse.ArgumentParser:
@@ -47,9 +63,18 @@ def add_report_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--confidence", type=float, default=0.95,
                    help="level of the confidence intervals [default: 0.95]")
     p.add_argument("--reference", type=_reference, action="append", default=None,
-                   metavar="TASK=SCORE",
-                   help="normaliser of a task's scores in the aggregates (repeatable) "
-                        "[default: the paper's TD3 score, else this grid's TD3 mean]")
+                   metavar="CURVES|TASK=SCORE",
+                   help="CURVES: what each cell is compared with at its own env step, with "
+                        "a verdict (above/within/below one reference std) in table.* and a "
+                        "band in curves_<task>.png: top (the TOP reference's published "
+                        "TOP-TD3 curves, -v2 tasks), a results folder (e.g. an earlier "
+                        "sweep), or none [default: top]. TASK=SCORE (repeatable): normaliser "
+                        "of a task's scores in the aggregates [default: the paper's TD3 "
+                        "score, else this grid's TD3 mean]")
+    p.add_argument("--reference-variant", default=None, metavar="VARIANT",
+                   help="with --reference FOLDER: compare every cell with this variant of "
+                        "the folder (its folder name, e.g. top-td3 or ctop-spsa_lr=0.05) "
+                        "[default: each cell with the folder's runs of its own variant]")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap [default: 0]")
     p.add_argument("--no-plots", action="store_true", help="tables only, no figures")
     w = p.add_argument_group("Weights & Biases (needs ctoprl[wandb]; honours WANDB_MODE)")
@@ -73,7 +98,8 @@ def check_options(args: argparse.Namespace) -> None:
     Range(0, 1, low_open=True, high_open=True).check("--confidence", args.confidence)
     NON_NEGATIVE.check("--seed", args.seed)  # a NumPy seed
     check_wandb_names(args.wandb_project, args.wandb_group, args.wandb_tags)
-    for task, score in args.reference or []:
+    scores, _ = _split_references(args.reference)
+    for task, score in (scores or {}).items():
         if not math.isfinite(score) or score == 0:  # it divides the task's scores
             raise ConfigError(f"--reference {task}={score}: the score must be finite and "
                               "non-zero")
@@ -84,9 +110,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         check_options(args)
     except ConfigError as exc:
         return error(str(exc))
+    scores, curves = _split_references(args.reference)
     try:
         result = write_report(args.roots, out=args.out, last_k=args.last_k,
-                              references=dict(args.reference) if args.reference else None,
+                              references=scores, curves=curves,
+                              curves_variant=args.reference_variant,
                               bootstrap_reps=args.bootstrap_reps, confidence=args.confidence,
                               seed=args.seed, plots=not args.no_plots,
                               tracking=Tracking.asked(args.wandb, args.wandb_project,

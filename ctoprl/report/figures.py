@@ -1,6 +1,7 @@
 """The report's figures (PNG), drawn with matplotlib's object API on the Agg canvas.
 
-- ``curves_<task>.png``: mean evaluation return ± std across seeds per algorithm.
+- ``curves_<task>.png``: mean evaluation return ± std across seeds per algorithm, over
+  the reference curve's mean ± std band where the report has one (:mod:`.reference`).
 - ``beta_ctop_<task>.png``: cTOP's beta_bar, mean ± std across seeds.
 - ``arms_top-td3_<task>.png``: TOP-TD3's arm probabilities, mean ± std across seeds.
 - ``q_bias_<task>.png``: the critic's bias q_bias (SPEC 8.4) over env steps, mean ± std
@@ -110,9 +111,11 @@ def _episode_series(
 # ----------------------------------------------------------------------------- per task
 
 
-def plot_curves(task: str, cells: Sequence[Cell], path: Path) -> Path:
-    """Mean evaluation return ± std per algorithm; dashed where not all seeds have reached."""
+def plot_curves(task: str, cells: Sequence[Cell], path: Path, bands: Sequence[Any] = ()) -> Path:
+    """Mean evaluation return ± std per algorithm; dashed where not all seeds have reached;
+    under them the reference ``bands`` (:class:`.reference_render.Band`)."""
     fig, ax = _new_axes(task, "env steps", "evaluation return")
+    _reference_bands(ax, bands, [c.algo for c in cells])
     for i, c in enumerate(cells):
         curves = [(r.eval_steps, r.eval_returns) for r in c.runs if r.eval_steps.size]
         if not curves:
@@ -125,6 +128,15 @@ def plot_curves(task: str, cells: Sequence[Cell], path: Path) -> Path:
         ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2)
     ax.legend(loc="best")
     return _save(fig, path)
+
+
+def _reference_bands(ax: Any, bands: Sequence[Any], variants: Sequence[str]) -> None:
+    """Each band's mean (dotted) and ± std, under the runs: grey, or its column's colour."""
+    for b in bands:
+        color = f"C{variants.index(b.variant)}" if b.variant in variants else "0.45"
+        ax.fill_between(b.steps, b.mean - b.std, b.mean + b.std, color=color, alpha=0.12,
+                        lw=0, zorder=0.5)
+        ax.plot(b.steps, b.mean, color=color, ls=":", lw=1.3, label=b.label, zorder=0.6)
 
 
 def plot_ctop_beta(task: str, runs: Sequence[RunRecord], path: Path,
@@ -192,14 +204,16 @@ def plot_q_bias(task: str, cells: Sequence[Cell], path: Path) -> Path | None:
     return _save(fig, path)
 
 
-def write_figures(table: ResultsTable, out: Path) -> list[Path]:
-    """Learning curves per task, cTOP beta and TOP-TD3 arm plots where those runs exist
-    (one per variant: ``beta_<variant>_<task>.png``), and the critic bias where runs
-    logged it."""
+def write_figures(table: ResultsTable, out: Path,
+                  bands: Mapping[str, Sequence[Any]] | None = None) -> list[Path]:
+    """Learning curves per task (with the task's reference ``bands``), cTOP beta and
+    TOP-TD3 arm plots where those runs exist (one per variant:
+    ``beta_<variant>_<task>.png``), and the critic bias where runs logged it."""
     paths = []
     for task in table.tasks:
         slug = _slug(task)
-        paths.append(plot_curves(task, table.row(task), out / f"curves_{slug}.png"))
+        paths.append(plot_curves(task, table.row(task), out / f"curves_{slug}.png",
+                                 (bands or {}).get(task, ())))
         for variant in table.algos:
             c, algo = table.cell(task, variant), table.algo_of(variant)
             if algo in ("ctop", "ctop-bias"):  # both learn a beta_bar

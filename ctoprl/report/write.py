@@ -5,7 +5,9 @@ holding ``config.json`` and ``evals.csv`` or ``status.json``; SPEC section 7) an
 into the first root (or ``out``):
 
 - ``table.md``, ``table.tex``, ``table.csv``: SPEC section 5's table (:mod:`.table`,
-  :mod:`.render`).
+  :mod:`.render`), and each cell beside the reference curves at its own env step with a
+  verdict (``curves``: the TOP curves by default, a results folder, or none;
+  :mod:`.reference`, :mod:`.reference_render`).
 - ``curves_<task>.png``, ``beta_<variant>_<task>.png`` (cTOP's: ``beta_ctop_<task>.png``),
   ``arms_<variant>_<task>.png``, ``q_bias_<task>.png`` (:mod:`.figures`).
 - ``beta_spread_<task>.png``, ``beta_stability.csv``: the across-seed spread of beta_bar
@@ -42,6 +44,13 @@ from .aggregate import (
 from .compare import render_compare
 from .figures import plot_aggregate, write_figures
 from .load import scan_root
+from .reference import Comparison, ReferenceError, compare, load_reference
+from .reference_render import (
+    add_reference_columns,
+    reference_bands,
+    render_reference_md,
+    render_reference_tex,
+)
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
 from .stability import STABILITY_COLUMNS, stability_rows, write_spread_figures
 from .table import ResultsTable, build_table
@@ -63,6 +72,7 @@ class ReportResult:
     compare_md: str | None = None
     table: ResultsTable | None = None
     aggregate: Aggregate | None = None
+    reference: Comparison | None = None
 
     @property
     def text(self) -> str:
@@ -82,13 +92,18 @@ def write_report(
     seed: int = 0,
     plots: bool = True,
     tracking: Tracking | None = None,
+    curves: str | Path | None = "top",
+    curves_variant: str | None = None,
 ) -> ReportResult:
     """Write the table, figures and aggregates of ``roots[0]`` (and compare.* for more roots).
 
     ``out`` defaults to the first root. ``references`` overrides the per-task normalisers of
     the aggregates. Raises :class:`ReportError` for a missing root, a root without runs, or
     ``last_k < 1``. ``tracking``: log the tables and figures to W&B too (one run, job type
-    "report"; a ConfigError before any work when wandb is not installed).
+    "report"; a ConfigError before any work when wandb is not installed). ``curves``: the
+    reference curves each cell is compared with at its env step: ``"top"`` (the TOP
+    reference's TOP-TD3 curves), a results folder (its variant ``curves_variant``, else
+    each cell's own), or None / ``"none"``; a ReportError before any work when unusable.
     """
     roots = [Path(roots)] if isinstance(roots, str | Path) else [Path(r) for r in roots]
     if not roots:
@@ -98,17 +113,22 @@ def write_report(
     if tracking is not None:
         require_wandb()
     tables = [_table_for(root, last_k) for root in roots]  # every root checked before writing
+    try:
+        reference = load_reference(curves, curves_variant, last_k)
+    except ReferenceError as exc:
+        raise ReportError(str(exc)) from None
     out = Path(out) if out is not None else roots[0]
     out.mkdir(parents=True, exist_ok=True)
     table = tables[0]
+    cmp = compare(table, reference) if reference is not None else None
 
-    table_md, paths = _write_table_files(table, out)
+    table_md, paths = _write_table_files(table, out, cmp)
     agg = compute_aggregate(table, references, bootstrap_reps, confidence, seed)
     aggregate_md = render_aggregate_md(agg)
     paths += _write_aggregate_files(agg, aggregate_md, out)
     paths += _write_stability_file(table, out)
     if plots:
-        paths += _write_figure_files(table, agg, out)
+        paths += _write_figure_files(table, agg, out, cmp)
     compare_md = None
     if len(tables) > 1:
         compare_md, compare_paths = _write_compare_files(tables, roots, out)
@@ -116,8 +136,10 @@ def write_report(
     if tracking is not None:
         log_report(paths, tracking, roots, out, {
             "last_k": last_k, "references": dict(references or {}), "plots": plots,
-            "bootstrap_reps": bootstrap_reps, "confidence": confidence, "seed": seed})
-    return ReportResult(out, paths, table_md, aggregate_md, compare_md, table, agg)
+            "bootstrap_reps": bootstrap_reps, "confidence": confidence, "seed": seed,
+            "curves": "none" if curves is None else str(curves),
+            "curves_variant": curves_variant})
+    return ReportResult(out, paths, table_md, aggregate_md, compare_md, table, agg, cmp)
 
 
 # ----------------------------------------------------------------------------- steps
@@ -134,12 +156,19 @@ def _table_for(root: Path, last_k: int) -> ResultsTable:
     return table
 
 
-def _write_table_files(table: ResultsTable, out: Path) -> tuple[str, list[Path]]:
-    """table.md, table.tex and table.csv; the Markdown text and the paths."""
-    table_md = render_markdown(table)
-    paths = [_write_text(out / "table.md", table_md),
-             _write_text(out / "table.tex", render_latex(table))]
+def _write_table_files(
+    table: ResultsTable, out: Path, cmp: Comparison | None
+) -> tuple[str, list[Path]]:
+    """table.md, table.tex and table.csv (each with the reference comparison ``cmp`` after
+    the table's own content); the Markdown text and the paths."""
+    table_md, tex = render_markdown(table), render_latex(table)
+    ref_md = render_reference_md(table, cmp) if cmp is not None else ""
+    if ref_md:
+        table_md, tex = table_md + "\n" + ref_md, tex + "\n" + render_reference_tex(table, cmp)
+    paths = [_write_text(out / "table.md", table_md), _write_text(out / "table.tex", tex)]
     rows = table_csv_rows(table)
+    if cmp is not None and cmp.cells:
+        add_reference_columns(rows, cmp)
     paths.append(_write_csv(out / "table.csv", rows, _csv_columns(rows, CSV_COLUMNS)))
     return table_md, paths
 
@@ -155,8 +184,11 @@ def _write_stability_file(table: ResultsTable, out: Path) -> list[Path]:
     return [_write_csv(out / "beta_stability.csv", rows, STABILITY_COLUMNS)] if rows else []
 
 
-def _write_figure_files(table: ResultsTable, agg: Aggregate, out: Path) -> list[Path]:
-    paths = write_figures(table, out) + write_spread_figures(table, out)
+def _write_figure_files(
+    table: ResultsTable, agg: Aggregate, out: Path, cmp: Comparison | None
+) -> list[Path]:
+    bands = reference_bands(table, cmp) if cmp is not None else None
+    paths = write_figures(table, out, bands) + write_spread_figures(table, out)
     png = plot_aggregate(agg, out / "aggregate.png")
     return paths + ([png] if png else [])
 
