@@ -78,6 +78,17 @@ def test_packaged_metadata_records_source_tasks_and_protocol():
                for a in ref_mod.top_arrays().values())
 
 
+def test_a_wheel_ships_the_curves():
+    """pyproject's package-data names the packaged files, so a non-editable install has them."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+    setup = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    patterns = setup["package-data"]["ctoprl.report"]
+    data = ROOT / "ctoprl" / "report"
+    for name in ("data/top_curves.npz", "data/top_curves.json"):
+        assert (data / name).is_file() and any((data / name).match(str(data / p))
+                                               for p in patterns), name
+
+
 # ----------------------------------------------------------------------------- windows
 
 

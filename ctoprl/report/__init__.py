@@ -13,6 +13,10 @@ concept per module; each imports only modules listed above it:
 - :mod:`.aggregate`: normalised scores, their aggregates, Markdown and CSV.
 - :mod:`.figures`: the matplotlib figures (matplotlib imported only when drawing).
 - :mod:`.compare`: several roots side by side.
+- :mod:`.reference`: reference learning curves (the TOP reference's published TOP-TD3
+  curves, packaged in ``data/``, or an earlier results folder) and each cell's verdict
+  against them at its own env step; :mod:`.reference_render` puts them into table.* and
+  the curve figures' bands.
 - :mod:`.write`: :func:`write_report`, :class:`ReportResult`, :class:`ReportError`.
 
 The names callers use are re-exported here, so ``from ctoprl import report; report.X``
@@ -41,6 +45,19 @@ from .figures import (
 )
 from .formatting import DAGGER, fmt_steps
 from .load import RunRecord, collect_runs, load_run, read_csv_columns
+from .reference import (
+    TD3_FAMILY,
+    TOP_WINDOW,
+    Comparison,
+    Curve,
+    Reference,
+    compare,
+    folder_reference,
+    load_reference,
+    top_reference,
+    verdict,
+)
+from .reference_render import REFERENCE_COLUMNS, reference_bands
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
 from .table import (
     ALGO_LABELS,
@@ -94,6 +111,18 @@ __all__ = [
     "AGGREGATE_COLUMNS",
     "plot_aggregate",
     "render_compare",
+    "TD3_FAMILY",
+    "TOP_WINDOW",
+    "REFERENCE_COLUMNS",
+    "Curve",
+    "Reference",
+    "Comparison",
+    "top_reference",
+    "folder_reference",
+    "load_reference",
+    "compare",
+    "verdict",
+    "reference_bands",
     "ReportResult",
     "write_report",
 ]
