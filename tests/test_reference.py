@@ -73,7 +73,7 @@ def test_packaged_metadata_records_source_tasks_and_protocol():
     assert meta["tasks"] == TASKS and meta["algo"] == "top-td3"
     assert meta["eval_every"] == 1000 and meta["total_steps"] == 1_000_000
     assert "one episode" in meta["evaluation"] and "-v2" in meta["simulator"]
-    assert "10 episodes" in meta["ours"]
+    assert "10 episodes" in meta["ours"] and "25,000" in meta["training"]
     assert all(a.shape == (10, 1000) and a.dtype == np.float32
                for a in ref_mod.top_arrays().values())
 

@@ -96,7 +96,7 @@ class Curve:
         keep = np.array([n > 0 for _, _, n in stats], dtype=bool)
         mean = np.array([m for m, _, _ in stats])
         std = np.array([s for _, s, _ in stats])
-        return steps[keep] if steps.size else steps, mean[keep], std[keep]
+        return steps[keep], mean[keep], std[keep]
 
 
 @dataclass(frozen=True)
@@ -153,8 +153,10 @@ def top_reference() -> Reference:
               f"{meta['source']})")
     notes = (f"The reference's tasks are gym -v2 (mujoco-py), ours Gymnasium's -v5: "
              f"<Task>-v5 is compared with <Task>-v2. Its evaluations: "
-             f"{meta['evaluation']}; {meta['ours']}. Its runs are {fmt_steps(end)} steps "
-             "long; a cell past that has no reference.",)
+             f"{meta['evaluation']}; {meta['ours']}. Its training: {meta['training']}: "
+             "a run with fewer --random-steps acts on its policy sooner, and is ahead of "
+             f"it early on. Its runs are {fmt_steps(end)} steps long; a cell past that has "
+             "no reference.",)
     return Reference(TOP, source, curves, TOP_WINDOW, notes=notes)
 
 
