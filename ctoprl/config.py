@@ -1,9 +1,9 @@
 """Typed configuration for one training run, with the SPEC's defaults.
 
 Every field is a command-line option (its name in kebab case) and a key of a
-``--config`` YAML/JSON file. Fields left at ``None`` take the algorithm's
-default from :data:`ALGO_DEFAULTS` when the config is resolved, so that TD3's
-25k/25k warm-up and TOP's 25k/1k follow the algorithm without the user having
+``--config`` YAML/JSON file. Fields left at ``None`` take the learner's default (its
+registry entry's ``defaults``, :mod:`ctoprl.learners`) when the config is resolved, so
+that TD3's 25k/25k warm-up and TOP's 25k/1k follow the algorithm without the user having
 to know them.
 """
 
@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from .config_values import (  # noqa: F401 - re-exported: the config's readers of text values
+    NO_BOUND,
+    beta_bound,
     check_wandb_names,
     load_config_file,
     parse_arms,
@@ -26,12 +28,14 @@ from .config_values import (  # noqa: F401 - re-exported: the config's readers o
     parse_tags,
 )
 from .errors import ConfigError  # re-exported here
+from .learners import DEFAULT as DEFAULT_LEARNER
+from .learners import find as find_learner  # noqa: F401 - re-exported: the registry's
+from .learners import learner  # look-ups, for the layers above
+from .learners import names as learner_names  # noqa: F401
 
-ALGOS = ("td3", "top-td3", "ctop", "ctop-bias")
 SPSA_SCHEDULES = ("ewma", "spall")
 SPSA_PERTURBATIONS = ("normal", "bernoulli")
-NO_BOUND = "none"  # beta_min/beta_max: no bound (None: the schedule's default bound)
-SPALL_BOUNDS = (-1.0, 1.0)  # cTOP's default beta_min, beta_max under spall (SPEC 8.1)
+SPALL_BOUNDS = (-1.0, 1.0)  # an SPSA learner's default beta_min, beta_max under spall (8.1)
 
 
 @dataclass(frozen=True)
@@ -127,7 +131,7 @@ class TrainConfig:
     # Every int/float field carries a Range (metadata "range") that validate() checks, and
     # every field a role (metadata "role", see ROLES above).
     # --- run ---
-    algo: str = _text("ctop", "learner: td3, top-td3, ctop or ctop-bias", AGENT)
+    algo: str = _text(DEFAULT_LEARNER, "learner", AGENT)  # --help lists the registered learners
     env: str = _text("Hopper-v5", "Gymnasium env id (Box actions)", ENV)
     env_kwargs: str = _text(
         "{}", 'keyword arguments of gymnasium.make as JSON, e.g. \'{"ctrl_cost_weight": 0.05}\' '
@@ -262,13 +266,12 @@ class TrainConfig:
     # ---- derived values --------------------------------------------------
     @property
     def is_top(self) -> bool:
-        return self.algo in ("top-td3", "ctop", "ctop-bias")
+        """Whether the learner's critics are TOP's quantile critics."""
+        return learner(self.algo).critic == "top"
 
     def resolved(self) -> TrainConfig:
         """A copy with every algorithm-dependent default filled in and checked."""
-        if self.algo not in ALGOS:
-            raise ConfigError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        defaults = ALGO_DEFAULTS[self.algo]
+        defaults = learner(self.algo).defaults  # an unknown algorithm: one line
         out = dataclasses.replace(self)
         for key, value in {"beta_init": "uniform(-1,1)", **defaults}.items():
             if getattr(out, key) is None:
@@ -309,8 +312,10 @@ class TrainConfig:
         parse_sizes(self.actor_hidden, "actor-hidden")
         parse_sizes(self.critic_hidden, "critic-hidden")
         parse_arms(self.bandit_arms)
-        if parse_beta_init(self.beta_init)[0] == "uniform" and self.algo == "ctop-bias":
-            raise ConfigError(f"--beta-init of ctop-bias must be a number, got {self.beta_init!r}")
+        parse_beta_init(self.beta_init)
+        entry = find_learner(self.algo)
+        if entry is not None and entry.check is not None:
+            entry.check(self)  # what this learner alone refuses
         check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
 
     def check_spsa_choices(self) -> None:
@@ -347,24 +352,21 @@ class TrainConfig:
 
 def _resolve_spsa(config: TrainConfig) -> None:
     """Fill in, in place, the SPSA defaults that follow the schedule (SPEC 8.1): the
-    perturbation, and cTOP's beta bounds under spall; "none" is no bound. Idempotent."""
+    perturbation, and an SPSA learner's beta bounds under spall; "none" is no bound.
+    Idempotent."""
     config.check_spsa_choices()
     spall = config.spsa_schedule == "spall"
     if config.spsa_perturbation is None:
         config.spsa_perturbation = "bernoulli" if spall else "normal"
-    defaults = SPALL_BOUNDS if spall and config.algo == "ctop" else (None, None)
-    own = ALGO_DEFAULTS.get(config.algo, {})  # an algorithm's own default bounds stay its
+    entry = learner(config.algo)
+    defaults = SPALL_BOUNDS if spall and entry.optimism == "spsa" else (None, None)
+    own = entry.defaults  # a learner's own default bounds stay its
     for name, default in zip(("beta_min", "beta_max"), defaults):
         value = getattr(config, name)
         if value is None and name not in own:
             setattr(config, name, default)
         elif value == NO_BOUND and default is None and name not in own:
             setattr(config, name, None)  # "none" is the default here: one way to say it
-
-
-def beta_bound(value: float | str | None) -> float | None:
-    """A resolved beta_min/beta_max as a number, or None for no bound."""
-    return None if value in (None, NO_BOUND) else float(value)
 
 
 def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
@@ -416,15 +418,17 @@ def field_names(*roles: str) -> tuple[str, ...]:
 
 def stack_key(config: TrainConfig) -> tuple:
     """Agents with equal keys share shapes, math and schedule, so they can share a stack:
-    the kind of critic (TD3's or TOP's) and every field of a shared role (STACK_ROLES)."""
-    return (config.is_top, *(getattr(config, name) for name in field_names(*STACK_ROLES)))
+    the learner's stack kind (its family and critic) and every field of a shared role
+    (STACK_ROLES)."""
+    shared = (getattr(config, name) for name in field_names(*STACK_ROLES))
+    return (learner(config.algo).stack_kind, *shared)
 
 
 def cost_key(config: TrainConfig, threads: int) -> tuple:
     """Stacks with equal keys cost the same per agent and update (env dims aside): the
-    kind of critic, the threads and every field marked ``cost``."""
+    learner's stack kind, the threads and every field marked ``cost``."""
     costly = (f.name for f in fields(TrainConfig) if f.metadata["cost"])
-    return (config.is_top, threads, *(getattr(config, name) for name in costly))
+    return (learner(config.algo).stack_kind, threads, *(getattr(config, name) for name in costly))
 
 
 RESUME_MUTABLE = field_names(*RESUME_MUTABLE_ROLES)
@@ -475,17 +479,6 @@ def check_resume_config(saved: dict[str, Any], new: TrainConfig, where: str | Pa
     if new.total_steps < env_step:
         raise ConfigError(f"cannot resume {str(where)!r} at env step {env_step} with "
                           f"--total-steps {new.total_steps}")
-
-
-# Algorithm-dependent defaults (SPEC sections 2, 3 and 8.3); beta_init's is uniform(-1,1).
-_TOP_DEFAULTS = dict(random_steps=25_000, learning_starts=1_000,
-                     actor_hidden="256,256,256", critic_hidden="256,256,256")
-ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
-    "td3": dict(random_steps=25_000, learning_starts=25_000,
-                actor_hidden="256,256", critic_hidden="256,256"),
-    "top-td3": dict(_TOP_DEFAULTS), "ctop": dict(_TOP_DEFAULTS),
-    "ctop-bias": dict(_TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"),
-}
 
 
 def kebab(name: str) -> str:

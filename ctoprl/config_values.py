@@ -114,3 +114,11 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"config file {str(path)!r} must hold a mapping of options")
     return data
+
+
+NO_BOUND = "none"  # beta_min/beta_max: no bound (None: the schedule's default bound)
+
+
+def beta_bound(value: float | str | None) -> float | None:
+    """A resolved beta_min/beta_max as a number, or None for no bound."""
+    return None if value in (None, NO_BOUND) else float(value)

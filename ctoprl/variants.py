@@ -4,8 +4,8 @@ A grid's axis is a :class:`~ctoprl.config.TrainConfig` field with several values
 (``--grid spsa_lr=0.05,0.1``, a config file's ``grid:`` mapping); a preset may instead
 list its variants, each a few options (algo included). A run's *variant* is its algorithm
 plus the values of those options that it does not ignore: an option that does not change
-what a run computes, given its resolved config (:func:`inert_fields`, driven by
-:data:`USED_WHEN`), is reset to the base value and does not multiply the runs. The fields
+what a run computes, given its resolved config (:func:`inert_fields`, driven by the
+learners' registry entries), is reset to the base value and does not multiply the runs. The fields
 that name a variant are kept in the config's ``variant`` field; :func:`variant_name` is
 the folder of ``<out>/<env>/<variant>/seed_<n>/`` and :func:`variant_record` what
 config.json says of it. A run without a variant (any run from before) is its algorithm.
@@ -17,43 +17,19 @@ import hashlib
 import itertools
 import json
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from .config import NOT_IDENTITY_ROLES, ConfigError, TrainConfig
-
-SPSA_ALGOS = ("ctop",)  # the learners that learn beta by SPSA (SPEC section 4)
-BANDIT_ALGOS = ("top-td3",)
-TOP_ALGOS = ("top-td3", "ctop", "ctop-bias")  # distributional critics (SPEC section 3)
-BETA_BAR_ALGOS = SPSA_ALGOS + ("ctop-bias",)  # a learned beta_bar with its init and bounds
-
-
-def _algo_in(algos: tuple[str, ...]) -> Callable[[TrainConfig], bool]:
-    return lambda config: config.algo in algos
-
-
-# When a field changes what a run computes, given its resolved config; a field missing here
-# always does. A new field that only some learners or settings read adds one entry.
-USED_WHEN: dict[str, Callable[[TrainConfig], bool]] = {
-    **dict.fromkeys(("n_quantiles", "kappa", "sigma_eps"), _algo_in(TOP_ALGOS)),
-    **dict.fromkeys(("bandit_arms", "bandit_lr", "bandit_decay"), _algo_in(BANDIT_ALGOS)),
-    "feedback_window": _algo_in(BANDIT_ALGOS + SPSA_ALGOS),  # f's normaliser, both
-    **dict.fromkeys(("spsa_lr", "spsa_c", "spsa_schedule", "spsa_sides"),
-                    _algo_in(SPSA_ALGOS)),
-    **dict.fromkeys(("beta_init", "beta_min", "beta_max"), _algo_in(BETA_BAR_ALGOS)),
-    "spsa_decay": lambda c: c.algo in SPSA_ALGOS and c.spsa_schedule == "ewma",  # rho
-    # spall's own gains and its choice of Delta (under ewma Delta is always the normal)
-    **dict.fromkeys(("spsa_stability", "spsa_lr_min", "spsa_perturbation"),
-                    lambda c: c.algo in SPSA_ALGOS and c.spsa_schedule == "spall"),
-    "spsa_delta_clip": lambda c: c.algo in SPSA_ALGOS and c.spsa_perturbation == "normal",
-    "bias_lr": _algo_in(("ctop-bias",)),
-}
+from .learners import learner, learner_options
 
 
 def inert_fields(config: TrainConfig) -> frozenset[str]:
-    """The fields whose values a run of this resolved config never reads."""
-    return frozenset(name for name, used in USED_WHEN.items() if not used(config))
+    """The fields whose values a run of this resolved config never reads: the options
+    that only some learners read (:func:`ctoprl.learners.learner_options`) but this
+    config's learner does not (its registry entry's ``reads``, under this config)."""
+    return learner_options() - learner(config.algo).read_options(config)
 
 
 # --------------------------------------------------------------------------- axes

@@ -190,3 +190,64 @@ def test_layers_import_downwards_only(layer: str, forbidden: tuple[str, ...]) ->
     up = [f"{m} -> {t}" for m in members for t in edges[m]
           if any(t == f or t.startswith(f + ".") for f in forbidden)]
     assert not up, "\n".join(up)
+
+
+# Where a learner may be named by its string: the registry and the learners' own modules,
+# the pure algorithm, and as data the sweep's presets and the paper's published figures.
+LEARNER_MODULES = ("ctoprl.learners", "ctoprl.algo")
+LEARNER_DATA = {"ctoprl.sweep.grid": {"PRESETS"}, "ctoprl.report.table": {"PAPER_TABLE"}}
+
+
+def builtin_learners() -> set[str]:
+    from ctoprl.learners import entries
+
+    return {e.name for e in entries() if e.controller.__module__.startswith("ctoprl.")}
+
+
+def learner_strings(module: str, path: Path, names: set[str]) -> list[str]:
+    """``module:line 'name'`` for each string constant that is a learner's name, outside
+    the assignments of the module's allowed data (LEARNER_DATA)."""
+    tree = ast.parse(path.read_text())
+    allowed: set[int] = set()
+    for node in ast.walk(tree):
+        targets = (node.targets if isinstance(node, ast.Assign)
+                   else [node.target] if isinstance(node, ast.AnnAssign) else [])
+        if any(getattr(t.value if isinstance(t, ast.Subscript) else t, "id", None)
+               in LEARNER_DATA.get(module, ()) for t in targets):  # NAME = or NAME[k] =
+            allowed.update(id(n) for n in ast.walk(node))
+    return [f"{module}:{node.lineno} {node.value!r}" for node in ast.walk(tree)
+            if isinstance(node, ast.Constant) and isinstance(node.value, str)
+            and node.value in names and id(node) not in allowed]
+
+
+def test_learner_strings_finder_sees_a_name(tmp_path: Path) -> None:
+    source = tmp_path / "m.py"
+    source.write_text('PRESETS = {"a": "ctop"}\nif algo == "td3":\n    pass\n'
+                      'PRESETS["b"] = ["ctop"]\n')
+    assert learner_strings("ctoprl.sweep.grid", source, {"ctop", "td3"}) == [
+        "ctoprl.sweep.grid:2 'td3'"]
+    assert learner_strings("ctoprl.x", source, {"ctop"}) == [
+        "ctoprl.x:1 'ctop'", "ctoprl.x:4 'ctop'"]
+
+
+def test_only_the_registry_and_the_learners_name_a_learner() -> None:
+    names = builtin_learners()
+    assert names >= {"td3", "top-td3", "ctop", "ctop-bias"}
+    found = [hit for module, path in modules().items()
+             if not any(module == m or module.startswith(m + ".") for m in LEARNER_MODULES)
+             for hit in learner_strings(module, path, names)]
+    assert not found, "a learner named outside the registry:\n" + "\n".join(found)
+
+
+def test_the_registry_imports_nothing_above_it() -> None:
+    edges = graph()
+    # the registry and the learners' modules: the pure algorithm, the config's readers
+    # of text values and the errors, nothing that imports the config
+    allowed = ("ctoprl.learners", "ctoprl.algo", "ctoprl.config_values", "ctoprl.errors")
+    members = [m for m in edges if m == "ctoprl.learners" or m.startswith("ctoprl.learners.")]
+    assert len(members) >= 5
+    up = [f"{m} -> {t}" for m in members for t in edges[m]
+          if not any(t == a or t.startswith(a + ".") for a in allowed)]
+    assert not up, "\n".join(up)
+    registry = edges["ctoprl.learners.registry"]
+    assert registry <= {"ctoprl.errors"}, registry

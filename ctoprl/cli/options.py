@@ -13,7 +13,15 @@ import sys
 from dataclasses import MISSING, fields
 from typing import Any
 
-from ..config import ALGO_DEFAULTS, ALGOS, NO_BOUND, TrainConfig, kebab, load_config_file
+from ..config import (
+    NO_BOUND,
+    TrainConfig,
+    kebab,
+    learner,
+    learner_names,
+    load_config_file,
+)
+from ..learners import names_text
 from ..variants import Axis, file_axes, merge_axes, parse_axis
 
 
@@ -29,8 +37,9 @@ def _field_type(annotation: str):
 
 
 def _default_text(name: str, default: Any) -> str:
-    if default is None and name in ALGO_DEFAULTS["td3"]:
-        per_algo = ", ".join(f"{a}: {ALGO_DEFAULTS[a][name]}" for a in ALGOS)
+    names = learner_names()
+    if default is None and names and all(name in learner(a).defaults for a in names):
+        per_algo = ", ".join(f"{a}: {learner(a).defaults[name]}" for a in names)
         return f"per algorithm ({per_algo})"
     return repr(default) if isinstance(default, str) else str(default)
 
@@ -43,7 +52,10 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
             continue
         default = f.default if f.default is not MISSING else None
         shown = f.metadata.get("shown") or _default_text(f.name, default)
-        help_text = f"{f.metadata.get('help', '')} [default: {shown}]"
+        text = f.metadata.get("help", "")
+        if f.name == "algo":  # the registered learners, a learner of one's own included
+            text = f"{text}: {names_text()}"
+        help_text = f"{text} [default: {shown}]"
         kind = _field_type(f.type)
         flag = f"--{kebab(f.name)}"
         if kind is bool:

@@ -43,8 +43,6 @@ from .formatting import DAGGER, fmt_steps
 from .load import RunRecord, collect_runs, load_run, read_csv_columns
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
 from .table import (
-    ALGO_LABELS,
-    ALGO_ORDER,
     PAPER_NOTE,
     PAPER_TABLE,
     PAPER_TASKS,
@@ -53,13 +51,13 @@ from .table import (
     algo_label,
     build_table,
     is_paper_task,
+    paper_figure,
     task_name,
 )
 from .write import ReportError, ReportResult, write_report
 
 __all__ = [
-    "ALGO_ORDER",
-    "ALGO_LABELS",
+    "paper_figure",
     "PAPER_TASKS",
     "PAPER_TABLE",
     "PAPER_NOTE",

@@ -23,9 +23,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..learners import entries
 from . import stats
 from .formatting import text_of
-from .table import PAPER_TABLE, ResultsTable, algo_label, task_name
+from .table import ResultsTable, algo_label, paper_figure, task_name
 
 MIN_AGGREGATE_RUNS = 3
 DMC_MAX_RETURN = 1000.0  # a DMC episode: 1,000 steps, each rewarded in [0, 1]
@@ -61,13 +62,14 @@ def task_reference(
     for key in (task, task_name(task)):
         if key in references:
             return float(references[key]), "given"
-    paper = PAPER_TABLE.get((task_name(task), "td3"))
+    base = _marked("baseline")  # TD3: its paper figure, else its mean here
+    paper = paper_figure(task, base) if base else None
     if paper:
-        return float(paper[0]), "paper TD3"
+        return float(paper[0]), f"paper {algo_label(base)}"
     if task.startswith("dm_control/"):
         return DMC_MAX_RETURN, "DMC maximum"
-    if "td3" in table.algos and table.cell(task, "td3").seeds:
-        return table.cell(task, "td3").mean, "TD3 mean here"
+    if base in table.algos and table.cell(task, base).seeds:
+        return table.cell(task, base).mean, f"{algo_label(base)} mean here"
     best = max(c.mean for c in table.row(task) if c.seeds)
     return best, "best mean here"
 
@@ -89,11 +91,17 @@ def compute_aggregate(
     usable = _usable_algos(agg, table.algos)
     for a in usable:
         agg.iqm[a] = stats.iqm_ci(norm[a], reps, confidence, seed)
-    if "ctop" in usable:
-        for other in (a for a in usable if a != "ctop"):
-            agg.poi[("ctop", other)] = stats.probability_of_improvement_ci(
-                norm["ctop"], norm[other], reps, confidence, seed)
+    head = _marked("headline")  # cTOP: P(it > each other learner)
+    if head in usable:
+        for other in (a for a in usable if a != head):
+            agg.poi[(head, other)] = stats.probability_of_improvement_ci(
+                norm[head], norm[other], reps, confidence, seed)
     return agg
+
+
+def _marked(flag: str) -> str | None:
+    """The learner whose report style sets ``flag`` (baseline, headline), if one does."""
+    return next((e.name for e in entries() if getattr(e.report, flag)), None)
 
 
 def _choose_tasks(

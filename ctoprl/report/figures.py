@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..learners import find
 from . import stats
 from .aggregate import Aggregate
 from .load import RunRecord
@@ -201,10 +202,11 @@ def write_figures(table: ResultsTable, out: Path) -> list[Path]:
         slug = _slug(task)
         paths.append(plot_curves(task, table.row(task), out / f"curves_{slug}.png"))
         for variant in table.algos:
-            c, algo = table.cell(task, variant), table.algo_of(variant)
-            if algo in ("ctop", "ctop-bias"):  # both learn a beta_bar
+            c, entry = table.cell(task, variant), find(table.algo_of(variant))
+            figure = entry.report.figure if entry else None
+            if figure == "beta":  # a learned beta_bar (cTOP, ctop-bias)
                 p = plot_ctop_beta(task, c.runs, out / f"beta_{variant}_{slug}.png", c.label)
-            elif algo == "top-td3":
+            elif figure == "arms":  # the bandit's arm probabilities (TOP-TD3)
                 p = plot_top_arms(task, c.runs, out / f"arms_{variant}_{slug}.png", c.label)
             else:
                 continue

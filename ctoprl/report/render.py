@@ -11,7 +11,7 @@ import re
 from typing import Any
 
 from .formatting import DAGGER, csv_flag, csv_number, decimals_for, fmt_steps, plus_minus, text_of
-from .table import PAPER_NOTE, PAPER_TABLE, Cell, ResultsTable, algo_label, task_name
+from .table import PAPER_NOTE, Cell, ResultsTable, algo_label, paper_figure
 
 CSV_COLUMNS = ("task", "algo", "mean", "std", "seeds", "steps", "bold")
 
@@ -49,7 +49,7 @@ def _footnotes(table: ResultsTable) -> list[str]:
 
 
 def _paper_cell(task: str, algo: str, d: int, pm: str = "±") -> str:
-    ref = PAPER_TABLE.get((task_name(task), algo))
+    ref = paper_figure(task, algo)
     return plus_minus(ref[0], ref[1], d, pm) if ref else "—"
 
 

@@ -20,12 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..learners import entries, find
 from ..variants import variant_label
 from .formatting import fmt_steps
 from .load import RunRecord
 
-ALGO_ORDER = ("ctop", "top-td3", "td3")
-ALGO_LABELS = {"ctop": "cTOP", "top-td3": "TOP-TD3", "td3": "TD3", "ctop-bias": "cTOP-bias"}
 PAPER_TASKS = ("Hopper", "Walker2d", "HalfCheetah")
 # SPEC section 6: paper Table 1, 1M steps, 5 seeds, -v2 tasks.
 PAPER_TABLE: dict[tuple[str, str], tuple[float, float]] = {
@@ -55,7 +54,22 @@ def is_paper_task(env: str) -> bool:
 
 
 def algo_label(algo: str) -> str:
-    return ALGO_LABELS.get(algo, algo)
+    """The learner's label (its registry entry's); the name itself for one not registered."""
+    entry = find(algo)
+    return entry.label if entry else algo
+
+
+def paper_figure(task: str, algo: str) -> tuple[float, float] | None:
+    """The paper's Table 1 entry (mean, std) of a plain learner's column on ``task``."""
+    entry = find(algo)
+    column = entry.report.paper_column if entry else None
+    return PAPER_TABLE.get((task_name(task), column)) if column else None
+
+
+def paper_order() -> tuple[str, ...]:
+    """The learners of the paper, in its order (their entries' ``report.order``)."""
+    placed = [e for e in entries() if e.report.order is not None]
+    return tuple(e.name for e in sorted(placed, key=lambda e: e.report.order))
 
 
 def run_label(run: RunRecord) -> str:
@@ -65,8 +79,9 @@ def run_label(run: RunRecord) -> str:
 
 def order_algos(algos: set[str]) -> list[str]:
     """The paper's algorithms first, in the paper's order, then the others alphabetically."""
-    known = [a for a in ALGO_ORDER if a in algos]
-    return known + sorted(algos - set(ALGO_ORDER))
+    order = paper_order()
+    known = [a for a in order if a in algos]
+    return known + sorted(algos - set(order))
 
 
 def order_variants(runs: Sequence[RunRecord]) -> list[str]:
@@ -124,7 +139,7 @@ class Cell:
 
     @property
     def paper(self) -> tuple[float, float] | None:
-        return PAPER_TABLE.get((task_name(self.task), self.algo))
+        return paper_figure(self.task, self.algo)
 
     @property
     def label(self) -> str:
@@ -145,9 +160,9 @@ class ResultsTable:
 
     @property
     def paper_algos(self) -> list[str]:
-        # the plain algorithms that Table 1 holds: not a grid's variants, not ctop-bias
-        paper = {algo for _, algo in PAPER_TABLE}
-        return [a for a in self.algos if a in paper] if self.show_paper else []
+        # the plain learners that Table 1 holds: not a grid's variants, nor learners of ours
+        held = [a for a in self.algos if any(paper_figure(t, a) for t in PAPER_TASKS)]
+        return held if self.show_paper else []
 
     def cell(self, task: str, algo: str) -> Cell:
         return self.cells[(task, algo)]

@@ -25,6 +25,7 @@ import time
 from multiprocessing.connection import wait
 from typing import Any
 
+from ..learners import plugin_modules
 from ..training import stopping
 from .packing import StackJob
 from .progress import SLOTS, StackProgress, read_slots
@@ -85,7 +86,8 @@ class LocalExecutor:
     def _start(self, ctx, i: int, job: StackJob, slots) -> tuple[Any, Any]:
         recv, send = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=worker_main, name=f"ctoprl-stack-{i}",
-                           args=(send, job, i, slots, os.getpid(), self.options))
+                           args=(send, job, i, slots, os.getpid(), self.options,
+                                 plugin_modules()))
         proc.start()
         send.close()
         return proc, recv

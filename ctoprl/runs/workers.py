@@ -23,6 +23,7 @@ from typing import Any
 
 from ..config import ConfigError, TrainConfig
 from ..errors import describe, first_line
+from ..learners import import_plugins
 from ..storage.runfolder import RunState, read_status
 from ..training import stopping
 from ..training.api import train_group
@@ -164,10 +165,12 @@ def _sendable(exc: BaseException) -> BaseException | None:
 
 
 def worker_main(conn, job: StackJob, index: int, slots, parent: int,
-                options: WorkerOptions) -> None:
+                options: WorkerOptions, plugins: tuple[tuple[str, str], ...] = ()) -> None:
     """A worker process of the local executor: records stop signals for its life (its
     parent passes its own on), reports its stack's progress in its slot and sends the
-    stack's outcome back."""
+    stack's outcome back. ``plugins``: the modules that registered the parent's learners
+    of their own, imported first so that this process knows them too."""
+    import_plugins(plugins)
     if options.ignore_sigint:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     stopping.record_for_life()

@@ -14,8 +14,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..config import TrainConfig, cost_key, parse_env_kwargs
+from ..config import TrainConfig, cost_key, learner, parse_env_kwargs
 from ..hardware import describe
+from ..learners import import_plugins, plugin_modules
+from ..learners.registry import CRITICS
 from ..runs.packing import StackJob
 from ..runs.workers import one_line
 from ..training.builder import learner_spec
@@ -43,7 +45,7 @@ class CalibrationRates:
     threads: int = 1
     compile: bool = False
     device: str = "cpu"
-    kind: str = "td3"                       # "td3" or "top"
+    kind: str = CRITICS[0]                  # the critic kind: "td3" (scalar) or "top"
     hardware: str = ""                      # the machine that measured (hardware.describe)
 
 
@@ -120,7 +122,7 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
         n=n, update_s=update_s, add_s=add_s, act_s=_act_seconds(stack, (n, obs_dim), rng),
         eval_act_s=_act_seconds(stack, (n, config.eval_episodes, obs_dim), rng),
         env=env_cost, warm_s=warm_s, threads=threads, compile=bool(config.compile),
-        device=str(device), kind="top" if config.is_top else "td3", hardware=describe(device))
+        device=str(device), kind=learner(config.algo).critic, hardware=describe(device))
 
 
 def _env_dims(env_id: str, kwargs: dict) -> tuple[int, int]:
@@ -154,7 +156,8 @@ def _act_seconds(stack: Stack, shape: tuple[int, ...], rng: np.random.Generator)
     return _median_seconds(call, 0.2, least=20, most=2000)
 
 
-def _calibrate_proc(conn, task: tuple, barrier) -> None:
+def _calibrate_proc(conn, task: tuple, barrier, plugins: tuple = ()) -> None:
+    import_plugins(plugins)  # the parent's learners of their own
     def ready() -> None:
         with contextlib.suppress(Exception):  # a broken barrier: measure anyway
             barrier.wait(timeout=900)
@@ -195,7 +198,8 @@ def _calibration_round(batch: list[tuple]) -> list[CalibrationRates]:
     try:
         for task in batch:
             recv, send = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_calibrate_proc, args=(send, task, barrier),
+            proc = ctx.Process(target=_calibrate_proc,
+                               args=(send, task, barrier, plugin_modules()),
                                name="ctoprl-calibrate")
             proc.start()
             send.close()

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from ..config import ALGOS, NON_NEGATIVE, ConfigError, TrainConfig
+from ..config import NON_NEGATIVE, ConfigError, TrainConfig, learner, learner_names
 from ..runs.packing import agent_dir, parse_seeds
 from ..storage.tracking import require_tracking
 from ..training.device import check_precision
@@ -145,7 +145,9 @@ def _algos(spec: GridSpec, base: TrainConfig, preset: dict) -> list[str]:
     algos = ([str(v.get("algo", base.algo)) for v in listed] if listed
              else _split(_axis(spec, base, preset, "algos", "algo"), "--algos"))
     for a in algos:
-        if a not in ALGOS:
+        try:
+            learner(a)
+        except ConfigError:
             raise ConfigError(f"unknown algorithm {a!r} in --algos; choose from "
-                              f"{', '.join(ALGOS)}")
+                              f"{', '.join(learner_names())}") from None
     return algos

@@ -6,15 +6,13 @@ import shlex
 from pathlib import Path
 from typing import Any
 
-ALGORITHMS = {
-    "td3": "TD3 (Fujimoto et al. 2018)",
-    "top-td3": "TOP-TD3 (Moskovitz et al. 2021): TD3 with quantile critics and an "
-               "optimism beta picked per episode by a bandit",
-    "ctop": "cTOP (Bharadwaj, Lakshminarayan, Ravindran): TOP-TD3 whose optimism beta is "
-            "learned online by one-sided SPSA",
-    "ctop-bias": "ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose optimism beta moves towards an "
-                 "unbiased critic, from the critics' mean against the observed returns",
-}
+from ..config import find_learner
+
+
+def _card_text(algo: str) -> str:
+    """What the learner is, with its source: its registry entry's card text."""
+    entry = find_learner(algo)
+    return entry.card if entry else algo
 
 
 def command_text(argv: Any) -> str | None:
@@ -63,7 +61,7 @@ def _facts(config: dict[str, Any]) -> list[tuple[str, str]]:
             else f"{config['env_step']} (checkpoint {source['file']}; the run was set to "
                  f"{source['total_steps']})")
     return [
-        ("algorithm", f"`{config['algo']}`: {ALGORITHMS.get(config['algo'], config['algo'])}"),
+        ("algorithm", f"`{config['algo']}`: {_card_text(config['algo'])}"),
         ("environment", f"`{config['env']}`" + (f" ({env_versions})" if env_versions else "")),
         ("seed", str(config["seed"])),
         ("env steps", step),

@@ -1,7 +1,9 @@
 """From a config to the algorithm's parts: the learner's spec and an agent's controller.
 
 The one place that reads :class:`~ctoprl.config.TrainConfig` for the pure algorithm in
-:mod:`ctoprl.algo`, which never sees a config (the "builder" of Acme's layout).
+:mod:`ctoprl.algo`, which never sees a config (the "builder" of Acme's layout), through
+the learner's registry entry (:mod:`ctoprl.learners`): its spec, or its family's, and
+its controller's factory.
 """
 
 from __future__ import annotations
@@ -10,35 +12,26 @@ import dataclasses
 
 import numpy as np
 
-from ..algo.controllers import (
-    BiasController,
-    ExpWeightsBandit,
-    NoController,
-    OptimismController,
-    SPSAController,
-)
+from ..algo.controllers import OptimismController
 from ..algo.learner import LearnerSpec
-from ..algo.spsa import ClockedSPSA
-from ..config import (
-    ConfigError,
-    TrainConfig,
-    beta_bound,
-    parse_arms,
-    parse_beta_init,
-    parse_sizes,
-)
+from ..config import TrainConfig, learner, parse_sizes
 
 DEFAULT_EPISODE_STEPS = 1000  # H of SPEC 8.1 for an env without a time limit
 
 
 def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec:
-    """The shapes and the math of ``config``'s update for an env of these dimensions."""
+    """The shapes and the math of ``config``'s update for an env of these dimensions: the
+    learner's own spec where its entry gives one, else its family's."""
+    entry = learner(config.algo)
+    if entry.spec is not None:
+        return entry.spec(config, obs_dim, act_dim)
+    top = entry.critic == "top"
     return LearnerSpec(
-        kind="top" if config.is_top else "td3",
+        kind=entry.critic,
         obs_dim=obs_dim, act_dim=act_dim,
         actor_hidden=parse_sizes(config.actor_hidden),
         critic_hidden=parse_sizes(config.critic_hidden),
-        n_quantiles=config.n_quantiles if config.is_top else 1,
+        n_quantiles=config.n_quantiles if top else 1,
         gamma=config.gamma, tau=config.tau,
         actor_lr=config.actor_lr, critic_lr=config.critic_lr,
         target_noise=config.target_noise, target_noise_clip=config.target_noise_clip,
@@ -47,34 +40,9 @@ def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec
 
 
 def make_controller(config: TrainConfig, rng: np.random.Generator) -> OptimismController:
-    """The optimism controller of a resolved config's algorithm, drawing from ``rng``."""
-    if config.algo == "td3":
-        return NoController()
-    if config.algo == "top-td3":
-        return ExpWeightsBandit(parse_arms(config.bandit_arms), lr=config.bandit_lr,
-                                window=config.feedback_window, decay=config.bandit_decay,
-                                rng=rng)
-    if config.algo == "ctop":
-        kind, lo, hi = parse_beta_init(config.beta_init)
-        common = dict(eta=config.spsa_lr, rho=config.spsa_decay, c=config.spsa_c,
-                      delta_clip=config.spsa_delta_clip,
-                      beta_init=(lo, hi) if kind == "uniform" else lo,
-                      window=config.feedback_window, beta_min=beta_bound(config.beta_min),
-                      beta_max=beta_bound(config.beta_max), rng=rng)
-        if config.spsa_schedule == "ewma" and config.spsa_sides == 1:  # SPEC 4, the paper
-            return SPSAController(**common)
-        if config.spsa_schedule == "spall" and config.spsa_stability is None:
-            raise ConfigError("spsa_stability is unresolved: resolve_stability(config, env) "
-                              "first")
-        return ClockedSPSA(schedule=config.spsa_schedule, sides=config.spsa_sides,
-                           perturbation=config.spsa_perturbation,
-                           stability=config.spsa_stability or 0.0,
-                           lr_min=config.spsa_lr_min, **common)
-    if config.algo == "ctop-bias":
-        return BiasController(lr=config.bias_lr, beta_init=parse_beta_init(config.beta_init)[1],
-                              beta_min=beta_bound(config.beta_min),
-                              beta_max=beta_bound(config.beta_max))
-    raise ConfigError(f"no optimism controller for algorithm {config.algo!r}")
+    """The optimism controller of a resolved config's learner (its registry entry's
+    factory), drawing from ``rng``."""
+    return learner(config.algo).controller(config, rng)
 
 
 def default_stability(config: TrainConfig, episode_steps: int | None) -> float:
@@ -88,7 +56,7 @@ def default_stability(config: TrainConfig, episode_steps: int | None) -> float:
 def resolve_stability(config: TrainConfig, env) -> TrainConfig:
     """``config`` with spall's A resolved from ``env``'s episode limit when it is unset:
     done once, where a run starts; the value goes into config.json and a resume keeps it."""
-    spall = config.algo == "ctop" and config.spsa_schedule == "spall"
+    spall = learner(config.algo).optimism == "spsa" and config.spsa_schedule == "spall"
     if not spall or config.spsa_stability is not None:
         return config
     limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)

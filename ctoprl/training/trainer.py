@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..config import ConfigError, TrainConfig, keep_run_values, stack_key
+from ..config import ConfigError, TrainConfig, keep_run_values, learner, stack_key
 from ..storage.checkpoints import checkpoint_path
 from ..storage.files import read_json
 from ..storage.runfolder import (
@@ -201,7 +201,7 @@ class Trainer:
         self._t0 = time.perf_counter() - self.loop.wall_s
         try:
             self._open_logs()
-            if any(c.algo == "ctop-bias" for c in self.configs):  # the one it stalls
+            if any(learner(c.algo).optimism == "bias" for c in self.configs):  # it stalls
                 self.episode_bias.note()
             self._loop()
         except Stopped as exc:

@@ -1,0 +1,31 @@
+"""ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose beta_bar moves towards an unbiased critic,
+from the critics' mean against the observed returns."""
+
+from __future__ import annotations
+
+from ..algo.controllers import BiasController
+from ..config_values import beta_bound, parse_beta_init
+from ..errors import ConfigError
+from .common import BETA_BAR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
+from .registry import Learner, ReportStyle
+
+
+def controller(config, rng) -> BiasController:
+    return BiasController(lr=config.bias_lr, beta_init=parse_beta_init(config.beta_init)[1],
+                          beta_min=beta_bound(config.beta_min),
+                          beta_max=beta_bound(config.beta_max))
+
+
+def check(config) -> None:
+    if parse_beta_init(config.beta_init)[0] == "uniform":
+        raise ConfigError(f"--beta-init of ctop-bias must be a number, got {config.beta_init!r}")
+
+
+ENTRY = Learner(
+    name="ctop-bias", label="cTOP-bias",
+    card="ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose optimism beta moves towards an "
+         "unbiased critic, from the critics' mean against the observed returns",
+    controller=controller, critic="top", optimism="bias",
+    reads={**TOP_CRITIC_READS, **BETA_BAR_READS, "bias_lr": None},
+    defaults=dict(TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"),
+    report=ReportStyle(figure="beta"), check=check)

@@ -1,0 +1,25 @@
+"""TOP-TD3 (Moskovitz et al. 2021): quantile critics, beta picked per episode by a bandit
+(SPEC section 3)."""
+
+from __future__ import annotations
+
+from ..algo.controllers import ExpWeightsBandit
+from ..config_values import parse_arms
+from .common import TOP_CRITIC_READS, TOP_DEFAULTS
+from .registry import Learner, ReportStyle
+
+
+def controller(config, rng) -> ExpWeightsBandit:
+    return ExpWeightsBandit(parse_arms(config.bandit_arms), lr=config.bandit_lr,
+                            window=config.feedback_window, decay=config.bandit_decay, rng=rng)
+
+
+ENTRY = Learner(
+    name="top-td3", label="TOP-TD3",
+    card="TOP-TD3 (Moskovitz et al. 2021): TD3 with quantile critics and an optimism beta "
+         "picked per episode by a bandit",
+    controller=controller, critic="top", optimism="bandit",
+    reads={**TOP_CRITIC_READS,
+           **dict.fromkeys(("bandit_arms", "bandit_lr", "bandit_decay", "feedback_window"))},
+    defaults=TOP_DEFAULTS,
+    report=ReportStyle(figure="arms", paper_column="top-td3", order=1))
