@@ -21,7 +21,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from .config import NOT_IDENTITY_ROLES, ConfigError, TrainConfig
+from .config import NO_BOUND, NOT_IDENTITY_ROLES, ConfigError, TrainConfig
 from .learners import learner, learner_options
 
 
@@ -63,9 +63,13 @@ def check_axis_field(name: str, source: str = "--grid") -> str:
 
 
 def typed_value(name: str, value: Any, source: str = "--grid") -> Any:
-    """A grid value converted as the field's option converts it (one line otherwise)."""
-    if (isinstance(value, str) and "None" in _TYPES[name]
-            and value.strip().lower() in ("none", "null")):
+    """A grid value converted as the field's option converts it (one line otherwise): for a
+    beta bound, ``none`` is the word "no bound", as on the command line; for another
+    optional field, ``none`` or ``null`` leaves it unset."""
+    word = isinstance(value, str) and value.strip().lower()
+    if word == NO_BOUND and "str" in _TYPES[name] and "float" in _TYPES[name]:
+        return NO_BOUND  # beta_min/beta_max: a number or the word
+    if word in ("none", "null") and "None" in _TYPES[name]:
         return None
     if isinstance(value, list | dict) and name != "env_kwargs":
         raise ConfigError(f"option {name!r} in {source} must be one value, got {value!r}")
@@ -167,11 +171,31 @@ def variant_config(base: TrainConfig, options: Mapping[str, Any]) -> TrainConfig
         if name != check_axis_field(name, "a variant"):
             raise ConfigError(f"a variant names {name!r}; write it {name.replace('-', '_')}")
     algo = options.get("algo", base.algo)
-    first = replace(base, algo=algo, **given).resolved()
-    inert = inert_fields(first)
+    try:
+        first = replace(base, algo=algo, **given).resolved()
+        inert = inert_fields(first)
+    except ConfigError:  # maybe an option this point does not read contradicts another
+        inert = _unread(base, algo, given)
+        if not inert:
+            raise  # contradictory by itself: its own line
     kept = {k: v for k, v in given.items() if k not in inert}
-    config = first if kept == given else replace(base, algo=algo, **kept).resolved()
+    config = replace(base, algo=algo, **kept).resolved()
     return replace(config, variant=",".join(n for n in FIELD_ORDER if n in kept) or None)
+
+
+def _unread(base: TrainConfig, algo: str, given: Mapping[str, Any]) -> set[str]:
+    """The options of a point refused as given that the point without each of them does
+    not read (``spsa_perturbation=bernoulli`` beside ``spsa_schedule=ewma``): dropped
+    before the point is checked, as an option a valid point ignores is."""
+    unread = set()
+    for name in given:
+        others = {k: v for k, v in given.items() if k != name}
+        try:
+            if name in inert_fields(replace(base, algo=algo, **others).resolved()):
+                unread.add(name)
+        except ConfigError:
+            continue
+    return unread
 
 
 def unique_runs(configs: Sequence[TrainConfig]) -> list[TrainConfig]:

@@ -24,6 +24,7 @@ from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.logs import RunLogger
 from ctoprl.training.api import train_group
+from ctoprl.training.bias import EpisodeBias
 from ctoprl.training.trainer import Trainer
 from tests.helpers import assert_same_model, copy_run, make_grid, quiet_train
 
@@ -110,6 +111,12 @@ def test_ctop_bias_moves_beta_bar_against_the_bias(tmp_path):
     rows = read_rows(tmp_path / "run" / "episodes.csv")
     assert list(rows[0]) == ["episode", "env_step", "return", "length", "beta", "beta_bar",
                              "q_bias"]
+    # SPEC 8.0: an episode started before random_steps = 50 leaves beta_bar empty (the
+    # first two, of 25 steps), played at beta_init
+    warm = [r for r in rows if int(r["env_step"]) - int(r["length"]) < 50]
+    assert len(warm) == 2 and all((r["beta_bar"], r["q_bias"], float(r["beta"]))
+                                  == ("", "", 0.0) for r in warm)
+    rows = rows[len(warm):]
     assert all(r["beta"] == r["beta_bar"] for r in rows)
     beta_bar, scale, clipped = 0.0, None, False  # beta_init 0 by default
     for row in rows:
@@ -179,6 +186,31 @@ def test_stacked_agents_equal_solo_ones(tmp_path):
         assert (solo / "episodes.csv").read_bytes() == episodes
         assert sum(r["q_bias"] != "" for r in read_rows(solo / "episodes.csv")) == 10
         assert_same_model(solo / "final_model.pt", tmp_path / grouped / "final_model.pt")
+
+
+def test_a_ctop_bias_agent_whose_bias_is_not_finite_fails_alone(tmp_path, monkeypatch):
+    """A nan bias for the ctop-bias agent of a stack at its first counted episode fails
+    that agent (status failed, one line) as a diverged loss does; its stack-mate trains on
+    to the end, every byte of its episodes.csv as alone."""
+    bias, ctop = (TrainConfig(algo=a, seed=s, **SHORT) for a, s in (("ctop-bias", 0),
+                                                                    ("ctop", 1)))
+    quiet_train(ctop, tmp_path / "solo")
+    measure = EpisodeBias.__call__
+
+    def poisoned(self, i, length, env_step):
+        value = measure(self, i, length, env_step)
+        return float("nan") if i == 0 and value is not None else value
+
+    monkeypatch.setattr(EpisodeBias, "__call__", poisoned)
+    train_group([bias, ctop], [tmp_path / "g0", tmp_path / "g1"], progress=False,
+                tensorboard=False)
+    failed, done = (json.loads((tmp_path / g / "status.json").read_text())
+                    for g in ("g0", "g1"))
+    assert failed["state"] == "failed" and done["state"] == "finished"
+    assert failed["message"] == "the critic's bias must be finite, got nan at env step 75"
+    assert [r["env_step"] for r in read_rows(tmp_path / "g0" / "episodes.csv")] == ["25", "50"]
+    assert ((tmp_path / "g1" / "episodes.csv").read_bytes()
+            == (tmp_path / "solo" / "episodes.csv").read_bytes())
 
 
 # --------------------------------------------------------------------------- old runs, report

@@ -341,3 +341,36 @@ def test_train_grid_trains_each_variant_and_resume_checks_them(tmp_path):
     bad = cli("train", "--resume", str(out), "--grid", "spsa_c=0.5,3")
     assert bad.returncode == 2 and "--grid names the variants ctop-spsa_c=0.5, " \
         "ctop-spsa_c=3.0, top-td3, not the run's" in bad.stderr, bad.stderr
+
+
+# --------------------------------------------------------------------------- review fixes
+
+
+def test_a_grid_value_none_of_a_beta_bound_is_no_bound_as_on_the_command_line():
+    """spall's default bounds are [-1, 1]: ``none`` lifts one, as --beta-max none does,
+    and ``none`` beside -1 are two points, not one."""
+    upper = grid("--algos", "ctop", "--spsa-schedule", "spall", "--grid", "beta_max=none,0.5")
+    assert upper.variants == ["ctop-beta_max=none", "ctop-beta_max=0.5"]
+    assert [(c.beta_min, c.beta_max) for c in upper.configs] == [(-1.0, "none"), (-1.0, 0.5)]
+    line = TrainConfig(env="Pendulum-v1", spsa_schedule="spall", beta_max="none").resolved()
+    assert upper.configs[0].beta_max == line.beta_max == "none"
+    lower = grid("--algos", "ctop", "--spsa-schedule", "spall", "--grid", "beta_min=none,-1")
+    assert [(c.beta_min, c.beta_max) for c in lower.configs] == [("none", 1.0), (-1.0, 1.0)]
+    assert len(set(lower.variants)) == 2
+
+
+def test_an_option_a_grid_point_does_not_read_is_dropped_before_the_point_is_checked():
+    """ewma reads no spsa_perturbation (it draws the clipped normal), so ewma x bernoulli
+    is ewma: three points, not a refused grid; a point contradictory by itself still is."""
+    g = grid("--algos", "ctop", "--grid", "spsa_schedule=ewma,spall",
+             "--grid", "spsa_perturbation=normal,bernoulli")
+    assert g.variants == ["ctop-spsa_schedule=ewma",
+                          "ctop-spsa_schedule=spall-spsa_perturbation=normal",
+                          "ctop-spsa_schedule=spall-spsa_perturbation=bernoulli"]
+    assert [(c.spsa_schedule, c.spsa_perturbation) for c in g.configs] == [
+        ("ewma", "normal"), ("spall", "normal"), ("spall", "bernoulli")]
+    with pytest.raises(ConfigError, match="^--beta-min 1.0 must not exceed --beta-max -1.0$"):
+        grid("--algos", "ctop", "--grid", "beta_min=1", "--grid", "beta_max=-1,2")
+    with pytest.raises(ConfigError, match="--spsa-perturbation bernoulli needs "
+                                          "--spsa-schedule spall"):
+        grid("--algos", "ctop", "--spsa-perturbation", "bernoulli", "--grid", "spsa_lr=0.1,0.2")

@@ -351,7 +351,8 @@ class BiasController(OptimismController):
 
     Every episode is played at beta_m = beta_bar_m. Before ``end_episode``, the trainer
     hands in the episode's critic bias b_m with :meth:`observe_bias` (None before the
-    learning clock or with no usable step: nothing moves). Then S = |b_m| on the first
+    learning clock or with no usable step: nothing moves; before the clock the episode's
+    row leaves beta_bar empty, SPEC 8.0). Then S = |b_m| on the first
     update, S <- 0.9 S + 0.1 |b_m| after, and beta_bar_{m+1} = clip(beta_bar_m - lr * b_m /
     S, beta_min, beta_max) (no move while S = 0). beta_init and the bounds clip as SPSA's.
     """
@@ -384,7 +385,9 @@ class BiasController(OptimismController):
         return self.beta_bar
 
     def _end(self, episode_return: float) -> dict[str, float]:
-        row = {"beta": self.current_beta, "beta_bar": self.beta_bar}
+        # beta_bar, a section 8 column, is left empty before the learning clock (SPEC 8.0)
+        row = {"beta": self.current_beta, **({"beta_bar": self.beta_bar} if self.counted
+                                              else {})}
         b, self._bias = self._bias, None
         if b is not None:
             size = abs(b)

@@ -102,7 +102,11 @@ class Agent:
         self.episode += 1
         row = {"episode": self.episode, "env_step": env_step,
                "return": self.episode_return, "length": self.episode_length}
-        self.controller.observe_bias(q_bias)
+        try:
+            self.controller.observe_bias(q_bias)
+        except ValueError as exc:  # a bias it cannot learn from (ctop-bias): it fails alone,
+            self.fail(f"{exc} at env step {env_step}", env_step)  # as a diverged loss does
+            return
         row.update(self.controller.end_episode(self.episode_return))
         if q_bias is not None:
             row["q_bias"] = q_bias
