@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..storage.files import read_csv_columns, read_json
+from ..storage.names import CONFIG_FILE, EPISODES_FILE, EVALS_FILE, STATUS_FILE
 
 
 @dataclass
@@ -56,7 +57,7 @@ class RunRecord:
 
     def episodes(self) -> dict[str, np.ndarray]:
         """Columns of ``episodes.csv`` as float arrays (empty when the file is missing)."""
-        return read_csv_columns(self.path / "episodes.csv")
+        return read_csv_columns(self.path / EPISODES_FILE)
 
 
 # ----------------------------------------------------------------------------- files
@@ -84,14 +85,14 @@ def _seed_from(cfg: Mapping[str, Any], folder: Path) -> int:
 
 def load_run(folder: Path) -> RunRecord | None:
     """The run in ``folder``, or None when its config.json is not a run config."""
-    data = read_json(folder / "config.json")
+    data = read_json(folder / CONFIG_FILE)
     if data is None:
         return None
     cfg = data.get("config", data)
     if not isinstance(cfg, dict) or not cfg.get("algo") or not cfg.get("env"):
         return None
-    status = read_json(folder / "status.json") or {}
-    steps, returns = _load_evals(folder / "evals.csv")
+    status = read_json(folder / STATUS_FILE) or {}
+    steps, returns = _load_evals(folder / EVALS_FILE)
     total = cfg.get("total_steps", status.get("total_steps"))
     progress = status.get("env_step")
     if not isinstance(progress, int):
@@ -117,7 +118,7 @@ def load_run(folder: Path) -> RunRecord | None:
 
 
 def _is_run_folder(folder: Path) -> bool:
-    return (folder / "evals.csv").is_file() or (folder / "status.json").is_file()
+    return (folder / EVALS_FILE).is_file() or (folder / STATUS_FILE).is_file()
 
 
 def scan_root(root: Path) -> tuple[list[RunRecord], list[str]]:
@@ -125,7 +126,7 @@ def scan_root(root: Path) -> tuple[list[RunRecord], list[str]]:
     runs: list[RunRecord] = []
     notes: list[str] = []
     taken: list[Path] = []
-    for cfg_path in sorted(root.rglob("config.json")):
+    for cfg_path in sorted(root.rglob(CONFIG_FILE)):
         folder = cfg_path.parent
         if not _is_run_folder(folder) or any(folder.is_relative_to(t) for t in taken):
             continue

@@ -10,9 +10,9 @@ from pathlib import Path
 
 from ..config import ConfigError, TrainConfig, saved_config
 from ..storage.files import write_json_atomic
+from ..storage.names import CONFIG_FILE, MANIFEST, STATUS_FILE
 from .packing import StackJob
 
-MANIFEST = "run.json"
 MANIFEST_FORMAT = "ctoprl-run-1"
 
 
@@ -56,7 +56,7 @@ def run_agent_dirs(run_dir: Path) -> list[Path]:
     manifest = read_manifest(run_dir)
     if manifest is not None:
         return [run_dir / a for a in manifest["agents"]]
-    if (run_dir / "config.json").is_file() or (run_dir / "status.json").is_file():
+    if (run_dir / CONFIG_FILE).is_file() or (run_dir / STATUS_FILE).is_file():
         return [run_dir]
     found = sorted(p.parent for p in run_dir.glob("*/*/seed_*/config.json"))
     if found:
@@ -68,7 +68,7 @@ def run_agent_dirs(run_dir: Path) -> list[Path]:
 def load_run_config(run_dir: Path, fallback: dict | None = None) -> TrainConfig:
     """The resolved config of an agent's run: its config.json, else ``fallback`` (the
     manifest's entry of an agent whose training has not started)."""
-    path = Path(run_dir) / "config.json"
+    path = Path(run_dir) / CONFIG_FILE
     try:
         if not path.is_file() and fallback is not None:
             return TrainConfig.from_dict(saved_config(fallback), source=MANIFEST).resolved()

@@ -15,16 +15,16 @@ starts and ends (the sweep prints a line then).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from ..storage.runfolder import DONE_STATES, RunState, read_status
-from ..training.progress import ProgressDisplay
+from ..training.progress import ProgressDisplay, Report
 from .packing import Disposition, StackJob
 from .resume import RunDecision
 
 SLOTS = 3  # per stack: agent env steps, sum of the last evaluations, how many
-Report = Callable[[int, float, int], None]
+# Report (training.progress): a stack's (env steps, sum of last evaluations, how many)
 
 
 def slot_reporter(array, index: int) -> Report:

@@ -46,6 +46,7 @@ from ..storage.checkpoints import (
     read_agent_checkpoint,
 )
 from ..storage.files import read_json
+from ..storage.names import CONFIG_FILE
 from ..storage.runfolder import RunState, is_run_dir, read_status, running_elsewhere
 from .manifest import run_configs, write_manifest
 from .packing import Disposition, StackJob, make_jobs
@@ -80,7 +81,7 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
         return RunDecision(config, run_dir, Disposition.NEW)
     if overwrite:
         return RunDecision(config, run_dir, Disposition.REDO, "--overwrite")
-    saved = (read_json(run_dir / "config.json") or {}).get("config")
+    saved = (read_json(run_dir / CONFIG_FILE) or {}).get("config")
     if not isinstance(saved, dict):
         return RunDecision(config, run_dir, Disposition.REDO, "no readable config.json")
     _check_same_run(saved, config, run_dir)

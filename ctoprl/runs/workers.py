@@ -66,7 +66,8 @@ def run_job(job: StackJob, progress: bool = False, overwrite: bool = False,
     shown = report or (OwnDisplay(progress_every) if progress else False)
     options = {"progress": shown, "write_plots": True, "resume_hint": hint}
     if job.disposition == Disposition.RESUME:
-        return train_group(configs, job.run_dirs, resume=True, **options)
+        # the step the plan chose is the step restored: not chosen again from disk
+        return train_group(configs, job.run_dirs, resume=True, step=job.step, **options)
     redo = job.disposition == Disposition.REDO or overwrite
     return train_group(configs, job.run_dirs, overwrite=redo, **options)
 

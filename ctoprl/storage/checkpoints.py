@@ -36,6 +36,7 @@ import torch
 from ..config import ConfigError
 from ..errors import first_line
 from .files import write_atomic
+from .names import CHECKPOINT_DIR
 
 # 2: {spec, config, networks: the flat layout of storage.schema}; 1: per-layer lists
 MODEL_FORMAT = "ctoprl-model-2"
@@ -109,7 +110,6 @@ def load_weights_only(path: Path, where: str, mmap: bool = False) -> Any:
 
 CHECKPOINT_FORMAT = "ctoprl-checkpoint-2"  # 2: flat parameter stacks
 REPLAY_FORMAT = "ctoprl-replay-1"
-CHECKPOINT_DIR = "checkpoints"
 KEEP_CHECKPOINTS = 2
 # Options a resumed run may change: the length of the run, and the cores it uses.
 _NAME = re.compile(r"^step_(\d+)\.pt$")

@@ -33,6 +33,7 @@ from ..config import ConfigError
 from ..errors import first_line
 from .checkpoints import CheckpointError
 from .files import fsync_dir, write_bytes_atomic, write_json_atomic
+from .names import CHECKPOINT_DIR, STATUS_FILE
 from .schema import NETWORK_ROWS
 
 EXPORT_FORMAT = "ctoprl-export-1"
@@ -94,7 +95,7 @@ def check_export_target(out: str | Path, overwrite: bool) -> None:
         raise ConfigError(f"--out {str(out)!r} exists and is not a folder")
     if not out.is_dir() or not any(out.iterdir()):
         return
-    if (out / "status.json").exists() or (out / "checkpoints").exists():
+    if (out / STATUS_FILE).exists() or (out / CHECKPOINT_DIR).exists():
         raise ConfigError(f"--out {str(out)!r} holds a run; export into another folder")
     if not is_export_dir(out):
         raise ConfigError(f"--out {str(out)!r} is not empty and holds no export; "

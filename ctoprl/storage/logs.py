@@ -21,6 +21,7 @@ import torch
 from ..hardware import hardware_record
 from ..version import __version__
 from .files import write_json_atomic
+from .names import CONFIG_FILE, EPISODES_FILE, EVALS_FILE, STATUS_FILE, TB_DIR, TRAIN_FILE
 from .runfolder import process_start
 from .tracking import WandbRun
 
@@ -114,18 +115,18 @@ class RunLogger:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         pos = positions or {}
-        self.evals = CsvLog(self.run_dir / "evals.csv", EVAL_COLUMNS, pos.get("evals"))
-        self.episodes = CsvLog(self.run_dir / "episodes.csv",
+        self.evals = CsvLog(self.run_dir / EVALS_FILE, EVAL_COLUMNS, pos.get("evals"))
+        self.episodes = CsvLog(self.run_dir / EPISODES_FILE,
                                EPISODE_COLUMNS + tuple(controller_columns)
                                + EPISODE_END_COLUMNS, pos.get("episodes"))
-        self.train = CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS, pos.get("train"))
+        self.train = CsvLog(self.run_dir / TRAIN_FILE, TRAIN_COLUMNS, pos.get("train"))
         self.tb = None
         self.tracker: WandbRun | None = None  # a W&B copy of every scalar TensorBoard gets
         if tensorboard:
             # heavy (it imports tensorboard): only for runs that write its events
             from torch.utils.tensorboard import SummaryWriter
 
-            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=purge_step)
+            self.tb = SummaryWriter(str(self.run_dir / TB_DIR), purge_step=purge_step)
 
     def positions(self) -> dict[str, int]:
         """Flush every CSV to disk and return their byte offsets (stored in a checkpoint)."""
@@ -144,13 +145,13 @@ class RunLogger:
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": list(sys.argv),
                 "hardware": hardware_record(device)}
         data.update(extra or {})
-        write_json_atomic(self.run_dir / "config.json", data, "config")
+        write_json_atomic(self.run_dir / CONFIG_FILE, data, "config")
 
     def note_resume(self, config: dict[str, Any], env_step: int,
                     device: str | torch.device = "cpu") -> None:
         """Record a resume in config.json (with the config, whose total_steps may be larger,
         and the machine it goes on on)."""
-        path = self.run_dir / "config.json"
+        path = self.run_dir / CONFIG_FILE
         try:
             data = json.loads(path.read_text())
         except (OSError, ValueError):
@@ -171,7 +172,7 @@ class RunLogger:
         # Strict JSON has no NaN: a score not yet measured is null.
         data.update({k: None if isinstance(v, float) and not math.isfinite(v) else v
                      for k, v in extra.items()})
-        write_json_atomic(self.run_dir / "status.json", data, "status")
+        write_json_atomic(self.run_dir / STATUS_FILE, data, "status")
 
     def _scalars(self, prefix: str, row: dict[str, Any], step: int) -> None:
         values = {k: v for k, v in row.items()

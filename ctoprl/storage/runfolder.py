@@ -11,14 +11,26 @@ from typing import Any
 
 from ..config import ConfigError
 from .files import read_json
+from .names import (  # noqa: F401 - WANDB_ID_FILE re-exported
+    BETA_PLOT,
+    CHECKPOINT_DIR,
+    CONFIG_FILE,
+    CURVE_PLOT,
+    EPISODES_FILE,
+    EVALS_FILE,
+    FINAL_MODEL,
+    STATUS_FILE,
+    TB_DIR,
+    TRAIN_FILE,
+    WANDB_ID_FILE,
+)
 
-RUN_MARKERS = ("config.json", "status.json")
-RUN_FILES = ("config.json", "status.json", "evals.csv", "episodes.csv", "train.csv",
-             "final_model.pt", "learning_curve.png", "beta.png")
-RUN_FOLDERS = ("tb", "checkpoints")
-# The id of the run's W&B copy (ctoprl.storage.tracking); its files, when W&B writes them
-# into the run folder, are wandb/*run-<time>-<id>*.
-WANDB_ID_FILE = "wandb_run.json"
+RUN_MARKERS = (CONFIG_FILE, STATUS_FILE)
+RUN_FILES = (CONFIG_FILE, STATUS_FILE, EVALS_FILE, EPISODES_FILE, TRAIN_FILE, FINAL_MODEL,
+             CURVE_PLOT, BETA_PLOT)
+RUN_FOLDERS = (TB_DIR, CHECKPOINT_DIR)
+# WANDB_ID_FILE: the id of the run's W&B copy (ctoprl.storage.tracking); its files, when
+# W&B writes them into the run folder, are wandb/*run-<time>-<id>*.
 
 
 def env_folder(env_id: str) -> str:
@@ -57,7 +69,7 @@ def clear_run_dir(run_dir: Path) -> None:
 
 
 def read_status(run_dir: Path) -> dict[str, Any] | None:
-    return read_json(Path(run_dir) / "status.json")
+    return read_json(Path(run_dir) / STATUS_FILE)
 
 
 def process_start(pid: int) -> int | None:

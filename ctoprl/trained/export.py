@@ -17,6 +17,7 @@ from ..config import ConfigError
 from ..storage.exports import check_export_target, named_tensors, write_export
 from ..storage.files import read_json
 from ..storage.logs import versions
+from ..storage.names import CONFIG_FILE, EVALS_FILE
 from .model_card import model_card
 from .policy import action_space_of
 from .saved import SavedAgent, load_saved_agent, note
@@ -24,7 +25,7 @@ from .saved import SavedAgent, load_saved_agent, note
 
 def evaluation_at(run_dir: Path | None, env_step: int) -> dict[str, Any] | None:
     """The run's last evaluation at or before ``env_step`` (a row of evals.csv), or None."""
-    path = None if run_dir is None else run_dir / "evals.csv"
+    path = None if run_dir is None else run_dir / EVALS_FILE
     if path is None or not path.is_file():
         return None
     best = None
@@ -44,7 +45,7 @@ def evaluation_at(run_dir: Path | None, env_step: int) -> dict[str, Any] | None:
 
 def export_config(saved: SavedAgent) -> dict[str, Any]:
     """config.json of an export: what the model is, where it came from, how it scored."""
-    run_meta = (read_json(saved.run_dir / "config.json") if saved.run_dir else None) or {}
+    run_meta = (read_json(saved.run_dir / CONFIG_FILE) if saved.run_dir else None) or {}
     space = action_space_of(saved)
     return {
         "env": saved.config["env"], "algo": saved.config["algo"],

@@ -32,11 +32,11 @@ from ..storage.checkpoints import (
     reason,
 )
 from ..storage.exports import MODEL_FILE, flat_stacks, is_export_dir, read_export
+from ..storage.names import CHECKPOINT_DIR, CONFIG_FILE, FINAL_MODEL, MANIFEST
 from ..storage.runfolder import effective_state, read_status
 from ..storage.schema import NETWORK_ROWS, Snapshot
 from ..training.models import spec_from_dict
 
-FINAL_MODEL = "final_model.pt"
 _STEP_FILE = re.compile(r"^step_(\d+)\.pt$")
 
 
@@ -114,7 +114,7 @@ def load_checkpoint_networks(path: Path) -> SavedAgent:
         spec, config = _spec_and_config({"spec": snapshot.spec, "config": snapshot.config})
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise CheckpointError(f"{where} is no complete checkpoint ({reason(exc)})") from None
-    run_dir = path.parent.parent if path.parent.name == "checkpoints" else None
+    run_dir = path.parent.parent if path.parent.name == CHECKPOINT_DIR else None
     return SavedAgent(spec, config, networks_of(spec, snapshot.state, where),
                       snapshot.env_step, "checkpoint", path, run_dir)
 
@@ -163,11 +163,11 @@ def _newest_checkpoint(run: Path, warn: Callable[[str], None]) -> SavedAgent | N
 def _no_model(run: Path) -> ConfigError:
     message = (f"{str(run)!r} holds no {FINAL_MODEL}, no checkpoint and no exported "
                f"model ({MODEL_FILE})")
-    if (run / "run.json").is_file():
+    if (run / MANIFEST).is_file():
         agents = sorted(p.parent for p in run.glob("*/*/seed_*/config.json"))
         example = f", e.g. {str(agents[0])!r}" if agents else ""
         message += f"; it is a multi-agent run: name one agent's folder{example}"
-    elif not (run / "config.json").is_file():
+    elif not (run / CONFIG_FILE).is_file():
         message += "; it is no run folder"
     return ConfigError(message)
 

@@ -28,13 +28,14 @@ def configure_torch(config: TrainConfig) -> None:
 
 
 def build_trainer(configs: list[TrainConfig], run_dirs: list[Path], resume: bool = False,
-                  overwrite: bool = False, **options: Any) -> Trainer:
+                  overwrite: bool = False, step: int | None = None,
+                  **options: Any) -> Trainer:
     """A fresh trainer (``overwrite``: replacing runs already there), or with ``resume``
-    one restored from the folders' checkpoints."""
+    one restored from the folders' checkpoints (of ``step``, where a plan chose it)."""
     if resume and overwrite:
         raise ConfigError("--resume and --overwrite exclude each other")
     if resume:
-        return Trainer.resumed(configs, run_dirs, **options)
+        return Trainer.resumed(configs, run_dirs, step=step, **options)
     return Trainer.fresh(configs, run_dirs, overwrite=overwrite, **options)
 
 
@@ -65,11 +66,13 @@ def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
 
 
 def train_group(configs: list[TrainConfig], run_dirs: list[Path], resume: bool = False,
-                overwrite: bool = False, **options: Any) -> list[dict]:
+                overwrite: bool = False, step: int | None = None,
+                **options: Any) -> list[dict]:
     """Train agents that share :func:`ctoprl.config.stack_key` as one stack (``options``:
     those of :class:`~ctoprl.training.trainer.Trainer`, ``callbacks`` among them: each is
-    called after every evaluation of every active agent and may stop that agent)."""
+    called after every evaluation of every active agent and may stop that agent;
+    ``step``: with ``resume``, the checkpoint step a plan chose)."""
     configure_torch(configs[0])
     with stop_on_signals():
         return build_trainer(configs, run_dirs, resume=resume, overwrite=overwrite,
-                             **options).run()
+                             step=step, **options).run()

@@ -11,6 +11,7 @@ from ..storage.checkpoints import (
     checkpoint_path,
     group_checkpoints,
     prune_checkpoints,
+    read_agent_checkpoint,
     write_checkpoint,
 )
 from ..storage.schema import Snapshot
@@ -41,10 +42,14 @@ class Checkpointer:
             agent.report_running(t, checkpoint_step=t)
 
     @staticmethod
-    def read(run_dirs: list[Path]) -> tuple[int, list[Snapshot]]:
-        """The newest step every member holds and reads, with its snapshots (of any
-        version :class:`Snapshot` reads)."""
-        step, payloads = group_checkpoints(run_dirs)
+    def read(run_dirs: list[Path], step: int | None = None) -> tuple[int, list[Snapshot]]:
+        """The snapshots (of any version :class:`Snapshot` reads) of ``step``, the step a
+        plan chose (:mod:`ctoprl.runs.resume`), each member's read once and not chosen
+        again; without a step, the newest one every member holds and reads."""
+        if step is None:
+            step, payloads = group_checkpoints(run_dirs)
+        else:
+            payloads = [read_agent_checkpoint(d, step) for d in run_dirs]
         return step, [Snapshot.from_dict(p, f"checkpoint {str(checkpoint_path(d, step))!r}")
                       for d, p in zip(run_dirs, payloads)]
 

@@ -40,8 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import TrainConfig
-
-BEST_MODEL = "best_model.pt"
+from ..storage.names import BEST_MODEL
 
 
 @dataclass(frozen=True)

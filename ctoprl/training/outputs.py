@@ -11,14 +11,13 @@ import torch
 from ..algo.learner import AgentState, LearnerSpec
 from ..config import ConfigError
 from ..storage.logs import LogPositionError, RunLogger
+from ..storage.names import FINAL_MODEL
 from ..storage.runfolder import RunState, clear_run_dir, is_run_dir
 from ..storage.tracking import start_agent_run
 from ..variants import variant_record
 from .agent import Agent
 from .models import save_model
 from .plots import plot_run
-
-FINAL_MODEL = "final_model.pt"
 
 
 class RunOutputs:

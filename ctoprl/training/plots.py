@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..storage.files import read_csv_columns
+from ..storage.names import BETA_PLOT, CURVE_PLOT, EPISODES_FILE, EVALS_FILE
 
 
 def _figure() -> tuple[Any, Any]:
@@ -37,7 +38,7 @@ def plot_run(run_dir: Path) -> list[Path]:
     """Write ``learning_curve.png`` and (TOP learners) ``beta.png``; return their paths."""
     run_dir = Path(run_dir)
     written = []
-    evals = read_csv_columns(run_dir / "evals.csv")
+    evals = read_csv_columns(run_dir / EVALS_FILE)
     if len(evals.get("env_step", ())):
         fig, ax = _figure()
         x, y = evals["env_step"], evals["return_mean"]
@@ -46,8 +47,8 @@ def plot_run(run_dir: Path) -> list[Path]:
         ax.fill_between(x, y - std, y + std,
                         alpha=0.25, label="± std over episodes")
         written.append(_save(fig, ax, "return", f"learning curve: {run_dir.name}",
-                             run_dir / "learning_curve.png"))
-    episodes = read_csv_columns(run_dir / "episodes.csv")
+                             run_dir / CURVE_PLOT))
+    episodes = read_csv_columns(run_dir / EPISODES_FILE)
     if len(episodes.get("beta", ())):
         fig, ax = _figure()
         ax.plot(episodes["env_step"], episodes["beta"], lw=0.8, alpha=0.6, label="beta played")
@@ -55,5 +56,5 @@ def plot_run(run_dir: Path) -> list[Path]:
             ax.plot(episodes["env_step"], episodes["beta_bar"], lw=1.6, label="beta_bar (centre)")
         ax.axhline(0.0, color="grey", lw=0.5)
         written.append(_save(fig, ax, "beta", f"optimism trajectory: {run_dir.name}",
-                             run_dir / "beta.png"))
+                             run_dir / BETA_PLOT))
     return written

@@ -176,10 +176,10 @@ Report = Callable[[int, float, int], None]
 # What a trainer does with its progress: True (its own display, OwnDisplay()), an
 # OwnDisplay, False (nothing), or a Report called every 100 env steps with its agents' env
 # steps, the sum of their last evaluations and how many, for a display elsewhere.
-Progress = bool | OwnDisplay | Report
+ProgressOption = bool | OwnDisplay | Report
 
 
-def own_display(progress: Progress) -> OwnDisplay | None:
+def own_display(progress: ProgressOption) -> OwnDisplay | None:
     """The display a trainer draws itself for ``progress`` (its interval checked now)."""
     if progress is True:
         progress = OwnDisplay()

@@ -28,6 +28,7 @@ import torch
 from ..config import ConfigError, TrainConfig, keep_run_values, learner, stack_key
 from ..storage.checkpoints import checkpoint_path
 from ..storage.files import read_json
+from ..storage.names import CONFIG_FILE
 from ..storage.runfolder import (
     RunState,
     check_new_run_dir,
@@ -46,7 +47,7 @@ from .evaluation import evaluate_policies
 from .hooks import Callback, Evaluation, check_callbacks, stop_reason
 from .metrics import TrainMetrics
 from .outputs import RunOutputs
-from .progress import Progress, ProgressDisplay, own_display
+from .progress import ProgressDisplay, ProgressOption, own_display
 from .snapshot import (
     LoopCounters,
     agent_snapshot,
@@ -71,7 +72,7 @@ class Trainer:
     """Trains a stack of agents whose configs share :func:`ctoprl.config.stack_key`.
 
     Build one with :meth:`fresh` or :meth:`resumed`; every check runs before anything is
-    written. ``progress`` (:data:`ctoprl.training.progress.Progress`): True for a display of
+    written. ``progress`` (:data:`ctoprl.training.progress.ProgressOption`): True for a display of
     its own (a bar on a terminal, else a plain line every 30 s; an
     :class:`~ctoprl.training.progress.OwnDisplay` names the interval), False for none, or a
     callable given (agent env steps, sum of the last evaluations, how many) every 100 env
@@ -81,7 +82,7 @@ class Trainer:
     (:mod:`ctoprl.training.hooks`)."""
 
     def __init__(self, configs: list[TrainConfig], run_dirs: list[Path],
-                 progress: Progress = True, tensorboard: bool = True,
+                 progress: ProgressOption = True, tensorboard: bool = True,
                  write_plots: bool = False, resume_hint: str | None = None,
                  callbacks: Sequence[Callback] | None = None):
         self.configs, self.run_dirs = _checked_stack(configs, run_dirs)
@@ -140,18 +141,19 @@ class Trainer:
 
     @classmethod
     def resumed(cls, configs: list[TrainConfig], run_dirs: list[Path],
-                **options: Any) -> Trainer:
-        """Every agent restored from its checkpoint at the newest env step all of them
-        hold (ConfigError if one has none, or if a config differs from its run's in
-        anything but a larger ``total_steps``), to go on from there."""
+                step: int | None = None, **options: Any) -> Trainer:
+        """Every agent restored from its checkpoint of ``step`` (the step a plan chose),
+        or without one of the newest env step all of them hold (ConfigError if one has
+        none, or if a config differs from its run's in anything but a larger
+        ``total_steps``), to go on from there."""
         for d in map(Path, run_dirs):
             _check_not_running(d)
         # an unset A is the run's own (resolved when it started), not one of the new budget
-        configs = [keep_run_values(c, (read_json(Path(d) / "config.json") or {}).get("config"))
+        configs = [keep_run_values(c, (read_json(Path(d) / CONFIG_FILE) or {}).get("config"))
                    for c, d in zip(configs, run_dirs)]
         check_precision(configs, resume=True)  # in a resume's words (it keeps its precision)
         trainer = cls(configs, run_dirs, **options)
-        trainer.restore(*Checkpointer.read(trainer.run_dirs))
+        trainer.restore(*Checkpointer.read(trainer.run_dirs, step))
         return trainer
 
     @property
