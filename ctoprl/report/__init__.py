@@ -46,7 +46,7 @@ from .figures import (
 from .formatting import DAGGER, fmt_steps
 from .load import RunRecord, collect_runs, load_run, read_csv_columns
 from .reference import (
-    TD3_FAMILY,
+    PUBLISHED_LEARNER,
     TOP_WINDOW,
     Comparison,
     Curve,
@@ -60,8 +60,6 @@ from .reference import (
 from .reference_render import REFERENCE_COLUMNS, reference_bands
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
 from .table import (
-    ALGO_LABELS,
-    ALGO_ORDER,
     PAPER_NOTE,
     PAPER_TABLE,
     PAPER_TASKS,
@@ -70,13 +68,13 @@ from .table import (
     algo_label,
     build_table,
     is_paper_task,
+    paper_figure,
     task_name,
 )
 from .write import ReportError, ReportResult, write_report
 
 __all__ = [
-    "ALGO_ORDER",
-    "ALGO_LABELS",
+    "paper_figure",
     "PAPER_TASKS",
     "PAPER_TABLE",
     "PAPER_NOTE",
@@ -111,7 +109,7 @@ __all__ = [
     "AGGREGATE_COLUMNS",
     "plot_aggregate",
     "render_compare",
-    "TD3_FAMILY",
+    "PUBLISHED_LEARNER",
     "TOP_WINDOW",
     "REFERENCE_COLUMNS",
     "Curve",

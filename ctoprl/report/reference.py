@@ -6,7 +6,7 @@ A reference is a set of learning curves, each a few seeds' evaluations over env 
   2021, Figure 3), packaged in ``data/top_curves.npz`` with their provenance in
   ``data/top_curves.json``: 7 gym ``-v2`` MuJoCo tasks x 10 seeds x one single-episode
   evaluation every 1,000 env steps to 1M. A cell of task ``<Task>-v<n>`` (a Gymnasium
-  MuJoCo id, no namespace) and of a TD3-family learner (:data:`TD3_FAMILY`) is compared
+  MuJoCo id, no namespace) and of a TD3-family learner (its registry entry's ``family``) is compared
   with ``<Task>-v2``'s curve. Each seed's value at a step is the mean of its last
   :data:`TOP_WINDOW` evaluations at or before it (the 10,000 steps up to it), which
   evens out the single episodes.
@@ -34,11 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..learners import find
 from .formatting import fmt_steps
 from .load import RunRecord, scan_root
 from .table import ResultsTable, run_label, task_name
 
-TD3_FAMILY = ("td3", "top-td3", "ctop", "ctop-bias")  # the learners built on TD3
+# The learner whose published curves the TOP reference holds (data, as PAPER_TABLE's).
+PUBLISHED_LEARNER = "top-td3"
 TOP_WINDOW = 10  # evaluations (10,000 env steps) per seed of the TOP curves
 TOP_DATA = "top_curves"  # data/<TOP_DATA>.npz and .json
 NONE, TOP = "none", "top"  # the two curve references that are not folders
@@ -114,9 +116,11 @@ class Reference:
         """The curve that a cell of ``env`` and ``variant`` (of algorithm ``algo``) is
         compared with, or None."""
         if self.kind == TOP:
-            if "/" in env or algo not in TD3_FAMILY:
+            entry, published = find(algo), find(PUBLISHED_LEARNER)
+            if "/" in env or entry is None or published is None \
+                    or entry.family != published.family:  # TOP-TD3's family (TD3's) only
                 return None
-            return self.curves.get((task_name(env), "top-td3"))
+            return self.curves.get((task_name(env), PUBLISHED_LEARNER))
         return self.curves.get((env, self.variant or variant))
 
 
@@ -148,7 +152,8 @@ def top_reference() -> Reference:
         steps = every * np.arange(values.shape[1], dtype=np.int64)
         seeds = tuple(Seed(steps[1:], row[1:].astype(np.float64), end) for row in values)
         label = f"TOP-TD3, TOP reference (Moskovitz et al. 2021), {task}, n={len(seeds)}"
-        curves[(task_name(task), "top-td3")] = Curve(task, "top-td3", label, seeds, TOP_WINDOW)
+        curves[(task_name(task), PUBLISHED_LEARNER)] = Curve(task, PUBLISHED_LEARNER, label,
+                                                              seeds, TOP_WINDOW)
     source = (f"TOP-TD3 curves of the TOP reference (Moskovitz et al. 2021, Figure 3; "
               f"{meta['source']})")
     notes = (f"The reference's tasks are gym -v2 (mujoco-py), ours Gymnasium's -v5: "
@@ -266,6 +271,6 @@ def compare(table: ResultsTable, reference: Reference) -> Comparison:
 def reference_label(ref: Reference, table: ResultsTable, task: str) -> str:
     """What a task's row is compared with: ``TOP-TD3, Hopper-v2`` or a folder's variant."""
     if ref.kind == TOP:
-        curve = ref.curves.get((task_name(task), "top-td3"))
+        curve = ref.curves.get((task_name(task), PUBLISHED_LEARNER))
         return f"TOP-TD3, {curve.task}" if curve else "—"
     return f"{ref.variant or 'same variant'}, {task}"
