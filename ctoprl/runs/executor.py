@@ -1,7 +1,8 @@
 """The one local executor: planned stacks in fresh worker processes on this machine, for
 ``ctoprl train`` with several workers and for ``ctoprl sweep --backend local``.
 
-Each stack runs in a process of its own (spawned: no forked torch thread pools), at most
+Each stack runs in a process of its own (forked from a forkserver that has imported the
+training modules once, else spawned: no forked torch thread pools), at most
 ``workers`` at once; its outcome comes back over a pipe (or, for a worker that died
 without one, its exit code), its progress through its slot of a shared array
 (:mod:`ctoprl.runs.progress`). A stop signal (SIGINT, SIGTERM, SIGUSR1) is recorded here
@@ -18,7 +19,6 @@ raised again here.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import os
 import signal
 import time
@@ -29,7 +29,7 @@ from ..training import stopping
 from .packing import StackJob
 from .progress import SLOTS, StackProgress, read_slots
 from .resume import RunDecision
-from .workers import WorkerOptions, run_here, stopped_error, worker_main
+from .workers import WorkerOptions, run_here, stopped_error, worker_context, worker_main
 
 POLL_S = 0.1  # how often the parent reads its workers' progress and its own stop signal
 
@@ -46,8 +46,9 @@ class LocalExecutor:
     def run(self, jobs: list[StackJob], events: StackProgress) -> int | None:
         """Every stack, each outcome to ``events.finished``; the stop signal received, if
         any (then the stacks not started are left as they are)."""
-        ctx = mp.get_context("spawn")
+        ctx = worker_context()
         slots = ctx.RawArray("d", SLOTS * len(jobs))
+        alive, held = ctx.Pipe(duplex=False)  # the workers follow this process (held)
         pending, running = list(range(len(jobs))), {}
         stop, deadline = None, None
         with stopping.stop_on_signals():
@@ -55,7 +56,7 @@ class LocalExecutor:
                 while running or (pending and stop is None):
                     while pending and stop is None and len(running) < self.workers:
                         i = pending.pop(0)
-                        running[i] = self._start(ctx, i, jobs[i], slots)
+                        running[i] = self._start(ctx, i, jobs[i], slots, alive)
                         events.started(i)
                     wait([c for _, c in running.values()]
                          + [p.sentinel for p, _ in running.values()], timeout=POLL_S)
@@ -80,12 +81,14 @@ class LocalExecutor:
                     if proc.is_alive():
                         proc.kill() if deadline is not None else proc.terminate()
                         proc.join(timeout=5)
+                held.close()
+                alive.close()
         return stop
 
-    def _start(self, ctx, i: int, job: StackJob, slots) -> tuple[Any, Any]:
+    def _start(self, ctx, i: int, job: StackJob, slots, alive) -> tuple[Any, Any]:
         recv, send = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=worker_main, name=f"ctoprl-stack-{i}",
-                           args=(send, job, i, slots, os.getpid(), self.options))
+                           args=(send, job, i, slots, alive, self.options, dict(os.environ)))
         proc.start()
         send.close()
         return proc, recv

@@ -12,10 +12,12 @@ for the resume.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing as mp
 import os
 import pickle
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -46,6 +48,41 @@ def die_with_parent(sig: int = signal.SIGKILL) -> None:
             import ctypes  # Linux only: prctl
 
             ctypes.CDLL(None, use_errno=True).prctl(1, int(sig))  # PR_SET_PDEATHSIG
+
+
+# The module the forkserver of the worker processes imports once (it imports this one).
+WORKER_PRELOAD = "ctoprl.runs.preload"
+
+
+def worker_context():
+    """The multiprocessing context of worker processes: where the platform has one, a
+    forkserver preloaded with :data:`WORKER_PRELOAD` (started once per process, at the
+    first worker), each worker a fork of a process that has imported torch and the
+    training loop and run nothing, so no torch thread pool is inherited; else spawn (each
+    worker a fresh interpreter importing them again). A forked worker's parent is the
+    forkserver: :func:`worker_main` takes its parent's environment as it is at the
+    worker's start, and :func:`follow_parent` follows the process that asked for it."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload([WORKER_PRELOAD])
+    return ctx
+
+
+def follow_parent(alive, sig: int) -> None:
+    """Send ``sig`` to this process once ``alive`` ends: the read end of a pipe whose only
+    write end its parent holds, so when the parent dies, however it dies, or closes it.
+    A forkserver's worker is not its parent's child, so PR_SET_PDEATHSIG
+    (:func:`die_with_parent`) follows the forkserver, not the parent."""
+
+    def watch() -> None:
+        try:
+            alive.poll(None)  # nothing is ever written: it returns at the end of the pipe
+        except (OSError, ValueError):
+            return
+        os.kill(os.getpid(), sig)
+
+    threading.Thread(target=watch, name="ctoprl-follow-parent", daemon=True).start()
 
 
 # ---------------------------------------------------------------------------
@@ -163,17 +200,19 @@ def _sendable(exc: BaseException) -> BaseException | None:
     return exc
 
 
-def worker_main(conn, job: StackJob, index: int, slots, parent: int,
-                options: WorkerOptions) -> None:
-    """A worker process of the local executor: records stop signals for its life (its
-    parent passes its own on), reports its stack's progress in its slot and sends the
-    stack's outcome back."""
+def worker_main(conn, job: StackJob, index: int, slots, alive, options: WorkerOptions,
+                environ: dict[str, str]) -> None:
+    """A worker process of the local executor: takes its parent's environment
+    (``environ``), records stop signals for its life (its parent passes its own on), dies
+    with its parent (``alive``, see :func:`follow_parent`), reports its stack's progress
+    in its slot and sends the stack's outcome back."""
+    os.environ.clear()
+    os.environ.update(environ)
     if options.ignore_sigint:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     stopping.record_for_life()
     die_with_parent(options.orphan_signal)
-    if os.getppid() != parent:  # the parent died before we could ask to follow it
-        return
+    follow_parent(alive, options.orphan_signal)  # also if the parent died already
     result = stack_task(job, options, slot_reporter(slots, index))
     with contextlib.suppress(OSError, ValueError):
         conn.send(result)
