@@ -20,6 +20,40 @@ from tests.helpers import (
     launch,
 )
 
+# The pytest process's torch runs one thread, as every run the tests make (``--threads 1``,
+# ``threads=1``): in-process results equal the subprocesses' bit for bit whatever ran
+# before, and two pytest-xdist workers do not oversubscribe the cores.
+TEST_THREADS = 1
+
+
+def pytest_configure(config):
+    torch.set_num_threads(TEST_THREADS)
+
+
+@pytest.fixture(autouse=True)
+def _threads_as_they_were():
+    """Every test starts at TEST_THREADS: one that sets torch's threads (``train`` does)
+    leaves nothing to the next."""
+    yield
+    if torch.get_num_threads() != TEST_THREADS:
+        torch.set_num_threads(TEST_THREADS)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``--dist loadgroup``) the tests that share an expensive fixture
+    (one defined here or in a test module, session- or module-scoped) run on one worker,
+    which makes it once: a session fixture's tests form one group, a module fixture's
+    tests one group per module."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs_by_name = info.name2fixturedefs.values() if info is not None else ()
+        shared = [d for defs in defs_by_name for d in defs[-1:]
+                  if d.scope in ("session", "module") and d.baseid.startswith("tests")]
+        if shared:
+            first = min(shared, key=lambda d: d.scope != "session")  # a session one first
+            key = first.argname if first.scope == "session" else item.module.__name__
+            item.add_marker(pytest.mark.xdist_group(key))
+
 
 @pytest.fixture
 def restore_threads():

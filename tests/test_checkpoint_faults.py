@@ -18,6 +18,7 @@ from ctoprl.cli import main as cli_main
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.logs import CsvLog
 from ctoprl.storage.runfolder import read_status
+from ctoprl.training.api import configure_torch
 from ctoprl.training.trainer import OutputError, Trainer
 from tests.helpers import RESUME_EVAL as EVAL
 from tests.helpers import RESUME_EVERY as EVERY
@@ -58,6 +59,7 @@ def faulty_dump(monkeypatch, on_call: int, error: BaseException):
 def test_kill_while_writing_leaves_previous_checkpoint(runs, tmp_path, monkeypatch):
     out = tmp_path / "run"
     faulty_dump(monkeypatch, 2, SimulatedKill())
+    configure_torch(config())  # as train() does: one thread, as the reference ran
     trainer = Trainer.fresh([config()], [out], progress=False, tensorboard=False)
     with pytest.raises(SimulatedKill):
         trainer.run()
