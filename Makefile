@@ -16,7 +16,7 @@ TORCH_FROM := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX),)
 LATEST ?= .venv-latest
 LATEST_TORCH ?= torch==2.13.0
 
-.PHONY: setup demo test test-fast test-latest lock lint bench bench-setup lock-bench clean
+.PHONY: setup demo test test-fast test-random test-latest lock lint bench bench-setup lock-bench clean
 
 # Everything from the lock, torch first (a plain `torch` pulls a multi-GB CUDA build), the
 # package built without build isolation so that its build backend is the locked one too;
@@ -38,11 +38,26 @@ demo: setup
 		--random-steps 5000 --eval-every 2500 --eval-episodes 5 --out runs/demo --overwrite
 	@echo "plots: runs/demo/learning_curve.png runs/demo/beta.png"
 
+# The suite on PYTEST_WORKERS pytest-xdist workers (0: in this process alone); the tests
+# that share an expensive fixture run on one worker (tests/conftest.py). A fixed order
+# (pytest-randomly off; `make test-random` shuffles it, its seed printed at the top), and
+# the 15 slowest tests at the end.
+PYTEST_WORKERS ?= 2
+PYTEST := $(PY) -m pytest -q -p no:randomly -n $(PYTEST_WORKERS) --dist loadgroup
+
 test: setup
-	$(PY) -m pytest -q --durations=15
+	$(PYTEST) --durations=15
 
 test-fast: setup
-	$(PY) -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
+
+# The whole suite in a random order (another order each time, its seed in the command
+# line make prints; `make test-random SEED=N` repeats the order of seed N): no test may
+# depend on another's side effects.
+SEED ?= $(shell od -An -N2 -tu2 /dev/urandom | tr -d ' ')
+test-random: setup
+	$(PY) -m pytest -q -p randomly -n $(PYTEST_WORKERS) --dist loadgroup \
+		-p no:cacheprovider --randomly-seed=$(SEED) --durations=15
 
 # The suite against the newest releases (no lock), in a venv of its own: an upstream
 # release that breaks ctoprl shows here without breaking `make test`.
@@ -53,7 +68,7 @@ test-latest:
 	$(LATEST)/bin/python -m pip install -q $(TORCH_FROM) $(LATEST_TORCH)
 	$(LATEST)/bin/python -m pip install -q -e ".[dev,ray,video,wandb,dmc]"
 	$(LATEST)/bin/python -m pip list --format=freeze > $(LATEST)/versions.txt
-	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider
+	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider -p no:randomly
 
 # A new lock: frozen from the newest releases once the whole suite passes on them.
 lock: test-latest
