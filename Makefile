@@ -38,12 +38,12 @@ demo: setup
 		--random-steps 5000 --eval-every 2500 --eval-episodes 5 --out runs/demo --overwrite
 	@echo "plots: runs/demo/learning_curve.png runs/demo/beta.png"
 
-# The suite on PYTEST_WORKERS pytest-xdist workers (0: in this process alone); the tests
-# that share an expensive fixture run on one worker (tests/conftest.py). A fixed order
+# The suite on PYTEST_WORKERS pytest-xdist workers (0: in this process alone), each test
+# file on one worker (--dist loadfile: a module fixture is made once). A fixed order
 # (pytest-randomly off; `make test-random` shuffles it, its seed printed at the top), and
 # the 15 slowest tests at the end.
 PYTEST_WORKERS ?= 2
-PYTEST := $(PY) -m pytest -q -p no:randomly -n $(PYTEST_WORKERS) --dist loadgroup
+PYTEST := $(PY) -m pytest -q -p no:randomly -n $(PYTEST_WORKERS) --dist loadfile
 
 test: setup
 	$(PYTEST) --durations=15
@@ -56,7 +56,7 @@ test-fast: setup
 # depend on another's side effects.
 SEED ?= $(shell od -An -N2 -tu2 /dev/urandom | tr -d ' ')
 test-random: setup
-	$(PY) -m pytest -q -p randomly -n $(PYTEST_WORKERS) --dist loadgroup \
+	$(PY) -m pytest -q -p randomly -n $(PYTEST_WORKERS) --dist loadfile \
 		-p no:cacheprovider --randomly-seed=$(SEED) --durations=15
 
 # The suite against the newest releases (no lock), in a venv of its own: an upstream

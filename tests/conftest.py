@@ -39,22 +39,6 @@ def _threads_as_they_were():
         torch.set_num_threads(TEST_THREADS)
 
 
-def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist (``--dist loadgroup``) the tests that share an expensive fixture
-    (one defined here or in a test module, session- or module-scoped) run on one worker,
-    which makes it once: a session fixture's tests form one group, a module fixture's
-    tests one group per module."""
-    for item in items:
-        info = getattr(item, "_fixtureinfo", None)
-        defs_by_name = info.name2fixturedefs.values() if info is not None else ()
-        shared = [d for defs in defs_by_name for d in defs[-1:]
-                  if d.scope in ("session", "module") and d.baseid.startswith("tests")]
-        if shared:
-            first = min(shared, key=lambda d: d.scope != "session")  # a session one first
-            key = first.argname if first.scope == "session" else item.module.__name__
-            item.add_marker(pytest.mark.xdist_group(key))
-
-
 @pytest.fixture
 def restore_threads():
     """torch's thread count as it was before the test (``--threads`` sets it)."""
