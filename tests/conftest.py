@@ -20,6 +20,24 @@ from tests.helpers import (
     launch,
 )
 
+# The pytest process's torch runs one thread, as every run the tests make (``--threads 1``,
+# ``threads=1``): in-process results equal the subprocesses' bit for bit whatever ran
+# before, and two pytest-xdist workers do not oversubscribe the cores.
+TEST_THREADS = 1
+
+
+def pytest_configure(config):
+    torch.set_num_threads(TEST_THREADS)
+
+
+@pytest.fixture(autouse=True)
+def _threads_as_they_were():
+    """Every test starts at TEST_THREADS: one that sets torch's threads (``train`` does)
+    leaves nothing to the next."""
+    yield
+    if torch.get_num_threads() != TEST_THREADS:
+        torch.set_num_threads(TEST_THREADS)
+
 
 @pytest.fixture
 def restore_threads():
