@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from . import sac_family as sac  # the SAC family's learners, defaults and check
 from .config_values import (  # noqa: F401 - re-exported: the config's readers of text values
     check_wandb_names,
     load_config_file,
@@ -27,7 +28,7 @@ from .config_values import (  # noqa: F401 - re-exported: the config's readers o
 )
 from .errors import ConfigError  # re-exported here
 
-ALGOS = ("td3", "top-td3", "ctop", "ctop-bias")
+ALGOS = ("td3", "top-td3", "ctop", "ctop-bias", *sac.SAC_ALGOS)
 SPSA_SCHEDULES = ("ewma", "spall")
 SPSA_PERTURBATIONS = ("normal", "bernoulli")
 NO_BOUND = "none"  # beta_min/beta_max: no bound (None: the schedule's default bound)
@@ -127,7 +128,8 @@ class TrainConfig:
     # Every int/float field carries a Range (metadata "range") that validate() checks, and
     # every field a role (metadata "role", see ROLES above).
     # --- run ---
-    algo: str = _text("ctop", "learner: td3, top-td3, ctop or ctop-bias", AGENT)
+    algo: str = _text("ctop", "learner: td3, top-td3, ctop, ctop-bias, sac, top-sac or "
+                              "ctop-sac", AGENT)
     env: str = _text("Hopper-v5", "Gymnasium env id (Box actions)", ENV)
     env_kwargs: str = _text(
         "{}", 'keyword arguments of gymnasium.make as JSON, e.g. \'{"ctrl_cost_weight": 0.05}\' '
@@ -140,10 +142,10 @@ class TrainConfig:
 
     # --- common TD3-family (SPEC section 1) ---
     random_steps: int | None = _opt(
-        None, "first env steps with uniform random actions (td3 25000, top 25000)",
+        None, "first env steps with uniform random actions (td3 25000, top 25000, sac 10000)",
         NON_NEGATIVE, SCHEDULE)
     learning_starts: int | None = _opt(
-        None, "updates start once this many steps are stored (td3 25000, top 1000)",
+        None, "updates start once this many steps are stored (td3 25000, top 1000, sac 10000)",
         NON_NEGATIVE, SCHEDULE)
     batch_size: int = _opt(256, "minibatch size", COUNT, LEARNER, cost=True)
     gamma: float = _opt(0.99, "discount", UNIT, LEARNER)
@@ -151,8 +153,8 @@ class TrainConfig:
                       LEARNER)
     actor_lr: float = _opt(3e-4, "Adam learning rate of the actor", POSITIVE, LEARNER)
     critic_lr: float = _opt(3e-4, "Adam learning rate of the critics", POSITIVE, LEARNER)
-    policy_delay: int = _opt(2, "actor and targets update every n-th critic update", COUNT,
-                             LEARNER, cost=True)
+    policy_delay: int = _opt(2, "actor and targets update every n-th critic update (TD3 "
+                                "family; the SAC family's is 1)", COUNT, LEARNER, cost=True)
     exploration_noise: float = _opt(0.1, "std of Gaussian action noise while training",
                                     NON_NEGATIVE, SCHEDULE)
     target_noise: float = _opt(0.2, "std of target policy smoothing", NON_NEGATIVE, LEARNER)
@@ -164,6 +166,10 @@ class TrainConfig:
     critic_hidden: str | None = _text(
         None, "critic hidden sizes (td3 256,256; top 256,256,256)", LEARNER, cost=True)
 
+    alpha_lr: float = _opt(sac.ALPHA_LR, "SAC family (SPEC 9): Adam lr of the temperature",
+                           POSITIVE, LEARNER)
+    soft_target: bool = _text(True, "top-sac, ctop-sac: -alpha log pi' in the quantile target "
+                                    "(false: the TOP reference's TOP-RAD target)", LEARNER)
     # --- TOP critics (SPEC section 3) ---
     n_quantiles: int = _opt(50, "quantiles per TOP critic", COUNT, LEARNER, cost=True)
     kappa: float = _opt(1.0, "quantile Huber threshold", POSITIVE, LEARNER)
@@ -262,7 +268,7 @@ class TrainConfig:
     # ---- derived values --------------------------------------------------
     @property
     def is_top(self) -> bool:
-        return self.algo in ("top-td3", "ctop", "ctop-bias")
+        return self.algo in ("top-td3", "ctop", "ctop-bias", "top-sac", "ctop-sac")
 
     def resolved(self) -> TrainConfig:
         """A copy with every algorithm-dependent default filled in and checked."""
@@ -311,6 +317,7 @@ class TrainConfig:
         parse_arms(self.bandit_arms)
         if parse_beta_init(self.beta_init)[0] == "uniform" and self.algo == "ctop-bias":
             raise ConfigError(f"--beta-init of ctop-bias must be a number, got {self.beta_init!r}")
+        sac.check_sac_options(self)
         check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
 
     def check_spsa_choices(self) -> None:
@@ -352,7 +359,7 @@ def _resolve_spsa(config: TrainConfig) -> None:
     spall = config.spsa_schedule == "spall"
     if config.spsa_perturbation is None:
         config.spsa_perturbation = "bernoulli" if spall else "normal"
-    defaults = SPALL_BOUNDS if spall and config.algo == "ctop" else (None, None)
+    defaults = SPALL_BOUNDS if spall and config.algo in sac.SPSA_LEARNERS else (None, None)
     own = ALGO_DEFAULTS.get(config.algo, {})  # an algorithm's own default bounds stay its
     for name, default in zip(("beta_min", "beta_max"), defaults):
         value = getattr(config, name)
@@ -417,14 +424,15 @@ def field_names(*roles: str) -> tuple[str, ...]:
 def stack_key(config: TrainConfig) -> tuple:
     """Agents with equal keys share shapes, math and schedule, so they can share a stack:
     the kind of critic (TD3's or TOP's) and every field of a shared role (STACK_ROLES)."""
-    return (config.is_top, *(getattr(config, name) for name in field_names(*STACK_ROLES)))
+    return (sac.family_of(config), config.is_top,
+            *(getattr(config, name) for name in field_names(*STACK_ROLES)))
 
 
 def cost_key(config: TrainConfig, threads: int) -> tuple:
     """Stacks with equal keys cost the same per agent and update (env dims aside): the
     kind of critic, the threads and every field marked ``cost``."""
-    costly = (f.name for f in fields(TrainConfig) if f.metadata["cost"])
-    return (config.is_top, threads, *(getattr(config, name) for name in costly))
+    costly = [getattr(config, f.name) for f in fields(TrainConfig) if f.metadata["cost"]]
+    return (sac.family_of(config), config.is_top, threads, *costly)
 
 
 RESUME_MUTABLE = field_names(*RESUME_MUTABLE_ROLES)
@@ -484,7 +492,7 @@ ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
     "td3": dict(random_steps=25_000, learning_starts=25_000,
                 actor_hidden="256,256", critic_hidden="256,256"),
     "top-td3": dict(_TOP_DEFAULTS), "ctop": dict(_TOP_DEFAULTS),
-    "ctop-bias": dict(_TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"),
+    "ctop-bias": dict(_TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"), **sac.DEFAULTS,
 }
 
 

@@ -23,9 +23,12 @@ from typing import Any
 
 from .config import NOT_IDENTITY_ROLES, ConfigError, TrainConfig
 
-SPSA_ALGOS = ("ctop",)  # the learners that learn beta by SPSA (SPEC section 4)
-BANDIT_ALGOS = ("top-td3",)
-TOP_ALGOS = ("top-td3", "ctop", "ctop-bias")  # distributional critics (SPEC section 3)
+SPSA_ALGOS = ("ctop", "ctop-sac")  # the learners that learn beta by SPSA (SPEC 4, 9.3)
+BANDIT_ALGOS = ("top-td3", "top-sac")
+# distributional critics (SPEC sections 3, 9.2)
+TOP_ALGOS = ("top-td3", "ctop", "ctop-bias", "top-sac", "ctop-sac")
+SAC_ALGOS = ("sac", "top-sac", "ctop-sac")  # the SAC family (SPEC section 9)
+TD3_ALGOS = ("td3", "top-td3", "ctop", "ctop-bias")
 BETA_BAR_ALGOS = SPSA_ALGOS + ("ctop-bias",)  # a learned beta_bar with its init and bounds
 
 
@@ -48,6 +51,11 @@ USED_WHEN: dict[str, Callable[[TrainConfig], bool]] = {
                     lambda c: c.algo in SPSA_ALGOS and c.spsa_schedule == "spall"),
     "spsa_delta_clip": lambda c: c.algo in SPSA_ALGOS and c.spsa_perturbation == "normal",
     "bias_lr": _algo_in(("ctop-bias",)),
+    # the TD3 family's deterministic actor and its noise; the SAC family's temperature
+    **dict.fromkeys(("policy_delay", "exploration_noise", "target_noise",
+                     "target_noise_clip"), _algo_in(TD3_ALGOS)),
+    "alpha_lr": _algo_in(SAC_ALGOS),
+    "soft_target": _algo_in(("top-sac", "ctop-sac")),
 }
 
 

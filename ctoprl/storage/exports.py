@@ -60,6 +60,8 @@ def named_tensors(stacks: dict[str, torch.Tensor], actor: MLPLayout,
     named per-layer tensors without the stack axis (contiguous copies)."""
     out: dict[str, torch.Tensor] = {}
     for network, (key, row) in NETWORKS.items():
+        if key not in stacks:  # the SAC family has no target actor
+            continue
         layout = actor if key.startswith("actor") else critic
         layers = layout.unflatten(stacks[key][row:row + 1].detach().cpu())
         for name, tensor in zip(layer_names(network, layout), layers):
@@ -68,11 +70,15 @@ def named_tensors(stacks: dict[str, torch.Tensor], actor: MLPLayout,
 
 
 def flat_stacks(tensors: dict[str, torch.Tensor], actor: MLPLayout, critic: MLPLayout,
-                where: str) -> dict[str, torch.Tensor]:
+                where: str, networks: dict[str, int] | None = None) -> dict[str, torch.Tensor]:
     """The inverse of :func:`named_tensors`; CheckpointError naming ``where`` if a tensor
-    is missing or of another shape than the spec's networks."""
-    rows: dict[str, list[torch.Tensor]] = {key: [] for key in NETWORK_ROWS}
+    is missing or of another shape than the spec's networks. ``networks``: the state keys
+    the spec's family saves, with their rows (default :data:`NETWORK_ROWS`, the TD3
+    family's)."""
+    rows: dict[str, list[torch.Tensor]] = {key: [] for key in (networks or NETWORK_ROWS)}
     for network, (key, _) in NETWORKS.items():
+        if key not in rows:
+            continue
         layout = actor if key.startswith("actor") else critic
         names = layer_names(network, layout)
         missing = [n for n in names if n not in tensors]

@@ -31,6 +31,12 @@ EPISODE_END_COLUMNS = ("q_bias",)
 TRAIN_COLUMNS = ("env_step", "critic_loss", "actor_loss", "q_mean", "steps_per_s")
 
 
+def train_columns(extra: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """train.csv's header: SPEC 7's columns with a family's ``extra`` (the SAC family's
+    alpha and entropy, SPEC 9.1) before steps_per_s."""
+    return (*TRAIN_COLUMNS[:-1], *extra, TRAIN_COLUMNS[-1])
+
+
 def versions() -> dict[str, str]:
     """The versions that decide a run's numbers (read from the installed metadata)."""
     found = {"ctoprl": __version__}
@@ -108,9 +114,10 @@ class RunLogger:
 
     def __init__(self, run_dir: Path, controller_columns: tuple[str, ...],
                  tensorboard: bool = True, positions: dict[str, int] | None = None,
-                 purge_step: int | None = None):
+                 purge_step: int | None = None, train_extra: tuple[str, ...] = ()):
         """``positions`` (a resume): the CSV offsets of a checkpoint (see :meth:`positions`);
-        ``purge_step``: TensorBoard drops the earlier events from this step on."""
+        ``purge_step``: TensorBoard drops the earlier events from this step on;
+        ``train_extra``: train.csv's columns of the learner's family (:func:`train_columns`)."""
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         pos = positions or {}
@@ -118,7 +125,8 @@ class RunLogger:
         self.episodes = CsvLog(self.run_dir / "episodes.csv",
                                EPISODE_COLUMNS + tuple(controller_columns)
                                + EPISODE_END_COLUMNS, pos.get("episodes"))
-        self.train = CsvLog(self.run_dir / "train.csv", TRAIN_COLUMNS, pos.get("train"))
+        self.train = CsvLog(self.run_dir / "train.csv", train_columns(train_extra),
+                            pos.get("train"))
         self.tb = None
         self.tracker: WandbRun | None = None  # a W&B copy of every scalar TensorBoard gets
         if tensorboard:

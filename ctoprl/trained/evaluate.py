@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..algo.learner import make_act_fn
+from ..algo.families import deterministic_act_fn
 from ..config import ConfigError
 from ..training.envs import env_dims, make_env
 from ..training.evaluation import evaluate_policies
@@ -51,7 +51,7 @@ def evaluate_policy(policy: Policy, episodes: int = 10, seed: int = 0,
         check_env_fits(policy, envs[0])
         if video_dir is not None:
             envs = [StateRecorder(env) for env in envs]
-        returns = evaluate_policies(make_act_fn(policy.spec), policy.actor, [envs],
+        returns = evaluate_policies(deterministic_act_fn(policy.spec), policy.actor, [envs],
                                     [policy.scaler], [seed], 0, policy.device)[0]
     finally:
         for env in envs:

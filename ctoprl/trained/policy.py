@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ..algo.learner import make_act_fn
+from ..algo.families import deterministic_act_fn
 from ..config import parse_env_kwargs
 from ..storage.checkpoints import CheckpointError, reason
 from ..training.device import resolve_device
@@ -75,7 +75,7 @@ class Policy:
         self.actor = saved.stacks["actor"].to(self.device)
         self.action_space = action_space
         self.scaler = ActionScaler(action_space)
-        self._act = make_act_fn(saved.spec)
+        self._act = deterministic_act_fn(saved.spec)  # SAC family: tanh(mean)
 
     def __call__(self, obs: Any) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32)

@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 
-from ..algo.learner import LearnerSpec
+from ..algo.families import Spec, network_rows
 from ..config import ConfigError
 from ..storage.checkpoints import (
     MODEL_FORMAT,
@@ -49,7 +49,7 @@ def note(message: str) -> None:
 class SavedAgent:
     """One agent's networks as a file holds them, and where they came from."""
 
-    spec: LearnerSpec
+    spec: Spec  # a LearnerSpec (TD3 family) or a SACSpec
     config: dict[str, Any]
     stacks: dict[str, torch.Tensor]  # actor/actor_target [1, P], critic/critic_target [2, P]
     env_step: int
@@ -59,12 +59,12 @@ class SavedAgent:
     export: dict[str, Any] | None = None  # an export's config.json
 
 
-def networks_of(spec: LearnerSpec, tensors: dict[str, Any], where: str) -> dict[str, torch.Tensor]:
+def networks_of(spec: Spec, tensors: dict[str, Any], where: str) -> dict[str, torch.Tensor]:
     """The saved layout's networks out of ``tensors`` (a model's networks, a snapshot's
     state): CheckpointError naming ``where`` unless each is a tensor ``[rows, P]`` of
-    the spec's networks."""
+    the spec's networks (its family's: the SAC family has no target actor)."""
     stacks = {}
-    for key, rows in NETWORK_ROWS.items():
+    for key, rows in network_rows(spec).items():
         layout = spec.actor_layout if key.startswith("actor") else spec.critic_layout
         value = tensors.get(key)
         if (not isinstance(value, torch.Tensor)
@@ -76,14 +76,14 @@ def networks_of(spec: LearnerSpec, tensors: dict[str, Any], where: str) -> dict[
     return stacks
 
 
-def _spec_and_config(data: dict[str, Any]) -> tuple[LearnerSpec, dict[str, Any]]:
+def _spec_and_config(data: dict[str, Any]) -> tuple[Spec, dict[str, Any]]:
     spec, config = spec_from_dict(data["spec"]), dict(data["config"])
     if not isinstance(config["env"], str):
         raise TypeError("the env id is not a string")
     return spec, config
 
 
-def _legacy_networks(spec: LearnerSpec, data: dict[str, Any]) -> dict[str, torch.Tensor]:
+def _legacy_networks(spec: Spec, data: dict[str, Any]) -> dict[str, torch.Tensor]:
     """ctoprl-model-1: each network a list of per-layer tensors ``[W0, b0, ...]``."""
     return {key: (spec.actor_layout if key.startswith("actor") else spec.critic_layout)
             .flatten(data[key]) for key in NETWORK_ROWS}
@@ -129,7 +129,8 @@ def load_export(folder: Path) -> SavedAgent:
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise CheckpointError(f"{where}: config.json is incomplete ({reason(exc)})") from None
     model = f"model {str(folder / MODEL_FILE)!r}"
-    stacks = flat_stacks(tensors, spec.actor_layout, spec.critic_layout, model)
+    stacks = flat_stacks(tensors, spec.actor_layout, spec.critic_layout, model,
+                         network_rows(spec))
     return SavedAgent(spec, config, networks_of(spec, stacks, model), env_step, "export",
                       folder, None, meta)
 

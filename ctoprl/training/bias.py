@@ -17,7 +17,7 @@ import sys
 import torch
 
 from ..algo.bias import bias_horizon, critic_bias
-from ..algo.learner import critic_mean, select_agents
+from ..algo.learner import critic_mean
 from .stack import Stack
 
 
@@ -58,6 +58,6 @@ class EpisodeBias:
         action = replay.data["action"][i].index_select(0, index)
         rewards = replay.data["reward"][i].index_select(0, index).cpu().numpy()
         terminated = bool(replay.data["terminated"][i, index[-1]] > 0)
-        critic = select_agents(self.stack.state, [i])["critic"]
+        critic = self.stack.select([i])["critic"]
         values = critic_mean(self.stack.spec, critic, obs.unsqueeze(0), action.unsqueeze(0))
         return critic_bias(values[0].cpu().numpy(), rewards, terminated, self.gamma)

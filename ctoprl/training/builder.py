@@ -17,7 +17,9 @@ from ..algo.controllers import (
     OptimismController,
     SPSAController,
 )
+from ..algo.families import Spec
 from ..algo.learner import LearnerSpec
+from ..algo.sac import SACSpec
 from ..algo.spsa import ClockedSPSA
 from ..config import (
     ConfigError,
@@ -27,12 +29,15 @@ from ..config import (
     parse_beta_init,
     parse_sizes,
 )
+from ..sac_family import SPSA_LEARNERS, family_of
 
 DEFAULT_EPISODE_STEPS = 1000  # H of SPEC 8.1 for an env without a time limit
 
 
-def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec:
+def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> Spec:
     """The shapes and the math of ``config``'s update for an env of these dimensions."""
+    if family_of(config) == "sac":
+        return sac_spec(config, obs_dim, act_dim)
     return LearnerSpec(
         kind="top" if config.is_top else "td3",
         obs_dim=obs_dim, act_dim=act_dim,
@@ -46,15 +51,29 @@ def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec
     )
 
 
+def sac_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> SACSpec:
+    """The SAC family's spec (SPEC section 9): TOP's quantile critics for top-sac and
+    ctop-sac; target entropy -act_dim."""
+    return SACSpec(
+        kind="top" if config.is_top else "sac", obs_dim=obs_dim, act_dim=act_dim,
+        actor_hidden=parse_sizes(config.actor_hidden),
+        critic_hidden=parse_sizes(config.critic_hidden),
+        n_quantiles=config.n_quantiles if config.is_top else 1,
+        gamma=config.gamma, tau=config.tau, actor_lr=config.actor_lr,
+        critic_lr=config.critic_lr, alpha_lr=config.alpha_lr, kappa=config.kappa,
+        sigma_eps=config.sigma_eps, soft_target=bool(config.soft_target) or not config.is_top,
+        precision=config.precision)
+
+
 def make_controller(config: TrainConfig, rng: np.random.Generator) -> OptimismController:
     """The optimism controller of a resolved config's algorithm, drawing from ``rng``."""
-    if config.algo == "td3":
+    if config.algo in ("td3", "sac"):
         return NoController()
-    if config.algo == "top-td3":
+    if config.algo in ("top-td3", "top-sac"):
         return ExpWeightsBandit(parse_arms(config.bandit_arms), lr=config.bandit_lr,
                                 window=config.feedback_window, decay=config.bandit_decay,
                                 rng=rng)
-    if config.algo == "ctop":
+    if config.algo in SPSA_LEARNERS:  # cTOP, and cTOP-SAC (SPEC 9.3)
         kind, lo, hi = parse_beta_init(config.beta_init)
         common = dict(eta=config.spsa_lr, rho=config.spsa_decay, c=config.spsa_c,
                       delta_clip=config.spsa_delta_clip,
@@ -88,7 +107,7 @@ def default_stability(config: TrainConfig, episode_steps: int | None) -> float:
 def resolve_stability(config: TrainConfig, env) -> TrainConfig:
     """``config`` with spall's A resolved from ``env``'s episode limit when it is unset:
     done once, where a run starts; the value goes into config.json and a resume keeps it."""
-    spall = config.algo == "ctop" and config.spsa_schedule == "spall"
+    spall = config.algo in SPSA_LEARNERS and config.spsa_schedule == "spall"
     if not spall or config.spsa_stability is not None:
         return config
     limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)

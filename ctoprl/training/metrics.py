@@ -9,18 +9,21 @@ import torch
 
 
 class TrainMetrics:
-    """Sums over the updates of the current log interval (critic loss, actor loss, Q) per
-    agent, the update counts (critic, actor) and the env steps, for one train.csv row."""
+    """Sums over the updates of the current log interval (critic loss, actor loss, Q, then
+    the ``extra`` metrics: the SAC family's alpha and entropy) per agent, the update counts
+    (critic, actor) and the env steps, for one train.csv row."""
 
-    def __init__(self, n: int):
-        self.n = n
-        self.sums = torch.zeros(3, n, dtype=torch.float64)
+    def __init__(self, n: int, extra: tuple[str, ...] = ()):
+        self.n, self.extra = n, tuple(extra)  # extra: per-update metrics of the family's
+        self.sums = torch.zeros(3 + len(self.extra), n, dtype=torch.float64)
         self.counts = [0, 0]
         self.start, self.steps = time.perf_counter(), 0
 
     def add(self, metrics: dict[str, torch.Tensor]) -> None:
         self.sums[0] += metrics["critic_loss"].double()
         self.sums[2] += metrics["q_mean"].double()
+        for k, name in enumerate(self.extra):
+            self.sums[3 + k] += metrics[name].double()
         self.counts[0] += 1
         if "actor_update" in metrics:
             self.sums[1] += metrics["actor_loss"].double()
@@ -33,8 +36,11 @@ class TrainMetrics:
                  else [float("nan")] * self.n)
         q_mean = (self.sums[2] / self.counts[0]).tolist()
         rate = self.steps / (time.perf_counter() - self.start)
+        extra = {name: (self.sums[3 + k] / self.counts[0]).tolist()
+                 for k, name in enumerate(self.extra)}
         return [{"env_step": env_step, "critic_loss": critic[i], "actor_loss": actor[i],
-                 "q_mean": q_mean[i], "steps_per_s": rate} for i in range(self.n)]
+                 "q_mean": q_mean[i], **{name: v[i] for name, v in extra.items()},
+                 "steps_per_s": rate} for i in range(self.n)]
 
     def start_timing(self) -> None:
         self.start, self.steps = time.perf_counter(), 0

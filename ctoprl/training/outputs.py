@@ -8,7 +8,8 @@ from typing import Any
 
 import torch
 
-from ..algo.learner import AgentState, LearnerSpec
+from ..algo.families import Spec
+from ..algo.learner import AgentState
 from ..config import ConfigError
 from ..storage.logs import LogPositionError, RunLogger
 from ..storage.runfolder import RunState, clear_run_dir, is_run_dir
@@ -25,10 +26,12 @@ class RunOutputs:
     """The outputs of the agents of one stack (``dims``: the env's observation and action
     sizes, as config.json records them)."""
 
-    def __init__(self, agents: list[Agent], spec: LearnerSpec, dims: dict[str, int],
-                 device: torch.device, tensorboard: bool = True, write_plots: bool = False):
+    def __init__(self, agents: list[Agent], spec: Spec, dims: dict[str, int],
+                 device: torch.device, tensorboard: bool = True, write_plots: bool = False,
+                 train_extra: tuple[str, ...] = ()):
         self.agents, self.spec, self.dims, self.device = agents, spec, dims, device
         self.tensorboard, self.write_plots = tensorboard, write_plots
+        self.train_extra = tuple(train_extra)  # train.csv's columns of the family's
 
     def start_fresh(self) -> None:
         """A new run in each folder (a run already there removed), every agent begun."""
@@ -36,7 +39,8 @@ class RunOutputs:
             if agent.run_dir.is_dir() and is_run_dir(agent.run_dir):
                 clear_run_dir(agent.run_dir)
         for agent in self.agents:
-            agent.logger = RunLogger(agent.run_dir, agent.controller.columns, self.tensorboard)
+            agent.logger = RunLogger(agent.run_dir, agent.controller.columns, self.tensorboard,
+                                     train_extra=self.train_extra)
             agent.logger.write_config(agent.config.to_dict(),
                                       {**self.dims, "variant": variant_record(agent.config)},
                                       self.device)
@@ -49,7 +53,8 @@ class RunOutputs:
         for agent, at in zip(self.agents, positions):
             try:
                 agent.logger = RunLogger(agent.run_dir, agent.controller.columns,
-                                         self.tensorboard, positions=at, purge_step=step + 1)
+                                         self.tensorboard, positions=at, purge_step=step + 1,
+                                         train_extra=self.train_extra)
             except LogPositionError as exc:
                 raise ConfigError(f"cannot resume {str(agent.run_dir)!r}: {exc}") from None
             agent.logger.note_resume(agent.config.to_dict(), step, self.device)

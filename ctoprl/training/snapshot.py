@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..algo.learner import AgentState, LearnerSpec, select_agents
+from ..algo.families import Spec
+from ..algo.learner import AgentState
 from ..config import TrainConfig, check_resume_config
 from ..storage.checkpoints import (
     REPLAY_FORMAT,
@@ -124,7 +125,7 @@ def agent_snapshot(agent: Agent, i: int, stack: Stack, loop: LoopCounters,
         spec=asdict(stack.spec),
         loop=LoopRecord(loop.env_step, stack.n_updates, loop.eval_index, float(loop.wall_s),
                         group_size=n, index=i),
-        state={k: v.detach().cpu() for k, v in select_agents(stack.state, [i]).items()},
+        state={k: v.detach().cpu() for k, v in stack.select([i]).items()},
         replay=ReplayRecord(replay.ptr, replay.size, replay.capacity, sorted(replay.data),
                             [(a, b) for a, b in agent.replay_chunks]),
         rng=RandomRecord(agent.update_gen.get_state(), agent.explore_rng.bit_generator.state),
@@ -182,7 +183,7 @@ def restore_agent(agent: Agent, p: Snapshot, where: str) -> None:
         restore_env(agent.env, agent.env_reset, actions, agent.obs, where)
 
 
-def check_snapshots(configs: list[TrainConfig], spec: LearnerSpec, run_dirs: list[Path],
+def check_snapshots(configs: list[TrainConfig], spec: Spec, run_dirs: list[Path],
                     step: int, snapshots: list[Snapshot]) -> None:
     """CheckpointError (or ConfigError) unless the members' snapshots of ``step`` belong to
     these configs and networks, agree with each other and match their logs on disk."""

@@ -57,7 +57,7 @@ from .snapshot import (
     saved_metrics,
     saved_next_action,
 )
-from .stack import Stack
+from .stack import make_stack
 from .stopping import Stopped, requested, signal_name, stop_on_signals
 
 DIVERGED_LOSS = 1e12
@@ -111,21 +111,22 @@ class Trainer:
             self.agents.append(agent)
             init_gens.append(init_gen)
         self.spec = learner_spec(self.c0, self.obs_dim, self.act_dim)
-        self.stack = Stack(self.spec, init_gens, [a.update_gen for a in self.agents],
-                           min(self.c0.buffer_size, self.c0.total_steps), self.device,
-                           compile=self.c0.compile)
+        self.stack = make_stack(self.spec, init_gens, [a.update_gen for a in self.agents],
+                                min(self.c0.buffer_size, self.c0.total_steps), self.device,
+                                compile=self.c0.compile)
         # The critic's bias at each episode's end (SPEC 8.3, 8.4): reads the stack only.
         self.episode_bias = EpisodeBias(self.stack, self.c0.random_steps, self.c0.gamma,
                                         self.c0.env, max_episode_steps)
         self.loop = LoopCounters()
-        self.metrics = TrainMetrics(self.n)
+        self.metrics = TrainMetrics(self.n, self.stack.extra_metrics)
         # The deterministic actions for the agents' current observations, when the last
         # update computed them (see make_update_fn's act_obs); None: the actor is called.
         self.next_action: np.ndarray | None = None
         self.checkpoints = Checkpointer(self.agents, self.stack.replay)
         self.outputs = RunOutputs(self.agents, self.spec,
                                   {"obs_dim": self.obs_dim, "act_dim": self.act_dim},
-                                  self.device, tensorboard, write_plots)
+                                  self.device, tensorboard, write_plots,
+                                  train_extra=self.stack.extra_metrics)
         self._open_logs: Callable[[], None] = self.outputs.start_fresh
 
     # -- the two ways to begin --
@@ -274,13 +275,10 @@ class Trainer:
         if t < self.c0.random_steps:
             return np.stack([a.explore_rng.uniform(-1.0, 1.0, self.act_dim)
                              for a in self.agents]).astype(np.float32)
-        if self.next_action is not None:  # computed by the last update, for these obs
-            mean = self.next_action
-        else:
-            mean = self.stack.act(np.stack([a.obs for a in self.agents]))
-        noise = np.stack([a.explore_rng.normal(0.0, self.c0.exploration_noise, self.act_dim)
-                          for a in self.agents])
-        return np.clip(mean + noise, -1.0, 1.0).astype(np.float32)
+        # next_action: the policy at these obs as the last update computed it, or None
+        return self.stack.explore(self.next_action, np.stack([a.obs for a in self.agents]),
+                                  [a.explore_rng for a in self.agents],
+                                  self.c0.exploration_noise)
 
     def _step_envs(self, t: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray,
                                                               np.ndarray, list[int]]:
@@ -311,7 +309,7 @@ class Trainer:
         betas = torch.tensor([a.beta for a in self.agents], dtype=torch.float32)
         metrics = self.stack.update(self.c0.batch_size, self.c0.policy_delay, betas, next_obs)
         self.metrics.add(metrics)
-        self.next_action = metrics["action"].numpy()
+        self.next_action = self.stack.policy_cache(metrics)
 
     def _periodic(self, bar) -> None:
         """The work due at this env step: train.csv, evaluation, checkpoint, progress."""
