@@ -202,9 +202,9 @@ def write_figures(table: ResultsTable, out: Path) -> list[Path]:
         paths.append(plot_curves(task, table.row(task), out / f"curves_{slug}.png"))
         for variant in table.algos:
             c, algo = table.cell(task, variant), table.algo_of(variant)
-            if algo in ("ctop", "ctop-bias"):  # both learn a beta_bar
+            if algo in ("ctop", "ctop-bias", "ctop-sac"):  # each learns a beta_bar
                 p = plot_ctop_beta(task, c.runs, out / f"beta_{variant}_{slug}.png", c.label)
-            elif algo == "top-td3":
+            elif algo in ("top-td3", "top-sac"):  # the bandit's arms
                 p = plot_top_arms(task, c.runs, out / f"arms_{variant}_{slug}.png", c.label)
             else:
                 continue

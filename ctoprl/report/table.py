@@ -24,8 +24,9 @@ from ..variants import variant_label
 from .formatting import fmt_steps
 from .load import RunRecord
 
-ALGO_ORDER = ("ctop", "top-td3", "td3")
-ALGO_LABELS = {"ctop": "cTOP", "top-td3": "TOP-TD3", "td3": "TD3", "ctop-bias": "cTOP-bias"}
+ALGO_ORDER = ("ctop", "top-td3", "td3", "ctop-sac", "top-sac", "sac")
+ALGO_LABELS = {"ctop": "cTOP", "top-td3": "TOP-TD3", "td3": "TD3", "ctop-bias": "cTOP-bias",
+               "sac": "SAC", "top-sac": "TOP-SAC", "ctop-sac": "cTOP-SAC"}
 PAPER_TASKS = ("Hopper", "Walker2d", "HalfCheetah")
 # SPEC section 6: paper Table 1, 1M steps, 5 seeds, -v2 tasks.
 PAPER_TABLE: dict[tuple[str, str], tuple[float, float]] = {

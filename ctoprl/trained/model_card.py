@@ -14,7 +14,25 @@ ALGORITHMS = {
             "learned online by one-sided SPSA",
     "ctop-bias": "ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose optimism beta moves towards an "
                  "unbiased critic, from the critics' mean against the observed returns",
+    "sac": "SAC (Haarnoja et al. 2018) with a learned temperature and Stable-Baselines3's "
+           "defaults (ctoprl SPEC 9.1)",
+    "top-sac": "TOP-SAC (ctoprl SPEC 9.2): SAC with TOP's quantile critics and an optimism "
+               "beta picked per episode by a bandit",
+    "ctop-sac": "cTOP-SAC (ctoprl SPEC 9.3): TOP-SAC whose optimism beta is learned online "
+                "by SPSA",
 }
+
+
+def _actor_text(spec: dict[str, Any]) -> str:
+    """The actor's shape: a deterministic tanh actor, or SAC's Gaussian head (a spec with a
+    temperature's learning rate: its last layer holds the mean, then log_std)."""
+    if "alpha_lr" in spec:
+        act = spec["act_dim"]
+        return (f"actor {_sizes(spec['obs_dim'], spec['actor_hidden'], 2 * act)} (ReLU; a "
+                f"tanh-squashed Gaussian: outputs 0-{act - 1} the mean, {act}-{2 * act - 1} "
+                "log_std clamped to [-20, 2]; the policy acts by tanh(mean))")
+    return f"actor {_sizes(spec['obs_dim'], spec['actor_hidden'], spec['act_dim'])} (ReLU, " \
+           "tanh output)"
 
 
 def command_text(argv: Any) -> str | None:
@@ -54,11 +72,11 @@ def _facts(config: dict[str, Any]) -> list[tuple[str, str]]:
     env_versions = ", ".join(f"{name} {trained[name]}" for name in ("gymnasium", "mujoco")
                              if name in trained)
     critic_out = spec["n_quantiles"] if spec["kind"] == "top" else 1
-    nets = (f"actor {_sizes(spec['obs_dim'], spec['actor_hidden'], spec['act_dim'])} (ReLU, "
-            f"tanh output); two critics "
+    nets = (f"{_actor_text(spec)}; two critics "
             f"{_sizes(spec['obs_dim'] + spec['act_dim'], spec['critic_hidden'], critic_out)}"
             + (f" ({critic_out} quantiles)" if spec["kind"] == "top" else "")
-            + "; with their target networks")
+            + ("; with their target networks" if "alpha_lr" not in spec
+               else "; with the critics' targets (SAC has no target actor)"))
     step = (f"{config['env_step']} (the final model)" if source["kind"] == "final model"
             else f"{config['env_step']} (checkpoint {source['file']}; the run was set to "
                  f"{source['total_steps']})")
@@ -100,7 +118,8 @@ def model_card(config: dict[str, Any], tensor_names: list[str]) -> str:
               "## Files", "",
               "- `model.safetensors`: the networks as named tensors "
               f"({len(tensor_names)}: `actor.<i>.weight` `[in, out]`, `actor.<i>.bias`, "
-              "`critic1.*`, `critic2.*` and the `*_target` copies; a layer computes "
+              "`critic1.*`, `critic2.*` and the `*_target` copies (the SAC family: "
+              "the critics' only); a layer computes "
               "`x @ weight + bias`); safetensors holds no code.",
               "- `config.json`: the resolved config, the learner spec, the env's action "
               "bounds, the evaluation and the versions.", ""]
