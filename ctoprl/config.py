@@ -1,9 +1,9 @@
 """Typed configuration for one training run, with the SPEC's defaults.
 
 Every field is a command-line option (its name in kebab case) and a key of a
-``--config`` YAML/JSON file. Fields left at ``None`` take the algorithm's
-default from :data:`ALGO_DEFAULTS` when the config is resolved, so that TD3's
-25k/25k warm-up and TOP's 25k/1k follow the algorithm without the user having
+``--config`` YAML/JSON file. Fields left at ``None`` take the learner's default (its
+registry entry's ``defaults``, :mod:`ctoprl.learners`) when the config is resolved, so
+that TD3's 25k/25k warm-up and TOP's 25k/1k follow the algorithm without the user having
 to know them.
 """
 
@@ -16,8 +16,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from . import sac_family as sac  # the SAC family's learners, defaults and check
 from .config_values import (  # noqa: F401 - re-exported: the config's readers of text values
+    NO_BOUND,
+    beta_bound,
     check_wandb_names,
     load_config_file,
     parse_arms,
@@ -27,12 +28,14 @@ from .config_values import (  # noqa: F401 - re-exported: the config's readers o
     parse_tags,
 )
 from .errors import ConfigError  # re-exported here
+from .learners import DEFAULT as DEFAULT_LEARNER
+from .learners import find as find_learner  # noqa: F401 - re-exported: the registry's
+from .learners import learner  # look-ups, for the layers above
+from .learners import names as learner_names  # noqa: F401
 
-ALGOS = ("td3", "top-td3", "ctop", "ctop-bias", *sac.SAC_ALGOS)
 SPSA_SCHEDULES = ("ewma", "spall")
 SPSA_PERTURBATIONS = ("normal", "bernoulli")
-NO_BOUND = "none"  # beta_min/beta_max: no bound (None: the schedule's default bound)
-SPALL_BOUNDS = (-1.0, 1.0)  # cTOP's default beta_min, beta_max under spall (SPEC 8.1)
+SPALL_BOUNDS = (-1.0, 1.0)  # an SPSA learner's default beta_min, beta_max under spall (8.1)
 
 
 @dataclass(frozen=True)
@@ -128,8 +131,7 @@ class TrainConfig:
     # Every int/float field carries a Range (metadata "range") that validate() checks, and
     # every field a role (metadata "role", see ROLES above).
     # --- run ---
-    algo: str = _text("ctop", "learner: td3, top-td3, ctop, ctop-bias, sac, top-sac or "
-                              "ctop-sac", AGENT)
+    algo: str = _text(DEFAULT_LEARNER, "learner", AGENT)  # --help lists the registered learners
     env: str = _text("Hopper-v5", "Gymnasium env id (Box actions)", ENV)
     env_kwargs: str = _text(
         "{}", 'keyword arguments of gymnasium.make as JSON, e.g. \'{"ctrl_cost_weight": 0.05}\' '
@@ -153,8 +155,8 @@ class TrainConfig:
                       LEARNER)
     actor_lr: float = _opt(3e-4, "Adam learning rate of the actor", POSITIVE, LEARNER)
     critic_lr: float = _opt(3e-4, "Adam learning rate of the critics", POSITIVE, LEARNER)
-    policy_delay: int = _opt(2, "actor and targets update every n-th critic update (TD3 "
-                                "family; the SAC family's is 1)", COUNT, LEARNER, cost=True)
+    policy_delay: int = _opt(2, "actor and targets update every n-th critic update", COUNT,
+                             LEARNER, cost=True)
     exploration_noise: float = _opt(0.1, "std of Gaussian action noise while training",
                                     NON_NEGATIVE, SCHEDULE)
     target_noise: float = _opt(0.2, "std of target policy smoothing", NON_NEGATIVE, LEARNER)
@@ -166,10 +168,12 @@ class TrainConfig:
     critic_hidden: str | None = _text(
         None, "critic hidden sizes (td3 256,256; top 256,256,256)", LEARNER, cost=True)
 
-    alpha_lr: float = _opt(sac.ALPHA_LR, "SAC family (SPEC 9): Adam lr of the temperature",
-                           POSITIVE, LEARNER)
+    # --- the SAC family (SPEC section 9) ---
+    alpha_lr: float = _opt(3e-4, "Adam learning rate of the temperature log_alpha", POSITIVE,
+                           LEARNER)
     soft_target: bool = _text(True, "top-sac, ctop-sac: -alpha log pi' in the quantile target "
                                     "(false: the TOP reference's TOP-RAD target)", LEARNER)
+
     # --- TOP critics (SPEC section 3) ---
     n_quantiles: int = _opt(50, "quantiles per TOP critic", COUNT, LEARNER, cost=True)
     kappa: float = _opt(1.0, "quantile Huber threshold", POSITIVE, LEARNER)
@@ -268,13 +272,12 @@ class TrainConfig:
     # ---- derived values --------------------------------------------------
     @property
     def is_top(self) -> bool:
-        return self.algo in ("top-td3", "ctop", "ctop-bias", "top-sac", "ctop-sac")
+        """Whether the learner's critics are TOP's quantile critics."""
+        return learner(self.algo).critic == "top"
 
     def resolved(self) -> TrainConfig:
         """A copy with every algorithm-dependent default filled in and checked."""
-        if self.algo not in ALGOS:
-            raise ConfigError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        defaults = ALGO_DEFAULTS[self.algo]
+        defaults = learner(self.algo).defaults  # an unknown algorithm: one line
         out = dataclasses.replace(self)
         for key, value in {"beta_init": "uniform(-1,1)", **defaults}.items():
             if getattr(out, key) is None:
@@ -315,9 +318,10 @@ class TrainConfig:
         parse_sizes(self.actor_hidden, "actor-hidden")
         parse_sizes(self.critic_hidden, "critic-hidden")
         parse_arms(self.bandit_arms)
-        if parse_beta_init(self.beta_init)[0] == "uniform" and self.algo == "ctop-bias":
-            raise ConfigError(f"--beta-init of ctop-bias must be a number, got {self.beta_init!r}")
-        sac.check_sac_options(self)
+        parse_beta_init(self.beta_init)
+        entry = find_learner(self.algo)
+        if entry is not None and entry.check is not None:
+            entry.check(self)  # what this learner alone refuses
         check_wandb_names(self.wandb_project, self.wandb_group, self.wandb_tags)
 
     def check_spsa_choices(self) -> None:
@@ -354,24 +358,21 @@ class TrainConfig:
 
 def _resolve_spsa(config: TrainConfig) -> None:
     """Fill in, in place, the SPSA defaults that follow the schedule (SPEC 8.1): the
-    perturbation, and cTOP's beta bounds under spall; "none" is no bound. Idempotent."""
+    perturbation, and an SPSA learner's beta bounds under spall; "none" is no bound.
+    Idempotent."""
     config.check_spsa_choices()
     spall = config.spsa_schedule == "spall"
     if config.spsa_perturbation is None:
         config.spsa_perturbation = "bernoulli" if spall else "normal"
-    defaults = SPALL_BOUNDS if spall and config.algo in sac.SPSA_LEARNERS else (None, None)
-    own = ALGO_DEFAULTS.get(config.algo, {})  # an algorithm's own default bounds stay its
+    entry = learner(config.algo)
+    defaults = SPALL_BOUNDS if spall and entry.optimism == "spsa" else (None, None)
+    own = entry.defaults  # a learner's own default bounds stay its
     for name, default in zip(("beta_min", "beta_max"), defaults):
         value = getattr(config, name)
         if value is None and name not in own:
             setattr(config, name, default)
         elif value == NO_BOUND and default is None and name not in own:
             setattr(config, name, None)  # "none" is the default here: one way to say it
-
-
-def beta_bound(value: float | str | None) -> float | None:
-    """A resolved beta_min/beta_max as a number, or None for no bound."""
-    return None if value in (None, NO_BOUND) else float(value)
 
 
 def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
@@ -423,16 +424,17 @@ def field_names(*roles: str) -> tuple[str, ...]:
 
 def stack_key(config: TrainConfig) -> tuple:
     """Agents with equal keys share shapes, math and schedule, so they can share a stack:
-    the kind of critic (TD3's or TOP's) and every field of a shared role (STACK_ROLES)."""
-    return (sac.family_of(config), config.is_top,
-            *(getattr(config, name) for name in field_names(*STACK_ROLES)))
+    the learner's stack kind (its family and critic) and every field of a shared role
+    (STACK_ROLES)."""
+    shared = (getattr(config, name) for name in field_names(*STACK_ROLES))
+    return (learner(config.algo).stack_kind, *shared)
 
 
 def cost_key(config: TrainConfig, threads: int) -> tuple:
     """Stacks with equal keys cost the same per agent and update (env dims aside): the
-    kind of critic, the threads and every field marked ``cost``."""
-    costly = [getattr(config, f.name) for f in fields(TrainConfig) if f.metadata["cost"]]
-    return (sac.family_of(config), config.is_top, threads, *costly)
+    learner's stack kind, the threads and every field marked ``cost``."""
+    costly = (f.name for f in fields(TrainConfig) if f.metadata["cost"])
+    return (learner(config.algo).stack_kind, threads, *(getattr(config, name) for name in costly))
 
 
 RESUME_MUTABLE = field_names(*RESUME_MUTABLE_ROLES)
@@ -483,17 +485,6 @@ def check_resume_config(saved: dict[str, Any], new: TrainConfig, where: str | Pa
     if new.total_steps < env_step:
         raise ConfigError(f"cannot resume {str(where)!r} at env step {env_step} with "
                           f"--total-steps {new.total_steps}")
-
-
-# Algorithm-dependent defaults (SPEC sections 2, 3 and 8.3); beta_init's is uniform(-1,1).
-_TOP_DEFAULTS = dict(random_steps=25_000, learning_starts=1_000,
-                     actor_hidden="256,256,256", critic_hidden="256,256,256")
-ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
-    "td3": dict(random_steps=25_000, learning_starts=25_000,
-                actor_hidden="256,256", critic_hidden="256,256"),
-    "top-td3": dict(_TOP_DEFAULTS), "ctop": dict(_TOP_DEFAULTS),
-    "ctop-bias": dict(_TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"), **sac.DEFAULTS,
-}
 
 
 def kebab(name: str) -> str:

@@ -6,33 +6,25 @@ import shlex
 from pathlib import Path
 from typing import Any
 
-ALGORITHMS = {
-    "td3": "TD3 (Fujimoto et al. 2018)",
-    "top-td3": "TOP-TD3 (Moskovitz et al. 2021): TD3 with quantile critics and an "
-               "optimism beta picked per episode by a bandit",
-    "ctop": "cTOP (Bharadwaj, Lakshminarayan, Ravindran): TOP-TD3 whose optimism beta is "
-            "learned online by one-sided SPSA",
-    "ctop-bias": "ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose optimism beta moves towards an "
-                 "unbiased critic, from the critics' mean against the observed returns",
-    "sac": "SAC (Haarnoja et al. 2018) with a learned temperature and Stable-Baselines3's "
-           "defaults (ctoprl SPEC 9.1)",
-    "top-sac": "TOP-SAC (ctoprl SPEC 9.2): SAC with TOP's quantile critics and an optimism "
-               "beta picked per episode by a bandit",
-    "ctop-sac": "cTOP-SAC (ctoprl SPEC 9.3): TOP-SAC whose optimism beta is learned online "
-                "by SPSA",
-}
+from ..config import find_learner
+
+
+def _card_text(algo: str) -> str:
+    """What the learner is, with its source: its registry entry's card text."""
+    entry = find_learner(algo)
+    return entry.card if entry else algo
 
 
 def _actor_text(spec: dict[str, Any]) -> str:
-    """The actor's shape: a deterministic tanh actor, or SAC's Gaussian head (a spec with a
-    temperature's learning rate: its last layer holds the mean, then log_std)."""
+    """The actor's shape: a deterministic tanh actor, or the SAC family's Gaussian head (a
+    spec with a temperature's learning rate: its last layer holds the mean, then log_std)."""
     if "alpha_lr" in spec:
         act = spec["act_dim"]
         return (f"actor {_sizes(spec['obs_dim'], spec['actor_hidden'], 2 * act)} (ReLU; a "
                 f"tanh-squashed Gaussian: outputs 0-{act - 1} the mean, {act}-{2 * act - 1} "
                 "log_std clamped to [-20, 2]; the policy acts by tanh(mean))")
-    return f"actor {_sizes(spec['obs_dim'], spec['actor_hidden'], spec['act_dim'])} (ReLU, " \
-           "tanh output)"
+    return (f"actor {_sizes(spec['obs_dim'], spec['actor_hidden'], spec['act_dim'])} (ReLU, "
+            "tanh output)")
 
 
 def command_text(argv: Any) -> str | None:
@@ -81,7 +73,7 @@ def _facts(config: dict[str, Any]) -> list[tuple[str, str]]:
             else f"{config['env_step']} (checkpoint {source['file']}; the run was set to "
                  f"{source['total_steps']})")
     return [
-        ("algorithm", f"`{config['algo']}`: {ALGORITHMS.get(config['algo'], config['algo'])}"),
+        ("algorithm", f"`{config['algo']}`: {_card_text(config['algo'])}"),
         ("environment", f"`{config['env']}`" + (f" ({env_versions})" if env_versions else "")),
         ("seed", str(config["seed"])),
         ("env steps", step),
