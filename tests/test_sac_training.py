@@ -1,0 +1,229 @@
+"""SAC, TOP-SAC and cTOP-SAC from the command line to a loaded Policy (SPEC section 9):
+train.csv's alpha and entropy, stacks of their own family, stack equals solo, resume after
+SIGKILL, evaluate, export, the refused ctop-bias options, and learning Pendulum-v1."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+import ctoprl
+from ctoprl.algo.controllers import ExpWeightsBandit, NoController
+from ctoprl.algo.families import deterministic_act_fn
+from ctoprl.algo.sac import SACSpec
+from ctoprl.algo.spsa import ClockedSPSA
+from ctoprl.cli import main
+from ctoprl.config import TrainConfig
+from ctoprl.runs.packing import make_jobs
+from ctoprl.trained.saved import load_model
+from ctoprl.training.api import train_group
+from ctoprl.training.builder import learner_spec, make_controller
+from ctoprl.training.envs import make_env
+from ctoprl.training.evaluation import evaluate_policies
+from tests.helpers import (
+    assert_same_model,
+    assert_same_run,
+    cli_args,
+    expect_user_error,
+    finish,
+    kill_after,
+    pythonpath_env,
+    quiet_train,
+)
+
+# Pendulum-v1 (200-step episodes), 16-unit networks, eager updates, one thread.
+PENDULUM_SAC = {"env": "Pendulum-v1", "total_steps": 400, "random_steps": 100,
+                "learning_starts": 100, "batch_size": 16, "actor_hidden": "16,16",
+                "critic_hidden": "16,16", "n_quantiles": 5, "compile": False,
+                "eval_every": 200, "eval_episodes": 2, "log_every": 100, "threads": 1}
+SAC_COLUMNS = ["env_step", "critic_loss", "actor_loss", "q_mean", "alpha", "entropy",
+               "steps_per_s"]
+
+
+def rows(path: Path, drop: tuple[str, ...] = ()) -> list[dict]:
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+# --------------------------------------------------------------------------- configs
+def test_the_sac_family_has_spec_9s_defaults_specs_and_controllers():
+    for algo, kind, hidden, ctl in (("sac", "sac", (256, 256), NoController),
+                                    ("top-sac", "top", (256,) * 3, ExpWeightsBandit)):
+        config = TrainConfig(algo=algo).resolved()
+        assert (config.random_steps, config.learning_starts, config.batch_size, config.tau,
+                config.actor_lr, config.critic_lr, config.alpha_lr) == (
+            10_000, 10_000, 256, 0.005, 3e-4, 3e-4, 3e-4)
+        spec = learner_spec(config, 11, 3)
+        assert isinstance(spec, SACSpec) and spec.kind == kind
+        assert spec.actor_hidden == spec.critic_hidden == hidden
+        assert spec.entropy_target == -3.0 and spec.soft_target
+        assert isinstance(make_controller(config, np.random.default_rng(0)), ctl)
+    # cTOP-SAC takes section 8's SPSA options: spall's gains and bounds, two sides
+    spall = TrainConfig(algo="ctop-sac", spsa_schedule="spall", spsa_sides=2,
+                        spsa_stability=5.0).resolved()
+    assert (spall.beta_min, spall.beta_max, spall.spsa_perturbation) == (-1.0, 1.0,
+                                                                        "bernoulli")
+    assert isinstance(make_controller(spall, np.random.default_rng(0)), ClockedSPSA)
+    hard = learner_spec(TrainConfig(algo="top-sac", soft_target=False).resolved(), 3, 1)
+    assert not hard.soft_target
+
+
+def test_ctop_bias_with_the_sac_options_is_refused_in_one_line(capsys, tmp_path):
+    base = ["train", "--algo", "ctop-bias", *cli_args(PENDULUM_SAC), "--out",
+            str(tmp_path / "x")]
+    for extra in (["--no-soft-target"], ["--alpha-lr", "0.001"]):
+        expect_user_error(capsys, [*base, *extra], "ctop-bias is a TD3-family learner",
+                          "SPEC 9.3", "--soft-target and --alpha-lr")
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_command_with_both_families_plans_separate_stacks():
+    configs = [TrainConfig(algo=a, seed=s, **PENDULUM_SAC).resolved()
+               for a in ("td3", "top-td3", "ctop", "sac", "top-sac", "ctop-sac") for s in (0, 1)]
+    jobs = make_jobs(configs, [Path(f"/x/{i}") for i in range(len(configs))], processes=1)
+    stacks = sorted(sorted(c.algo for c in j.configs) for j in jobs)
+    assert stacks == [["ctop", "ctop", "top-td3", "top-td3"],
+                      ["ctop-sac", "ctop-sac", "top-sac", "top-sac"], ["sac", "sac"],
+                      ["td3", "td3"]]
+
+
+# --------------------------------------------------------------------------- training
+def test_train_writes_alpha_and_entropy_for_each_learner(tmp_path, capsys):
+    out = tmp_path / "runs"
+    assert main(["train", "--algo", "sac,top-sac,ctop-sac", "--seeds", "0", "--processes",
+                 "1", *cli_args(PENDULUM_SAC), "--out", str(out)]) == 0
+    for algo in ("sac", "top-sac", "ctop-sac"):
+        run = out / "Pendulum-v1" / algo / "seed_0"
+        train_rows = list(csv.reader(open(run / "train.csv")))
+        assert train_rows[0] == SAC_COLUMNS
+        assert [int(r[0]) for r in train_rows[1:]] == [100, 200, 300, 400]
+        alpha = [float(r[4]) for r in train_rows[1:]]
+        # the first row is the first update's alpha = exp(0); the temperature then falls,
+        # as the policy's entropy (~0.6) is above the target entropy -1 of a 1-D action
+        assert alpha[0] == 1.0 and all(a < b for a, b in zip(alpha[1:], alpha))
+        assert all(np.isfinite(float(r[5])) for r in train_rows[1:])
+        model = load_model(run / "final_model.pt")
+        assert set(model.stacks) == {"actor", "critic", "critic_target"}
+        assert model.stacks["actor"].shape[1] == model.spec.actor_layout.n_params
+        assert model.spec.actor_layout.sizes[-1] == 2  # mean and log_std of a 1-D action
+    header = next(csv.reader(open(out / "Pendulum-v1" / "ctop-sac" / "seed_0" /
+                                  "episodes.csv")))
+    assert header[4:6] == ["beta", "beta_bar"] and header[-1] == "q_bias"
+
+
+@pytest.mark.parametrize("algos", [("top-sac", "ctop-sac"), ("sac", "sac")])
+def test_a_stacked_agent_equals_its_solo_run(algos, tmp_path):
+    """TOP-SAC beside cTOP-SAC, and two SAC seeds: the second agent of the stack is its
+    solo run, bit for bit (episodes, evaluations, every saved network)."""
+    configs = [TrainConfig(algo=a, seed=s, **PENDULUM_SAC) for a, s in zip(algos, (0, 1))]
+    train_group(configs, [tmp_path / "g0", tmp_path / "g1"], progress=False,
+                tensorboard=False)
+    quiet_train(configs[1], tmp_path / "solo")
+    assert rows(tmp_path / "g1" / "episodes.csv") == rows(tmp_path / "solo" / "episodes.csv")
+    assert rows(tmp_path / "g1" / "evals.csv", ("wall_s",)) == \
+        rows(tmp_path / "solo" / "evals.csv", ("wall_s",))
+    assert_same_model(tmp_path / "g1" / "final_model.pt", tmp_path / "solo" / "final_model.pt")
+    assert rows(tmp_path / "g0" / "episodes.csv") != rows(tmp_path / "g1" / "episodes.csv")
+
+
+def test_a_sigkilled_stack_resumes_to_the_uninterrupted_run(tmp_path):
+    """TOP-SAC + cTOP-SAC in one process, SIGKILLed after its checkpoint of step 200 and a
+    row past it, resumed: the same runs as without the kill (train.csv's alpha and entropy
+    included) and the same final networks, bit for bit."""
+    options = {**PENDULUM_SAC, "total_steps": 600, "checkpoint_every": 200,
+               "eval_every": 100}
+
+    def launch(out: Path) -> subprocess.Popen:
+        cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), "--algo",
+               "top-sac,ctop-sac", "--seeds", "4", *cli_args(options)]
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, env=pythonpath_env())
+
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    p_ref, p_kill = launch(ref), launch(killed)
+    agent = Path("Pendulum-v1") / "ctop-sac" / "seed_4"
+    kill_after(p_kill, killed / agent / "checkpoints" / "step_200.pt",
+               killed / agent / "evals.csv", 300)
+    finish(p_ref)
+    proc = subprocess.run([sys.executable, "-m", "ctoprl", "train", "--resume", str(killed),
+                           "--no-progress"], capture_output=True, text=True, timeout=300,
+                          env=pythonpath_env())
+    assert proc.returncode == 0, proc.stderr
+    for algo in ("top-sac", "ctop-sac"):
+        member = Path("Pendulum-v1") / algo / "seed_4"
+        assert_same_run(ref / member, killed / member)
+        a, b = rows(ref / member / "train.csv"), rows(killed / member / "train.csv")
+        assert [(r["alpha"], r["entropy"]) for r in a] == [(r["alpha"], r["entropy"])
+                                                          for r in b]
+        assert_same_model(killed / member / "final_model.pt", ref / member / "final_model.pt")
+
+
+# --------------------------------------------------------------------------- a trained agent
+def test_evaluate_and_export_act_as_the_run_did(tmp_path, capsys):
+    run = tmp_path / "run"
+    quiet_train(TrainConfig(algo="top-sac", seed=2, **PENDULUM_SAC), run)
+    policy = ctoprl.load_policy(run)
+    assert isinstance(policy.spec, SACSpec)
+    # the final model scores what the training's last evaluation logged (index 2)
+    envs = [make_env("Pendulum-v1") for _ in range(2)]
+    returns = evaluate_policies(deterministic_act_fn(policy.spec), policy.actor, [envs],
+                                [policy.scaler], [2], 2)[0]
+    assert repr(float(np.mean(returns))) == rows(run / "evals.csv")[-1]["return_mean"]
+    # the deterministic action is tanh(mean), in the env's bounds [-2, 2]
+    obs = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
+    layers = policy.spec.actor_layout.unflatten(policy.actor)
+    x = torch.as_tensor(obs)
+    for i in range(0, len(layers), 2):
+        x = x @ layers[i][0] + layers[i + 1][0]
+        x = torch.relu(x) if i + 2 < len(layers) else x
+    np.testing.assert_allclose(policy(obs), 2.0 * torch.tanh(x[:, :1]).numpy(), rtol=1e-6,
+                               atol=1e-6)
+
+    out = tmp_path / "export"
+    assert main(["export", str(run), "--out", str(out)]) == 0
+    tensors = load_file(out / "model.safetensors")
+    assert not any(name.startswith("actor_target") for name in tensors)
+    assert tensors["actor.2.weight"].shape == (16, 2)  # the Gaussian head: mean, log_std
+    assert len(tensors) == 5 * 3 * 2  # actor, 2 critics, 2 target critics; 3 layers (W, b)
+    card = (out / "README.md").read_text()
+    assert "tanh-squashed Gaussian" in card and "TOP-SAC (ctoprl SPEC 9.2)" in card
+    exported = ctoprl.load_policy(out)
+    assert torch.equal(exported.actor, policy.actor)
+    np.testing.assert_array_equal(exported(obs), policy(obs))
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "2", "--seed", "2"]) == 0
+    assert capsys.readouterr().out.startswith(f"{out}: return ")
+
+
+# --------------------------------------------------------------------------- learning
+# Pendulum-v1 from a random policy's ~-1200 to above -600 in 5,000 env steps (1,000 random),
+# with 64-unit networks and lr 1e-3 (rl-zoo's Pendulum rate); measured on 2 shared cores:
+# SAC -246, TOP-SAC -374, cTOP-SAC -242 at step 5,000; with the temperature's gradient
+# sign flipped (alpha grows), SAC stays at -1,400 or below.
+LEARN = dict(env="Pendulum-v1", seed=0, total_steps=5000, random_steps=1000,
+             learning_starts=1000, batch_size=128, actor_hidden="64,64",
+             critic_hidden="64,64", n_quantiles=10, compile=False, actor_lr=1e-3,
+             critic_lr=1e-3, alpha_lr=1e-3, eval_every=1000, eval_episodes=5, threads=1,
+             log_every=1000)
+LEARNED = -600.0
+
+
+@pytest.mark.slow
+def test_each_learner_learns_pendulum(tmp_path):
+    """~3 minutes on 2 cores: SAC alone, then TOP-SAC and cTOP-SAC in one stack."""
+    quiet_train(TrainConfig(algo="sac", **LEARN), tmp_path / "sac")
+    train_group([TrainConfig(algo="top-sac", **LEARN), TrainConfig(algo="ctop-sac", **LEARN)],
+                [tmp_path / "top-sac", tmp_path / "ctop-sac"], progress=False,
+                tensorboard=False)
+    for algo in ("sac", "top-sac", "ctop-sac"):
+        evals = rows(tmp_path / algo / "evals.csv")
+        first, last = float(evals[0]["return_mean"]), float(evals[-1]["return_mean"])
+        assert first < -900, (algo, first)  # the untrained policy
+        assert last > LEARNED, (algo, [r["return_mean"] for r in evals])
