@@ -227,3 +227,21 @@ def test_each_learner_learns_pendulum(tmp_path):
         first, last = float(evals[0]["return_mean"]), float(evals[-1]["return_mean"])
         assert first < -900, (algo, first)  # the untrained policy
         assert last > LEARNED, (algo, [r["return_mean"] for r in evals])
+
+
+# --------------------------------------------------------------------------- presets
+def test_the_sac_preset_and_sac_in_the_dmc_preset(tmp_path, capsys):
+    out = tmp_path / "sac"
+    assert main(["sweep", "--preset", "sac", "--out", str(out), "--dry-run",
+                 "--no-calibrate", "--processes", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "3 algorithm(s) x 3 env(s) x 5 seed(s) = 45 run(s), 1000000 env steps each" in text
+    # per env: SAC's 5 seeds and TOP-SAC + cTOP-SAC's 10 agents, each over 2 workers
+    assert "stacks: 12 to run" in text
+    assert not out.exists()
+    assert main(["sweep", "--preset", "dmc", "--out", str(tmp_path / "dmc"), "--dry-run",
+                 "--no-calibrate", "--processes", "1", "--seeds", "0"]) == 0
+    text = capsys.readouterr().out
+    assert "4 algorithm(s) x 6 env(s) x 1 seed(s) = 24 run(s)" in text
+    # per env: TD3, TOP-TD3 + cTOP, SAC
+    assert "stacks: 18 to run" in text

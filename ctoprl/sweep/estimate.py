@@ -23,7 +23,7 @@ from ..runs.workers import one_line
 from ..training.builder import learner_spec
 from ..training.device import resolve_device
 from ..training.envs import env_dims, make_env
-from ..training.stack import Stack
+from ..training.stack import Stack, make_stack
 from .plan import Plan, order_jobs
 
 STARTUP_S = 5.0  # per stack: a fresh interpreter, imports, envs (measured: 3-6 s)
@@ -101,7 +101,7 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
     kwargs = parse_env_kwargs(config.env_kwargs)
     obs_dim, act_dim = max((_env_dims(e, kwargs) for e in envs), key=sum)
     gens = [torch.Generator().manual_seed(i) for i in range(n)]
-    stack = Stack(learner_spec(config, obs_dim, act_dim), gens, gens,
+    stack = make_stack(learner_spec(config, obs_dim, act_dim), gens, gens,
                   max(4 * config.batch_size, 2048), device, compile=config.compile)
     rng = np.random.default_rng(0)
     add_s = _fill_replay(stack, rng)

@@ -27,13 +27,17 @@ PRESETS: dict[str, dict[str, Any]] = {
                "seeds": "0-4", "total_steps": 1_000_000, "out": "results/table1"},
     # The DeepMind Control Suite (the dmc extra): the six state-based tasks of PlaNet
     # (Hafner et al. 2019), on which SAC-AE, CURL and DrQ report state-based SAC too, and
-    # the most reported DMC set since; 1M env steps each (action repeat 1), as table1.
-    "dmc": {"algos": "td3,top-td3,ctop",
+    # the most reported DMC set since; 1M env steps each (action repeat 1), as table1;
+    # with SAC, the baseline those figures are of.
+    "dmc": {"algos": "td3,top-td3,ctop,sac",
             "envs": ",".join(f"dm_control/{t}-v0" for t in (
                 "cartpole-swingup", "reacher-easy", "cheetah-run", "finger-spin",
                 "walker-walk", "ball_in_cup-catch")),
             "seeds": "0-4", "total_steps": 1_000_000, "out": "results/dmc"},
 }
+# SPEC section 9: the SAC family on Table 1's tasks, 5 seeds, 1M env steps each.
+PRESETS["sac"] = {"algos": "sac,top-sac,ctop-sac", "envs": "Hopper-v5,Walker2d-v5,HalfCheetah-v5",
+                  "seeds": "0-4", "total_steps": 1_000_000, "out": "results/sac"}
 # A preset's "variants" lists its runs' options (algo included) instead of a product of
 # "algos" (ctoprl.variants). "beta": SPEC section 8's ways to learn beta side by side, with
 # TOP-TD3's bandit and the paper's cTOP as the baselines, on Table 1's tasks.
