@@ -116,6 +116,12 @@ def test_train_writes_alpha_and_entropy_for_each_learner(tmp_path, capsys):
     header = next(csv.reader(open(out / "Pendulum-v1" / "ctop-sac" / "seed_0" /
                                   "episodes.csv")))
     assert header[4:6] == ["beta", "beta_bar"] and header[-1] == "q_bias"
+    # the report: a column per learner; cTOP-SAC's beta_bar and TOP-SAC's arms figures
+    assert main(["report", str(out), "--out", str(tmp_path / "rep")]) == 0
+    table = (tmp_path / "rep" / "table.md").read_text()
+    assert all(label in table for label in ("| SAC", "| TOP-SAC", "| cTOP-SAC"))
+    figures = {p.name for p in (tmp_path / "rep").rglob("*.png")}
+    assert {"beta_ctop-sac_Pendulum-v1.png", "arms_top-sac_Pendulum-v1.png"} <= figures, figures
 
 
 @pytest.mark.parametrize("algos", [("top-sac", "ctop-sac"), ("sac", "sac")])
@@ -206,7 +212,7 @@ def test_evaluate_and_export_act_as_the_run_did(tmp_path, capsys):
 # Pendulum-v1 from a random policy's ~-1200 to above -600 in 5,000 env steps (1,000 random),
 # with 64-unit networks and lr 1e-3 (rl-zoo's Pendulum rate); measured on 2 shared cores:
 # SAC -246, TOP-SAC -374, cTOP-SAC -242 at step 5,000; with the temperature's gradient
-# sign flipped (alpha grows), SAC stays at -1,400 or below.
+# sign flipped (alpha grows), SAC ends at -1,434 (its best evaluation -1,119).
 LEARN = dict(env="Pendulum-v1", seed=0, total_steps=5000, random_steps=1000,
              learning_starts=1000, batch_size=128, actor_hidden="64,64",
              critic_hidden="64,64", n_quantiles=10, compile=False, actor_lr=1e-3,
