@@ -39,7 +39,7 @@ if UNBOUNDED_ID not in gym.registry:
 BAD_INPUTS = {
     "unknown env": (["--env", "Hoper-v5"], ["unknown env id 'Hoper-v5'", "Hopper-v5"]),
     "unknown algo": (["--algo", "td4"], ["td4"]),
-    "one unknown algo of a list": (["--algo", "td3,sac"], ["sac"]),
+    "one unknown algo of a list": (["--algo", "td3,dqn"], ["dqn"]),
     "discrete actions": (["--env", "CartPole-v1"], ["CartPole-v1", "Discrete"]),
     "unbounded actions": (["--env", UNBOUNDED_ID], ["unbounded"]),
     "zero steps": (["--total-steps", "0"], ["--total-steps"]),
@@ -65,6 +65,7 @@ OUT_OF_RANGE = [
     (["--actor-lr", "0"], "--actor-lr must be positive, got 0.0"),
     (["--actor-lr", "inf"], "--actor-lr must be a finite number, got inf"),
     (["--critic-lr", "-0.0003"], "--critic-lr must be positive, got -0.0003"),
+    (["--algo", "sac", "--alpha-lr", "0"], "--alpha-lr must be positive, got 0.0"),
     (["--spsa-lr", "-1"], "--spsa-lr must be positive, got -1.0"),
     (["--spsa-lr", "0"], "--spsa-lr must be positive, got 0.0"),
     (["--spsa-lr", "nan"], "--spsa-lr must be a finite number, got nan"),
@@ -135,7 +136,7 @@ def test_out_of_range_option_is_one_line_exit_2_and_writes_nothing(tmp_path, cap
 
 def test_every_numeric_option_has_a_range_in_the_table():
     numeric = [f for f in fields(TrainConfig) if str(f.type).split()[0] in ("int", "float")]
-    assert len(numeric) == 36  # the filter finds them all
+    assert len(numeric) == 37  # the filter finds them all
     tested = {a.split("=")[0] for extra, _ in OUT_OF_RANGE for a in extra if a.startswith("--")}
     for f in numeric:
         assert "range" in f.metadata, f.name  # what TrainConfig.validate checks
