@@ -117,7 +117,7 @@ def reference(tmp_path_factory) -> tuple[Path, str]:
 
 @pytest.mark.parametrize("change, message", [
     (["--envs", "Hoper-v5"], "unknown env id 'Hoper-v5'"),
-    (["--algos", "td3,sac"], "unknown algorithm 'sac'"),
+    (["--algos", "td3,dqn"], "unknown algorithm 'dqn'"),
     (["--seeds", "3-1"], "--seeds"),
     (["--seeds", "0,x"], "--seeds"),
     (["--total-steps", "0"], "--total-steps must be a positive integer"),
