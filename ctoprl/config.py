@@ -20,6 +20,7 @@ from .config_values import (  # noqa: F401 - re-exported: the config's readers o
     NO_BOUND,
     beta_bound,
     check_wandb_names,
+    coerce_value,
     load_config_file,
     parse_arms,
     parse_beta_init,
@@ -147,10 +148,10 @@ class TrainConfig:
 
     # --- common TD3-family (SPEC section 1) ---
     random_steps: int | None = _opt(
-        None, "first env steps with uniform random actions (td3 25000, top 25000)",
+        None, "first env steps with uniform random actions (td3 25000, top 25000, sac 10000)",
         NON_NEGATIVE, SCHEDULE)
     learning_starts: int | None = _opt(
-        None, "updates start once this many steps are stored (td3 25000, top 1000)",
+        None, "updates start once this many steps are stored (td3 25000, top 1000, sac 10000)",
         NON_NEGATIVE, SCHEDULE)
     batch_size: int = _opt(256, "minibatch size", COUNT, LEARNER, cost=True)
     gamma: float = _opt(0.99, "discount", UNIT, LEARNER)
@@ -170,6 +171,12 @@ class TrainConfig:
         None, "actor hidden sizes, e.g. 256,256 (td3) / 256,256,256", LEARNER, cost=True)
     critic_hidden: str | None = _text(
         None, "critic hidden sizes (td3 256,256; top 256,256,256)", LEARNER, cost=True)
+
+    # --- the SAC family (SPEC section 9) ---
+    alpha_lr: float = _opt(3e-4, "Adam learning rate of the temperature log_alpha", POSITIVE,
+                           LEARNER)
+    soft_target: bool = _text(True, "top-sac, ctop-sac: -alpha log pi' in the quantile target "
+                                    "(false: the TOP reference's TOP-RAD target)", LEARNER)
 
     # --- TOP critics (SPEC section 3) ---
     n_quantiles: int = _opt(50, "quantiles per TOP critic", COUNT, LEARNER, cost=True)
@@ -360,7 +367,7 @@ class TrainConfig:
             name = key.replace("-", "_")
             if name not in known:
                 raise ConfigError(f"unknown option {key!r} in {source}")
-            normalised[name] = _coerce(name, value, types[name], source)
+            normalised[name] = coerce_value(name, value, types[name], source)
         return cls(**normalised)
 
 
@@ -382,37 +389,6 @@ def _resolve_spsa(config: TrainConfig) -> None:
         elif value == NO_BOUND and default is None and name not in own:
             setattr(config, name, None)  # "none" is the default here: one way to say it
 
-
-def _coerce(name: str, value: Any, annotation: str, source: str) -> Any:
-    """A config-file value converted to its field's type, or a one-line ConfigError."""
-    if value is None and "None" in annotation:
-        return None
-    if name == "env_kwargs" and isinstance(value, dict):  # a mapping in a config file
-        return json.dumps(value, sort_keys=True)
-    kind = annotation.split("|")[0].strip()
-    if "str" in annotation and str(value).strip().lower() == NO_BOUND:  # a beta bound's word
-        return NO_BOUND
-    bad = ConfigError(f"option {name!r} in {source} must be {kind}, got {value!r}")
-    if kind == "bool":
-        if isinstance(value, bool):
-            return value
-        if str(value).lower() in ("true", "yes", "1", "false", "no", "0"):
-            return str(value).lower() in ("true", "yes", "1")
-        raise bad
-    if kind == "int":
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            raise bad from None
-        if isinstance(value, bool) or not number.is_integer():
-            raise bad
-        return int(number)
-    if kind == "float":
-        try:
-            return float(value)
-        except (TypeError, ValueError):
-            raise bad from None
-    return str(value)
 
 
 def saved_config(data: dict[str, Any]) -> dict[str, Any]:

@@ -122,3 +122,34 @@ NO_BOUND = "none"  # beta_min/beta_max: no bound (None: the schedule's default b
 def beta_bound(value: float | str | None) -> float | None:
     """A resolved beta_min/beta_max as a number, or None for no bound."""
     return None if value in (None, NO_BOUND) else float(value)
+
+def coerce_value(name: str, value: Any, annotation: str, source: str) -> Any:
+    """A config-file value converted to its field's type, or a one-line ConfigError."""
+    if value is None and "None" in annotation:
+        return None
+    if name == "env_kwargs" and isinstance(value, dict):  # a mapping in a config file
+        return json.dumps(value, sort_keys=True)
+    kind = annotation.split("|")[0].strip()
+    if "str" in annotation and str(value).strip().lower() == NO_BOUND:  # a beta bound's word
+        return NO_BOUND
+    bad = ConfigError(f"option {name!r} in {source} must be {kind}, got {value!r}")
+    if kind == "bool":
+        if isinstance(value, bool):
+            return value
+        if str(value).lower() in ("true", "yes", "1", "false", "no", "0"):
+            return str(value).lower() in ("true", "yes", "1")
+        raise bad
+    if kind == "int":
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise bad from None
+        if isinstance(value, bool) or not number.is_integer():
+            raise bad
+        return int(number)
+    if kind == "float":
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise bad from None
+    return str(value)

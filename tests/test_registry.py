@@ -90,9 +90,14 @@ def test_builtin_entries_say_what_was_asked_by_name() -> None:
         TrainConfig(algo="top-td3").resolved())
     assert stack_key(TrainConfig(algo="ctop").resolved()) != stack_key(
         TrainConfig(algo="td3").resolved())
-    with pytest.raises(ConfigError, match="unknown algorithm 'sac'; choose one of td3, "
-                                          "top-td3, ctop, ctop-bias"):
-        TrainConfig(algo="sac").resolved()
+    # the SAC family (SPEC 9): stacks of its own, TOP-SAC beside cTOP-SAC
+    key = {a: stack_key(TrainConfig(algo=a).resolved()) for a in learners.names()[:7]}
+    assert key["top-sac"] == key["ctop-sac"] != key["top-td3"]
+    assert key["sac"] not in (key["td3"], key["top-sac"])
+    assert TrainConfig(algo="sac").resolved().learning_starts == 10_000
+    with pytest.raises(ConfigError, match="unknown algorithm 'dqn'; choose one of td3, "
+                                          "top-td3, ctop, ctop-bias, sac, top-sac, ctop-sac"):
+        TrainConfig(algo="dqn").resolved()
 
 
 def test_a_registered_learner_is_a_config_a_spec_and_a_controller(toy) -> None:
@@ -109,7 +114,8 @@ def test_a_registered_learner_is_a_config_a_spec_and_a_controller(toy) -> None:
     with pytest.raises(ConfigError, match="toy-fixed needs a number"):
         TrainConfig(algo="toy-fixed", batch_size=8, beta_init="uniform(-1,1)").resolved()
     help_text = _train_help()
-    assert "learner: td3, top-td3, ctop, ctop-bias or toy-fixed" in help_text
+    assert ("learner: td3, top-td3, ctop, ctop-bias, sac, top-sac, ctop-sac or toy-fixed"
+            in help_text)
     assert "toy-fixed: 40" in help_text  # its warm-up beside the others'
 
 

@@ -7,7 +7,7 @@ from ..algo.controllers import SPSAController
 from ..algo.spsa import ClockedSPSA
 from ..config_values import beta_bound, parse_beta_init
 from ..errors import ConfigError
-from .common import BETA_BAR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
+from .common import BETA_BAR_READS, TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -39,7 +39,7 @@ ENTRY = Learner(
     card="cTOP (Bharadwaj, Lakshminarayan, Ravindran): TOP-TD3 whose optimism beta is "
          "learned online by one-sided SPSA",
     controller=controller, critic="top", optimism="spsa",
-    reads={**TOP_CRITIC_READS, **BETA_BAR_READS,
+    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS, **BETA_BAR_READS,
            **dict.fromkeys(("feedback_window", "spsa_lr", "spsa_c", "spsa_schedule",
                             "spsa_sides")),
            "spsa_decay": lambda c: c.spsa_schedule == "ewma",  # rho

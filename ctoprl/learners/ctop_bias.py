@@ -6,7 +6,7 @@ from __future__ import annotations
 from ..algo.controllers import BiasController
 from ..config_values import beta_bound, parse_beta_init
 from ..errors import ConfigError
-from .common import BETA_BAR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
+from .common import ALPHA_LR, BETA_BAR_READS, TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -19,6 +19,11 @@ def controller(config, rng) -> BiasController:
 def check(config) -> None:
     if parse_beta_init(config.beta_init)[0] == "uniform":
         raise ConfigError(f"--beta-init of ctop-bias must be a number, got {config.beta_init!r}")
+    if not config.soft_target or config.alpha_lr != ALPHA_LR:  # SPEC 9.3
+        raise ConfigError("ctop-bias is a TD3-family learner: its bias-calibrated beta is not "
+                          "defined for SAC, whose soft Q values hold an entropy bonus (SPEC "
+                          "9.3); --soft-target and --alpha-lr are for sac, top-sac and "
+                          "ctop-sac")
 
 
 ENTRY = Learner(
@@ -26,6 +31,6 @@ ENTRY = Learner(
     card="ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose optimism beta moves towards an "
          "unbiased critic, from the critics' mean against the observed returns",
     controller=controller, critic="top", optimism="bias",
-    reads={**TOP_CRITIC_READS, **BETA_BAR_READS, "bias_lr": None},
+    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS, **BETA_BAR_READS, "bias_lr": None},
     defaults=dict(TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"),
     report=ReportStyle(figure="beta"), check=check)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ..algo.controllers import ExpWeightsBandit
 from ..config_values import parse_arms
-from .common import TOP_CRITIC_READS, TOP_DEFAULTS
+from .common import TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -19,7 +19,7 @@ ENTRY = Learner(
     card="TOP-TD3 (Moskovitz et al. 2021): TD3 with quantile critics and an optimism beta "
          "picked per episode by a bandit",
     controller=controller, critic="top", optimism="bandit",
-    reads={**TOP_CRITIC_READS,
+    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS,
            **dict.fromkeys(("bandit_arms", "bandit_lr", "bandit_decay", "feedback_window"))},
     defaults=TOP_DEFAULTS,
     report=ReportStyle(figure="arms", paper_column="top-td3", order=1))

@@ -1,0 +1,20 @@
+"""cTOP-SAC (ctoprl, SPEC 9.3): TOP-SAC whose beta is learned by cTOP's SPSA, with section
+8.0-8.2's options (Spall's gains, two-sided pairs)."""
+
+from __future__ import annotations
+
+from . import ctop
+from .common import TD3_ACTOR_READS, TOP_SAC_DEFAULTS, TOP_SAC_READS
+from .registry import Learner, ReportStyle
+from .sac import top_spec
+
+ENTRY = Learner(
+    name="ctop-sac", label="cTOP-SAC",
+    card="cTOP-SAC (ctoprl SPEC 9.3): TOP-SAC whose optimism beta is learned online by "
+         "SPSA",
+    controller=ctop.controller, family="sac", critic="top", optimism="spsa",
+    # cTOP's options (its SPSA and TOP's critics) but its actor's, and the temperature's
+    reads={**{k: v for k, v in ctop.ENTRY.reads.items() if k not in TD3_ACTOR_READS},
+           **TOP_SAC_READS},
+    defaults=TOP_SAC_DEFAULTS, spec=top_spec,
+    report=ReportStyle(figure="beta"))
