@@ -17,7 +17,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "ctoprl"
 # Heavy or optional packages that may be imported inside a function, so that importing
 # ctoprl (or a command that does not need them) does not pay for them.
 OPTIONAL_IMPORTS = {"ray", "matplotlib", "torch.utils.tensorboard", "tensorboard", "tqdm",
-                    "wandb", "optuna", "safetensors", "imageio", "ctypes", "fcntl"}
+                    "wandb", "optuna", "safetensors", "imageio", "ctypes", "fcntl", "scipy"}
 MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 60
 # The compiled update is one function by design: torch.compile traces it whole.

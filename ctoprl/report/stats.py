@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import stats as sp_stats
 
 TaskScores = Sequence[ArrayLike]  # one 1-D array of run scores per task
 
@@ -59,7 +58,7 @@ def iqm(scores: ArrayLike | TaskScores) -> float:
     flat = flat[~np.isnan(flat)]
     if flat.size == 0:
         raise ValueError("iqm of no scores")
-    return float(sp_stats.trim_mean(flat, 0.25))
+    return float(_trim_mean(flat))
 
 
 def _flatten(scores: ArrayLike | TaskScores) -> np.ndarray:
@@ -131,7 +130,7 @@ def iqm_ci(
     point = iqm(np.concatenate(tasks) if tasks else np.empty(0))
     rng = np.random.default_rng(seed)
     boot = np.concatenate(stratified_resample(tasks, reps, rng), axis=1)
-    samples = sp_stats.trim_mean(boot, 0.25, axis=1)
+    samples = _trim_mean(boot, axis=1)
     return Estimate(point, *percentile_interval(samples, confidence))
 
 
@@ -150,3 +149,12 @@ def probability_of_improvement_ci(
     ys = stratified_resample([y for _, y in pairs], reps, rng)
     samples = np.mean([_mw_rows(x, y) for x, y in zip(xs, ys, strict=True)], axis=0)
     return Estimate(point, *percentile_interval(samples, confidence))
+
+
+def _trim_mean(values: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """scipy's 25% trimmed mean (the IQM)."""
+    # here, not at the top: ~2.6 s of import that every ctoprl command (the CLI imports the
+    # report) would pay
+    from scipy import stats
+
+    return stats.trim_mean(values, 0.25, axis=axis)
