@@ -44,6 +44,7 @@ from ..storage.checkpoints import (
     latest_checkpoint,
     list_checkpoints,
     read_agent_checkpoint,
+    warn_stderr,
 )
 from ..storage.files import read_json
 from ..storage.names import CONFIG_FILE
@@ -99,7 +100,7 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
     if running_elsewhere(status):
         raise ConfigError(f"run {str(run_dir)!r} is being trained by process "
                           f"{status.get('pid')}; stop it before training it again")
-    found = latest_checkpoint(run_dir)
+    found = latest_checkpoint(run_dir, warn=warn_stderr)  # a damaged newest: one line
     if found is None:
         return RunDecision(config, run_dir, Disposition.REDO, f"{state}, no checkpoint")
     # A resumed run keeps the execution options its checkpoints were written with, and the

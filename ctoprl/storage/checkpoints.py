@@ -28,6 +28,7 @@ import pickle
 import re
 import sys
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -219,19 +220,27 @@ def read_agent_checkpoint(run_dir: str | Path, step: int) -> dict[str, Any]:
     return payload
 
 
-def latest_checkpoint(run_dir: str | Path) -> tuple[int, Path] | None:
+def latest_checkpoint(run_dir: str | Path, warn: Callable[[str], None] | None = None
+                      ) -> tuple[int, Path] | None:
     """The newest valid checkpoint of an agent's run folder: (env step, file), or None.
 
     Valid: the file and every replay chunk it needs read back with correct checksums.
-    A damaged file is passed over; a refused one (UnsafeFileError) is raised."""
+    A damaged file is passed over (with ``warn``: one line naming it and the step fallen
+    back to); a refused one (UnsafeFileError) is raised."""
+    damaged: list[CheckpointError] = []
     for step, path in list_checkpoints(run_dir):
         try:
             read_agent_checkpoint(run_dir, step)
         except UnsafeFileError:
             raise
-        except CheckpointError:
+        except CheckpointError as exc:
+            damaged.append(exc)
             continue
+        if warn is not None and damaged:
+            warn(f"{damaged[0]}; falling back to the checkpoint of step {step}")
         return step, path
+    if warn is not None and damaged:
+        warn(f"{damaged[0]}; no older checkpoint to fall back to")
     return None
 
 
@@ -263,11 +272,12 @@ def prune_checkpoints(run_dir: str | Path, keep: int = KEEP_CHECKPOINTS,
             tmp.unlink(missing_ok=True)
 
 
-def _warn(message: str) -> None:
+def warn_stderr(message: str) -> None:
+    """A checkpoint warning, one line on stderr."""
     print(f"ctoprl: warning: {message}", file=sys.stderr, flush=True)
 
 
-def group_checkpoints(run_dirs: list[Path], warn=_warn) -> tuple[int, list[dict[str, Any]]]:
+def group_checkpoints(run_dirs: list[Path], warn=warn_stderr) -> tuple[int, list[dict[str, Any]]]:
     """Every member's checkpoint at the newest step they all hold and can read (a damaged
     file falls back to an older step with a warning; a refused one stops the resume)."""
     per_dir = [dict(list_checkpoints(d)) for d in run_dirs]
