@@ -15,7 +15,7 @@ import pytest
 
 from ctoprl import sweep as sweep_mod
 from ctoprl.cli import main
-from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.config import NO_BOUND, ConfigError, TrainConfig
 from ctoprl.report import (
     build_table,
     collect_runs,
@@ -113,13 +113,15 @@ def test_inert_fields_follow_the_algorithm():
     spall_only = {"spsa_stability", "spsa_lr_min", "spsa_perturbation"}
     beta_bar = {"beta_init", "beta_min", "beta_max"}
     bandit = {"bandit_arms", "bandit_lr", "bandit_decay"}
-    assert inert_fields(td3) == spsa | spall_only | beta_bar | bandit | {
+    sac_only = {"alpha_lr", "soft_target"}  # the SAC family's temperature and target
+    assert inert_fields(td3) == spsa | spall_only | beta_bar | bandit | sac_only | {
         "n_quantiles", "kappa", "sigma_eps", "feedback_window", "bias_lr"}
-    assert inert_fields(top) == spsa | spall_only | beta_bar | {"bias_lr"}
-    assert inert_fields(ctop) == bandit | spall_only | {"bias_lr"}
+    assert inert_fields(top) == spsa | spall_only | beta_bar | sac_only | {"bias_lr"}
+    assert inert_fields(ctop) == bandit | spall_only | sac_only | {"bias_lr"}
     # spall: no shrinkage rho; Bernoulli Delta by default, so no clip of a normal
-    assert inert_fields(spall) == bandit | {"bias_lr", "spsa_decay", "spsa_delta_clip"}
-    assert inert_fields(bias) == spsa | spall_only | bandit | {"feedback_window"}
+    assert inert_fields(spall) == bandit | sac_only | {"bias_lr", "spsa_decay",
+                                                       "spsa_delta_clip"}
+    assert inert_fields(bias) == spsa | spall_only | bandit | sac_only | {"feedback_window"}
 
 
 def test_the_product_collapses_where_a_learner_ignores_an_option():
@@ -180,7 +182,7 @@ def test_values_with_commas_parentheses_and_json():
     kwargs = parse_axis('env_kwargs=[{}, {"max_episode_steps": 50}]').values
     assert kwargs == ("{}", '{"max_episode_steps": 50}')
     assert parse_axis("spsa_lr=0.05, 0.1").values == (0.05, 0.1)
-    assert parse_axis("beta_min=none,-1").values == (None, -1.0)
+    assert parse_axis("beta_min=none,-1").values == (NO_BOUND, -1.0)  # none: no bound
     assert parse_axis("save-best=true,false").values == (True, False)
     g = grid("--algos", "ctop", "--grid", 'critic_hidden=["8,8","16,16"]',
              "--grid", 'env_kwargs=[{}, {"max_episode_steps": 50}]')

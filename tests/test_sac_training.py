@@ -24,7 +24,7 @@ from ctoprl.config import TrainConfig
 from ctoprl.runs.packing import make_jobs
 from ctoprl.trained.saved import load_model
 from ctoprl.training.api import train_group
-from ctoprl.training.builder import learner_spec, make_controller
+from ctoprl.training.builder import learner_spec, make_controller, resolve_at_start
 from ctoprl.training.envs import make_env
 from ctoprl.training.evaluation import evaluate_policies
 from tests.helpers import (
@@ -70,7 +70,11 @@ def test_the_sac_family_has_spec_9s_defaults_specs_and_controllers():
                         spsa_stability=5.0).resolved()
     assert (spall.beta_min, spall.beta_max, spall.spsa_perturbation) == (-1.0, 1.0,
                                                                         "bernoulli")
-    assert isinstance(make_controller(spall, np.random.default_rng(0)), ClockedSPSA)
+    assert spall.beta_init is None  # SPEC 8.0: resolved where the run starts, to 0
+    started = resolve_at_start(spall, None)
+    assert started.beta_init == "0" and started.spsa_stability == 5.0
+    ctl = make_controller(started, np.random.default_rng(0))
+    assert isinstance(ctl, ClockedSPSA) and ctl.beta_bar == 0.0
     hard = learner_spec(TrainConfig(algo="top-sac", soft_target=False).resolved(), 3, 1)
     assert not hard.soft_target
 
