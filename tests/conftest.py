@@ -3,6 +3,7 @@ tests/helpers.py)."""
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -28,6 +29,11 @@ TEST_THREADS = 1
 
 def pytest_configure(config):
     torch.set_num_threads(TEST_THREADS)
+    # A suite started in the background by a non-interactive shell inherits SIGINT ignored,
+    # and so would every run it launches (ctoprl leaves an ignored signal ignored): the
+    # signal tests send SIGINT as a terminal's Ctrl-C does, to runs that take it.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(autouse=True)
