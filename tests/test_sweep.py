@@ -240,8 +240,8 @@ def test_plan_groups_resumes_by_checkpoint_step(tmp_path, monkeypatch):
         state = {0: "running", 1: "interrupted", 2: "interrupted", 3: "finished"}[c.seed]
         _fake_run(d, c, state, TOTAL if c.seed == 3 else steps[c.seed] + 7)
     monkeypatch.setattr(resume, "latest_checkpoint",
-                        lambda d: (steps[int(d.name[5:])], d) if int(d.name[5:]) in steps
-                        else None)
+                        lambda d, warn=None: (steps[int(d.name[5:])], d)
+                        if int(d.name[5:]) in steps else None)
     plan = sweep_mod.make_plan(grid, sweep_mod.Resources("local", 2), processes=1)
     assert [r.disposition for r in plan.runs] == ["resume", "resume", "resume", "skip"]
     jobs = sorted(([c.seed for c in j.configs], j.disposition, j.step) for j in plan.jobs)
