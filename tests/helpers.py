@@ -247,6 +247,21 @@ def kill_after(proc: subprocess.Popen, ckpt_file: Path, log: Path, step: int) ->
     assert proc.returncode == -signal.SIGKILL
 
 
+def signal_after(proc: subprocess.Popen, waits: dict[Path, int], sig: int,
+                 group: bool = False) -> None:
+    """Send ``sig`` once every run folder ``d`` has logged an episode past ``waits[d]``;
+    ``group``: to the run's whole process group, else to its main process alone."""
+    deadline = time.monotonic() + 240
+    while not all(rows_after(d / "episodes.csv", step) for d, step in waits.items()):
+        assert proc.poll() is None, f"the run ended before the signal: {proc.communicate()}"
+        assert time.monotonic() < deadline, "the run did not get there"
+        time.sleep(0.02)
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        os.kill(proc.pid, sig)
+
+
 def copy_run(src: Path, dst: Path) -> Path:
     shutil.copytree(src, dst)
     return dst

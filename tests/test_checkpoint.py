@@ -14,7 +14,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ from tests.helpers import (
     launch,
     quiet_train,
     rows_after,
+    signal_after,
 )
 from tests.helpers import resume_config as config
 
@@ -83,21 +83,6 @@ def test_sigkilled_multi_agent_run_resumes_identically(runs, capsys):
 # ---------------------------------------------------------------------------
 # Stop signals (issue 9): a checkpoint of the current env step, status interrupted,
 # exit code 128 + the signal's number, and a resume that repeats the uninterrupted run.
-
-
-def signal_after(proc: subprocess.Popen, waits: dict[Path, int], sig: int,
-                 group: bool = False) -> None:
-    """Send ``sig`` once every run folder ``d`` has logged an episode past ``waits[d]``;
-    ``group``: to the run's whole process group, else to its main process alone."""
-    deadline = time.monotonic() + 240
-    while not all(rows_after(d / "episodes.csv", step) for d, step in waits.items()):
-        assert proc.poll() is None, f"the run ended before the signal: {proc.communicate()}"
-        assert time.monotonic() < deadline, "the run did not get there"
-        time.sleep(0.02)
-    if group:
-        os.killpg(proc.pid, sig)
-    else:
-        os.kill(proc.pid, sig)
 
 
 def assert_stopped_at_current_step(run_dir: Path, message_start: str, resume_dir: Path,
