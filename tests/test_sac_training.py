@@ -1,12 +1,18 @@
 """SAC, TOP-SAC and cTOP-SAC from the command line to a loaded Policy (SPEC section 9):
-train.csv's alpha and entropy, stacks of their own family, stack equals solo, resume after
-SIGKILL, evaluate, export, the refused ctop-bias options, and learning Pendulum-v1."""
+train.csv's alpha and entropy, a grid over soft_target and the report of it (q_bias, the
+beta and arms figures), stacks of their own family, stack equals solo with the hooks
+beside it, resume after SIGKILL and SIGTERM (with env kwargs), evaluate, export, the
+refused ctop-bias options, and learning Pendulum-v1. (bf16: test_hardware.py; DMC, video
+and a SAC model card: test_dmc.py; W&B: test_wandb.py.)"""
 
 from __future__ import annotations
 
 import csv
+import json
+import signal
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +28,8 @@ from ctoprl.algo.spsa import ClockedSPSA
 from ctoprl.cli import main
 from ctoprl.config import TrainConfig
 from ctoprl.runs.packing import make_jobs
+from ctoprl.storage import checkpoints as ckpt
+from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.saved import load_model
 from ctoprl.training.api import train_group
 from ctoprl.training.builder import learner_spec, make_controller, resolve_at_start
@@ -36,6 +44,8 @@ from tests.helpers import (
     kill_after,
     pythonpath_env,
     quiet_train,
+    rows_after,
+    signal_after,
 )
 
 # Pendulum-v1 (200-step episodes), 16-unit networks, eager updates, one thread.
@@ -99,12 +109,25 @@ def test_a_command_with_both_families_plans_separate_stacks():
 
 
 # --------------------------------------------------------------------------- training
-def test_train_writes_alpha_and_entropy_for_each_learner(tmp_path, capsys):
+def test_train_writes_alpha_and_entropy_for_each_learner_and_the_report_shows_them(
+        tmp_path, capsys):
+    """The three learners with a grid over soft_target (TOP-SAC's and cTOP-SAC's option;
+    SAC does not read it, so it trains once): three stacks, five runs; gamma 0.9, so that
+    the 200-step episodes give a q_bias (H_b = 44 steps). Then ``ctoprl report``: a column
+    per variant, the curves, a beta figure for cTOP-SAC and arms for TOP-SAC (none for
+    SAC), and q_bias."""
     out = tmp_path / "runs"
     assert main(["train", "--algo", "sac,top-sac,ctop-sac", "--seeds", "0", "--processes",
-                 "1", *cli_args(PENDULUM_SAC), "--out", str(out)]) == 0
-    for algo in ("sac", "top-sac", "ctop-sac"):
-        run = out / "Pendulum-v1" / algo / "seed_0"
+                 "1", *cli_args(PENDULUM_SAC, gamma=0.9), "--grid", "soft_target=true,false",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "[ 3] Pendulum-v1 [ctop-sac-soft_target=false 0 | top-sac-soft_target=false 0]: " \
+        "2 agent(s)" in printed
+    variants = ["sac"] + [f"{a}-soft_target={v}" for a in ("top-sac", "ctop-sac")
+                          for v in ("true", "false")]
+    assert sorted(p.name for p in (out / "Pendulum-v1").iterdir()) == sorted(variants)
+    for variant in variants:
+        run = out / "Pendulum-v1" / variant / "seed_0"
         train_rows = list(csv.reader(open(run / "train.csv")))
         assert train_rows[0] == SAC_COLUMNS
         assert [int(r[0]) for r in train_rows[1:]] == [100, 200, 300, 400]
@@ -113,66 +136,123 @@ def test_train_writes_alpha_and_entropy_for_each_learner(tmp_path, capsys):
         # as the policy's entropy (~0.6) is above the target entropy -1 of a 1-D action
         assert alpha[0] == 1.0 and all(a < b for a, b in zip(alpha[1:], alpha))
         assert all(np.isfinite(float(r[5])) for r in train_rows[1:])
+        config = json.loads((run / "config.json").read_text())["config"]
+        assert config["gamma"] == 0.9
+        assert config["soft_target"] is (not variant.endswith("false"))
         model = load_model(run / "final_model.pt")
         assert set(model.stacks) == {"actor", "critic", "critic_target"}
         assert model.stacks["actor"].shape[1] == model.spec.actor_layout.n_params
         assert model.spec.actor_layout.sizes[-1] == 2  # mean and log_std of a 1-D action
-    header = next(csv.reader(open(out / "Pendulum-v1" / "ctop-sac" / "seed_0" /
-                                  "episodes.csv")))
+        assert model.spec.soft_target is config["soft_target"]
+        # q_bias: none in the random steps' episode, a finite one in the counted episode
+        episodes = rows(run / "episodes.csv")
+        assert episodes[0]["q_bias"] == "" and np.isfinite(float(episodes[1]["q_bias"]))
+    header = next(csv.reader(open(out / "Pendulum-v1" / "ctop-sac-soft_target=true" /
+                                  "seed_0" / "episodes.csv")))
     assert header[4:6] == ["beta", "beta_bar"] and header[-1] == "q_bias"
-    # the report: a column per learner; cTOP-SAC's beta_bar and TOP-SAC's arms figures
-    assert main(["report", str(out), "--out", str(tmp_path / "rep")]) == 0
-    table = (tmp_path / "rep" / "table.md").read_text()
-    assert all(label in table for label in ("| SAC", "| TOP-SAC", "| cTOP-SAC"))
-    figures = {p.name for p in (tmp_path / "rep").rglob("*.png")}
-    assert {"beta_ctop-sac_Pendulum-v1.png", "arms_top-sac_Pendulum-v1.png"} <= figures, figures
+    # the report: a column per variant (the paper's learners first, then by name)
+    rep = tmp_path / "rep"
+    assert main(["report", str(out), "--out", str(rep)]) == 0
+    table = (rep / "table.md").read_text().splitlines()
+    assert table[2] == ("| Task | cTOP-SAC soft_target=false | cTOP-SAC soft_target=true | "
+                        "SAC | TOP-SAC soft_target=false | TOP-SAC soft_target=true |")
+    assert table[4].startswith("| Pendulum-v1 | ") and table[4].count("(1, 400)") == 5
+    cells = rows(rep / "table.csv")
+    assert [r["algo"] for r in cells] == sorted(variants)
+    assert all(np.isfinite(float(r["mean"])) and r["steps"] == "400" for r in cells)
+    figures = {p.name for p in rep.glob("*.png")}
+    assert figures == {"curves_Pendulum-v1.png", "q_bias_Pendulum-v1.png"} | {
+        f"{kind}_{a}-soft_target={v}_Pendulum-v1.png" for kind, a in
+        (("beta", "ctop-sac"), ("arms", "top-sac")) for v in ("true", "false")}, figures
 
 
 @pytest.mark.parametrize("algos", [("top-sac", "ctop-sac"), ("sac", "sac")])
-def test_a_stacked_agent_equals_its_solo_run(algos, tmp_path):
+def test_a_stacked_agent_equals_its_solo_run_and_hooks_ride_along(algos, tmp_path):
     """TOP-SAC beside cTOP-SAC, and two SAC seeds: the second agent of the stack is its
-    solo run, bit for bit (episodes, evaluations, every saved network)."""
+    solo run, bit for bit (episodes, evaluations, every saved network), while the hooks
+    work beside it: the first agent stops at its first evaluation (--stop-at-return below
+    any return) and is evaluated no more, the second keeps the model of its best
+    evaluation (--save-best), and a callback saves each evaluated agent's networks."""
     configs = [TrainConfig(algo=a, seed=s, **PENDULUM_SAC) for a, s in zip(algos, (0, 1))]
-    train_group(configs, [tmp_path / "g0", tmp_path / "g1"], progress=False,
-                tensorboard=False)
-    quiet_train(configs[1], tmp_path / "solo")
+    hooked = [replace(configs[0], stop_at_return=-1e9), replace(configs[1], save_best=True)]
+    saved = tmp_path / "saved"
+    saved.mkdir()
+    results = train_group(hooked, [tmp_path / "g0", tmp_path / "g1"], progress=False,
+                          tensorboard=False, callbacks=[
+                              lambda e: e.save_model(saved / f"{e.index}_{e.env_step}.pt")])
+    quiet_train(hooked[1], tmp_path / "solo")
     assert rows(tmp_path / "g1" / "episodes.csv") == rows(tmp_path / "solo" / "episodes.csv")
     assert rows(tmp_path / "g1" / "evals.csv", ("wall_s",)) == \
         rows(tmp_path / "solo" / "evals.csv", ("wall_s",))
     assert_same_model(tmp_path / "g1" / "final_model.pt", tmp_path / "solo" / "final_model.pt")
     assert rows(tmp_path / "g0" / "episodes.csv") != rows(tmp_path / "g1" / "episodes.csv")
+    # the hooks
+    assert [r["state"] for r in results] == ["stopped", "finished"]
+    status = read_status(tmp_path / "g0")
+    assert status["env_step"] == 200 and status["message"].startswith("reached return -")
+    assert status["message"].endswith(" >= target -1e+09 at env step 200")
+    assert sorted(p.name for p in saved.iterdir()) == ["0_200.pt", "1_200.pt", "1_400.pt"]
+    assert_same_model(tmp_path / "g0" / "final_model.pt", saved / "0_200.pt")
+    assert_same_model(tmp_path / "g1" / "final_model.pt", saved / "1_400.pt")
+    evals = rows(tmp_path / "g1" / "evals.csv")
+    best = max(evals, key=lambda r: float(r["return_mean"]))["env_step"]
+    assert_same_model(tmp_path / "g1" / "best_model.pt", saved / f"1_{best}.pt")
+    assert_same_model(tmp_path / "solo" / "best_model.pt", saved / f"1_{best}.pt")
 
 
-def test_a_sigkilled_stack_resumes_to_the_uninterrupted_run(tmp_path):
-    """TOP-SAC + cTOP-SAC in one process, SIGKILLed after its checkpoint of step 200 and a
-    row past it, resumed: the same runs as without the kill (train.csv's alpha and entropy
-    included) and the same final networks, bit for bit."""
-    options = {**PENDULUM_SAC, "total_steps": 600, "checkpoint_every": 200,
-               "eval_every": 100}
+# 600 steps of 50-step episodes (env kwargs), a checkpoint every 200, one evaluation episode.
+RESUME = {**PENDULUM_SAC, "total_steps": 600, "checkpoint_every": 200, "eval_every": 200,
+          "eval_episodes": 1, "env_kwargs": json.dumps({"max_episode_steps": 50})}
+MEMBERS = [Path("Pendulum-v1") / algo / "seed_4" for algo in ("top-sac", "ctop-sac")]
 
+
+def test_a_stack_resumes_to_the_uninterrupted_run_after_sigkill_and_sigterm(tmp_path,
+                                                                           capsys):
+    """TOP-SAC + cTOP-SAC as one stack in one process, three times at once: uninterrupted; SIGKILLed
+    after its checkpoint of step 200 and an episode past 250; SIGTERMed after an episode
+    past 250 (a graceful stop: a checkpoint of the step it reached, exit 143). Each resumed
+    with ``train --resume`` is the uninterrupted run (train.csv's alpha and entropy
+    included) with the same final networks, bit for bit; the env kwargs' 50-step episodes
+    hold throughout."""
     def launch(out: Path) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), "--algo",
-               "top-sac,ctop-sac", "--seeds", "4", *cli_args(options)]
+               "top-sac,ctop-sac", "--seeds", "4", "--processes", "1", *cli_args(RESUME)]
         return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, env=pythonpath_env())
 
-    ref, killed = tmp_path / "ref", tmp_path / "killed"
-    p_ref, p_kill = launch(ref), launch(killed)
-    agent = Path("Pendulum-v1") / "ctop-sac" / "seed_4"
-    kill_after(p_kill, killed / agent / "checkpoints" / "step_200.pt",
-               killed / agent / "evals.csv", 300)
+    ref, killed, termed = tmp_path / "ref", tmp_path / "killed", tmp_path / "termed"
+    p_ref, p_kill, p_term = launch(ref), launch(killed), launch(termed)
+    kill_after(p_kill, killed / MEMBERS[1] / "checkpoints" / "step_200.pt",
+               killed / MEMBERS[1] / "episodes.csv", 250)
+    signal_after(p_term, {termed / m: 250 for m in MEMBERS}, signal.SIGTERM)
+    _, err = p_term.communicate(timeout=120)
+    assert p_term.returncode == 143, err
+    stopped = [read_status(termed / m) for m in MEMBERS]
+    step = stopped[0]["env_step"]
+    assert 250 < step < 600 and [s["env_step"] for s in stopped] == [step, step]
+    assert err.strip().splitlines()[-1] == (f"ctoprl: stopped by SIGTERM at env step {step}; "
+                                            f"resume with ctoprl train --resume {termed}")
+    assert "Traceback" not in err
+    for member, status in zip(MEMBERS, stopped):
+        assert status["state"] == "interrupted", status
+        assert status["message"] == (f"stopped by SIGTERM at env step {step}; resume with "
+                                     f"ctoprl train --resume {termed}")
+        assert int(ckpt.read_agent_checkpoint(termed / member, step)["env_step"]) == step
+        assert not rows_after(termed / member / "episodes.csv", step)
     finish(p_ref)
-    proc = subprocess.run([sys.executable, "-m", "ctoprl", "train", "--resume", str(killed),
-                           "--no-progress"], capture_output=True, text=True, timeout=300,
-                          env=pythonpath_env())
-    assert proc.returncode == 0, proc.stderr
-    for algo in ("top-sac", "ctop-sac"):
-        member = Path("Pendulum-v1") / algo / "seed_4"
-        assert_same_run(ref / member, killed / member)
-        a, b = rows(ref / member / "train.csv"), rows(killed / member / "train.csv")
-        assert [(r["alpha"], r["entropy"]) for r in a] == [(r["alpha"], r["entropy"])
-                                                          for r in b]
-        assert_same_model(killed / member / "final_model.pt", ref / member / "final_model.pt")
+    for run in (killed, termed):
+        assert main(["train", "--resume", str(run), "--no-progress"]) == 0, \
+            capsys.readouterr().err
+        for member in MEMBERS:
+            assert_same_run(ref / member, run / member)
+            a, b = rows(ref / member / "train.csv"), rows(run / member / "train.csv")
+            assert [(r["alpha"], r["entropy"]) for r in a] == [(r["alpha"], r["entropy"])
+                                                              for r in b]
+            assert_same_model(run / member / "final_model.pt", ref / member / "final_model.pt")
+    for member in MEMBERS:
+        assert [int(r["length"]) for r in rows(ref / member / "episodes.csv")] == [50] * 12
+        saved = json.loads((ref / member / "config.json").read_text())["config"]
+        assert json.loads(saved["env_kwargs"]) == {"max_episode_steps": 50}
 
 
 # --------------------------------------------------------------------------- a trained agent
