@@ -24,6 +24,7 @@ import torch
 
 pytest.importorskip("shimmy", reason="the dmc extra (pip install 'ctoprl[dmc]') is missing")
 
+from ctoprl.cli import main  # noqa: E402
 from ctoprl.config import ConfigError  # noqa: E402
 from ctoprl.storage import checkpoints as ckpt  # noqa: E402
 from ctoprl.storage.runfolder import read_status  # noqa: E402
@@ -203,6 +204,40 @@ def test_a_dmc_sweep_and_its_report(runs, tmp_path):
     rows = {r["algo"]: r for r in table if r["task"] == TASK}
     assert set(rows) == {"td3"}
     assert (out / "curves_dm_control_cartpole-swingup-v0.png").stat().st_size > 0
+
+
+def test_sac_on_dmc_trains_evaluates_and_exports(tmp_path, capsys):
+    """The SAC family on a DMC task (``--preset dmc``'s baseline): a tiny SAC run from the
+    command line, evaluated, and its export, which acts as the run did, with a SAC model
+    card. (A SAC video: test_video.py.)"""
+    run = tmp_path / "sac"
+    assert main(["train", "--algo", "sac", "--env", TASK, "--seed", "2", "--out", str(run),
+                 *TINY, "--total-steps", "200", "--eval-every", "200", "--eval-episodes",
+                 "1", "--checkpoint-every", "200"]) == 0
+    episodes = list(csv.DictReader(open(run / "episodes.csv")))
+    assert [int(r["length"]) for r in episodes] == [100, 100]
+    train_rows = list(csv.DictReader(open(run / "train.csv")))
+    assert [int(r["env_step"]) for r in train_rows] == [100, 200]
+    assert all(np.isfinite(float(r[k])) for r in train_rows for k in ("alpha", "entropy"))
+    capsys.readouterr()
+    assert main(["evaluate", str(run), "--episodes", "2", "--seed", "2"]) == 0
+    mean, std, returns = evaluate_saved(run, episodes=2, seed=2)
+    assert capsys.readouterr().out.strip().splitlines()[-1] == (
+        f"{run}: return {mean:.2f} ± {std:.2f} over 2 episode(s)")
+    export = tmp_path / "export"
+    assert main(["export", str(run), "--out", str(export)]) == 0
+    assert evaluate_saved(export, episodes=2, seed=2) == (mean, std, returns)
+    card = (export / "README.md").read_text()
+    for fact in ("| algorithm | `sac`: SAC (Haarnoja et al. 2018) with a learned temperature "
+                 "and Stable-Baselines3's defaults (ctoprl SPEC 9.1) |",
+                 f"| environment | `{TASK}` (gymnasium ",
+                 "| networks | actor 5-32-32-2 (ReLU; a tanh-squashed Gaussian: output 0 the "
+                 "mean, output 1 log_std clamped to [-20, 2]; the policy acts by "
+                 "tanh(mean)); two critics 6-32-32-1; with the critics' targets (SAC has no "
+                 "target actor) |",
+                 "(30: `actor.<i>.weight` `[in, out]`, `actor.<i>.bias`, `critic1.*`, "
+                 "`critic2.*` and the critics' `*_target` copies (SAC has no target actor))"):
+        assert fact in card, (fact, card)
 
 
 def test_without_the_dmc_extra_a_dmc_id_is_one_line_and_exit_2(tmp_path):

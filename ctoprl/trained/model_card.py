@@ -21,10 +21,16 @@ def _actor_text(spec: dict[str, Any]) -> str:
     if "alpha_lr" in spec:
         act = spec["act_dim"]
         return (f"actor {_sizes(spec['obs_dim'], spec['actor_hidden'], 2 * act)} (ReLU; a "
-                f"tanh-squashed Gaussian: outputs 0-{act - 1} the mean, {act}-{2 * act - 1} "
-                "log_std clamped to [-20, 2]; the policy acts by tanh(mean))")
+                f"tanh-squashed Gaussian: {_outputs(0, act - 1)} the mean, "
+                f"{_outputs(act, 2 * act - 1)} log_std clamped to [-20, 2]; the policy acts "
+                "by tanh(mean))")
     return (f"actor {_sizes(spec['obs_dim'], spec['actor_hidden'], spec['act_dim'])} (ReLU, "
             "tanh output)")
+
+
+def _outputs(first: int, last: int) -> str:
+    """``output 0`` or ``outputs 0-2``: a range of the actor's outputs."""
+    return f"output {first}" if first == last else f"outputs {first}-{last}"
 
 
 def command_text(argv: Any) -> str | None:
@@ -110,8 +116,10 @@ def model_card(config: dict[str, Any], tensor_names: list[str]) -> str:
               "## Files", "",
               "- `model.safetensors`: the networks as named tensors "
               f"({len(tensor_names)}: `actor.<i>.weight` `[in, out]`, `actor.<i>.bias`, "
-              "`critic1.*`, `critic2.*` and the `*_target` copies (the SAC family: "
-              "the critics' only); a layer computes "
+              "`critic1.*`, `critic2.*` and "
+              + ("the critics' `*_target` copies (SAC has no target actor)"
+                 if "alpha_lr" in config["spec"] else "the `*_target` copies")
+              + "); a layer computes "
               "`x @ weight + bias`); safetensors holds no code.",
               "- `config.json`: the resolved config, the learner spec, the env's action "
               "bounds, the evaluation and the versions.", ""]
