@@ -4,7 +4,9 @@ machine in config.json."""
 
 from __future__ import annotations
 
+import csv
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -22,9 +24,10 @@ from ctoprl.hardware import (
     parse_cpuinfo,
 )
 from ctoprl.report.load import load_run
+from ctoprl.trained.saved import load_model
 from ctoprl.training.api import train
 from ctoprl.training.device import WARNED_ENV, check_precision
-from tests.helpers import PENDULUM_TD3_CHECKPOINTED
+from tests.helpers import PENDULUM_TD3, PENDULUM_TD3_CHECKPOINTED
 
 # The first processor of /proc/cpuinfo texts, trimmed to what is read.
 XEON_AMX = """processor\t: 0
@@ -180,6 +183,38 @@ def test_train_refuses_bf16_where_emulated_in_one_line_writing_nothing(tmp_path,
                                 "--algo", "td3,ctop", "--seeds", "0-1", "--precision", "bf16"])
     assert rc == 2 and len(err) == 1 and "--allow-slow-bf16" in err[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_sac_family_in_bf16_is_refused_where_emulated_and_trains_when_allowed(
+        tmp_path, capsys, monkeypatch):
+    """SAC and cTOP-SAC (two stacks): refused in one line, writing nothing; allowed, they
+    train with bf16 hidden layers (the saved spec's precision), their alpha and entropy
+    finite."""
+    monkeypatch.setenv(FLAGS_ENV, AVX2_ONLY)
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), *PENDULUM_TD3, "--algo", "sac,ctop-sac", "--seeds",
+            "0", "--processes", "1", "--n-quantiles", "3", "--log-every", "30", "--precision",
+            "bf16"]
+    rc, err = run_main(capsys, argv)
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith("ctoprl: error: --precision bf16 is emulated on this CPU")
+    assert "--allow-slow-bf16" in err[0]
+    assert list(tmp_path.iterdir()) == []
+    rc, err = run_main(capsys, [*argv, "--allow-slow-bf16"])
+    assert rc == 0, err
+    assert [line for line in err if line.startswith("ctoprl: ")] == [
+        f"ctoprl: warning: {ERROR.split('; use')[0]}; going on as --allow-slow-bf16 asks"
+        .replace("AMD EPYC, torch ISA AVX2", f"{cpu_info().model}, torch ISA "
+                 f"{cpu_info().capability}")], err
+    for algo in ("sac", "ctop-sac"):
+        run = out / "Pendulum-v1" / algo / "seed_0"
+        model = load_model(run / "final_model.pt")
+        assert model.spec.precision == "bf16" and model.spec.hidden_dtype == torch.bfloat16
+        assert model.stacks["actor"].dtype == torch.float32  # the weights stay f32
+        rows = list(csv.DictReader(open(run / "train.csv")))
+        assert [int(r["env_step"]) for r in rows] == [30, 60], rows
+        assert all(math.isfinite(float(r[k])) for r in rows for k in ("alpha", "entropy"))
+        assert json.loads((run / "config.json").read_text())["config"]["precision"] == "bf16"
 
 
 def test_the_python_api_refuses_bf16_where_emulated(tmp_path, monkeypatch):

@@ -64,6 +64,35 @@ def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypa
     assert len(_frames(tmp_path / "again" / "episode_1.mp4")[1]) == lengths[1] + 1
 
 
+def test_video_of_a_sac_policy_films_its_tanh_mean_episode(tmp_path, capsys, monkeypatch):
+    """The SAC family's deterministic policy, tanh(mean), on InvertedPendulum-v5: a tiny
+    cTOP-SAC run, filmed in this process (Gymnasium's renderer reads MUJOCO_GL when it
+    renders): a frame per step of the episode the policy plays, whose return is the
+    evaluation's."""
+    monkeypatch.setenv("MUJOCO_GL", "egl")  # what --video would set, undone afterwards
+    run = tmp_path / "ctop-sac"
+    assert main(["train", "--out", str(run), "--env", "InvertedPendulum-v5", "--algo",
+                 "ctop-sac", "--total-steps", "60", "--random-steps", "30",
+                 "--learning-starts", "30", "--batch-size", "8", "--actor-hidden", "8",
+                 "--critic-hidden", "8", "--n-quantiles", "3", "--eval-every", "60",
+                 "--eval-episodes", "1", "--no-compile", "--threads", "1",
+                 "--no-progress"]) == 0
+    videos = tmp_path / "videos"
+    capsys.readouterr()
+    assert main(["evaluate", str(run), "--episodes", "1", "--seed", "4", "--video",
+                 str(videos)]) == 0
+    mean, std, _ = evaluate_saved(run, episodes=1, seed=4)
+    assert capsys.readouterr().out.strip().splitlines() == [
+        f"videos: {videos / 'episode_0.mp4'}",
+        f"{run}: return {mean:.2f} ± {std:.2f} over 1 episode(s)"]
+    (played,), (length,) = play_side_by_side(ctoprl.load_policy(run), 1, seed=4)
+    assert played == mean and length > 1
+    meta, frames = _frames(videos / "episode_0.mp4")
+    assert meta["fps"] == make_env("InvertedPendulum-v5").metadata["render_fps"] == 25
+    assert len(frames) == length + 1 and frames[0].shape == (480, 480, 3)
+    assert len({f.tobytes() for f in frames}) > 1
+
+
 def _osmesa_missing() -> bool:
     import ctypes.util  # only to know whether this machine has OSMesa
 

@@ -189,11 +189,13 @@ def test_train_logs_evals_episodes_and_train_scalars_to_offline_wandb(tmp_path):
 def test_a_resume_continues_the_same_wandb_run(tmp_path):
     """Extending a tracked run keeps tracking it (the saved config says --wandb) under the
     same W&B id; offline that is a second offline run of that id, which holds the rows the
-    resume wrote. With WANDB_DIR set, W&B writes there and not into the run folder."""
+    resume wrote. With WANDB_DIR set, W&B writes there and not into the run folder. The
+    learner is cTOP-SAC (the first test's are the TD3 family's): its train.csv's alpha and
+    entropy reach W&B too."""
     env = offline_env(tmp_path)
     run_dir, cwd = tmp_path / "solo", tmp_path / "cwd"
-    ctoprl(["train", *PENDULUM_SHORT_EPISODES, "--algo", "ctop", "--total-steps", "100", "--wandb",
-            "--out", str(run_dir)], env, cwd)
+    ctoprl(["train", *PENDULUM_SHORT_EPISODES, "--algo", "ctop-sac", "--total-steps", "100",
+            "--wandb", "--out", str(run_dir)], env, cwd)
     ctoprl(["train", "--resume", str(run_dir), "--total-steps", "200", "--no-progress"],
            env, cwd)
     run_id = json.loads((run_dir / "wandb_run.json").read_text())["id"]
@@ -207,6 +209,11 @@ def test_a_resume_continues_the_same_wandb_run(tmp_path):
     assert_rows_match(evals, run_dir / "evals.csv")
     episodes = {**first.rows("episode"), **second.rows("episode")}
     assert_rows_match(episodes, run_dir / "episodes.csv", skip=("env_step", "episode"))
+    assert {"beta", "beta_bar", "grad"} <= set(next(iter(episodes.values())))
+    train = {**first.rows("train"), **second.rows("train")}
+    assert sorted(second.rows("train")) == [150, 200]
+    assert {"alpha", "entropy"} <= set(train[200])
+    assert_rows_match(train, run_dir / "train.csv")
     assert second.summary["state"] == "finished"
     no_wandb_files_in_home(env)
 
