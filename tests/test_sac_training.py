@@ -299,7 +299,7 @@ def test_evaluate_and_export_act_as_the_run_did(tmp_path, capsys):
 # (issue 25 item 4; measured, not kept): the temperature's gradient sign flipped (alpha grows
 # to ~35 by step 5,000) ends SAC at -1,434, TOP-SAC -1,426, cTOP-SAC -1,427 (no evaluation
 # above -1,107); the actor loss without its entropy term (alpha log pi dropped) ends them at
-# -1,493, -1,499 and -1,426 (none above -1,158).
+# -1,493, -1,499 and -1,426 (none above -1,157).
 LEARN = dict(env="Pendulum-v1", seed=0, total_steps=5000, random_steps=1000,
              learning_starts=1000, batch_size=128, actor_hidden="64,64",
              critic_hidden="64,64", n_quantiles=10, compile=False, actor_lr=1e-3,
