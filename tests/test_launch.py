@@ -5,13 +5,18 @@ from __future__ import annotations
 
 import json
 
+from ctoprl.cli import main
+from ctoprl.cli import train as cli_train
 from ctoprl.config import TrainConfig
 from ctoprl.runs.packing import Disposition, make_jobs
 from ctoprl.runs.resume import plan_runs
 from ctoprl.runs.workers import run_job
 from ctoprl.storage import checkpoints as ckpt
+from ctoprl.sweep import build_grid
 from ctoprl.training import checkpointer
 from ctoprl.training.api import train_group
+from ctoprl.variants import variant_name
+from tests.test_sweep import grid_spec, parse
 
 TINY = dict(env="Pendulum-v1", env_kwargs=json.dumps({"max_episode_steps": 20}),
             total_steps=90, random_steps=30, learning_starts=30, batch_size=8,
@@ -42,3 +47,28 @@ def test_the_planned_step_is_the_step_restored_each_checkpoint_read_once(
     assert [r["state"] for r in results] == ["finished", "finished"]
     status = json.loads((dirs[0] / "status.json").read_text())
     assert status["env_step"] == 120
+
+
+GRID_OPTIONS = ["--env", "Pendulum-v1", "--total-steps", "60", "--no-compile", "--threads",
+                "1", "--gamma", "0.95", "--grid", "spsa_schedule=ewma,spall",
+                "--grid", "spsa_lr=0.05,0.1", "--grid", "tau=0.01"]
+
+
+def test_train_and_sweep_expand_a_grid_identically(tmp_path, monkeypatch) -> None:
+    """One expansion of algorithms x --grid x seeds (ctoprl.runs.request): the same
+    resolved configs from `train` and from `sweep`; td3, which reads no spsa option, is
+    one variant in both, and the axis of one value is an option of every run."""
+    planned = []
+    monkeypatch.setattr(cli_train, "_train",
+                        lambda canonical, *a, **k: planned.append(canonical) or 0)
+    assert main(["train", "--algo", "td3,ctop", "--seeds", "0-1", *GRID_OPTIONS,
+                 "--out", str(tmp_path / "t"), "--processes", "1"]) == 0
+    trained = [c for job in planned[0] for c in job.configs]
+    grid = build_grid(grid_spec(parse(["--algos", "td3,ctop", "--seeds", "0-1",
+                                       *GRID_OPTIONS, "--out", str(tmp_path / "s")])))
+    assert sorted(trained, key=repr) == sorted(grid.configs, key=repr)
+    assert [variant_name(c) for c in grid.configs[::2]] == ["td3"] + [
+        f"ctop-spsa_lr={lr}-spsa_schedule={s}" for s in ("ewma", "spall") for lr in (0.05, 0.1)]
+    assert {(c.gamma, c.tau) for c in trained} == {(0.95, 0.01)}
+    assert [c.seed for c in grid.configs] == [0, 1] * 5
+

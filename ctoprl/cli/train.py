@@ -18,21 +18,13 @@ from ..runs.packing import (
     make_jobs,
     parse_seeds,
 )
+from ..runs.request import check_runs, expand_runs, request_runs
 from ..runs.resume import RunDecision, plan_runs, resume_changes, resume_jobs
 from ..runs.text import train_plan_text
 from ..runs.workers import skipped_results
 from ..storage.runfolder import DONE_STATES, RunState, check_new_run_dir
-from ..storage.tracking import require_tracking
-from ..training.device import check_precision
-from ..training.envs import config_env
 from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV, default_every_s
-from ..variants import (
-    single_values,
-    unique_runs,
-    variant_config,
-    variant_name,
-    variant_options,
-)
+from ..variants import single_values, variant_name
 from .options import add_config_options, config_from_args, explicit_options, grid_axes
 
 
@@ -83,14 +75,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     base = config_from_args(args)
     algos = [a.strip() for a in str(base.algo).split(",") if a.strip()]
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [base.seed]
-    axes = grid_axes(args)
-    base = replace(base, **single_values(axes))
-    configs = unique_runs([variant_config(replace(base, seed=s), v)
-                           for v in variant_options(algos, axes) for s in seeds])
-    require_tracking(configs)  # --wandb without wandb installed: one line, exit 2
-    check_precision(configs)  # bf16 where it is emulated: one line, unless allowed
-    for c in {c.env_kwargs: c for c in configs}.values():  # --grid may vary the kwargs
-        config_env(c).close()  # an unknown id, bad kwargs or an unfit env: one line
+    # every run of algorithms x --grid x seeds, and every check: one line, exit 2
+    configs = request_runs(base, algos, seeds, grid_axes(args))
     out = Path(args.out)
     solo = len(configs) == 1
     run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]
@@ -135,8 +121,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
     _check_same_variants(run, saved, changes.get("algo"), axes)
     _check_same_agents(run, saved, changes, args.seeds)
     resumed = [replace(c, **resume_changes(changes)) for c in saved]
-    require_tracking(resumed)  # before run.json changes
-    check_precision(resumed, resume=True)
+    check_runs(resumed, resume=True, envs=False)  # before run.json changes
     canonical, processes = resume_jobs(run, changes, args.processes)
     runs, jobs = plan_runs(canonical)  # the one planner and rule for a stack, as a sweep's
     check_jobs_memory(jobs)
@@ -178,7 +163,7 @@ def _check_same_variants(run: Path, saved: list[TrainConfig], algos: str | None,
     names = [a.strip() for a in str(algos).split(",") if a.strip()] if algos else sorted(
         {c.algo for c in saved})
     base = replace(saved[0], variant=None)
-    want = sorted({variant_name(variant_config(base, v)) for v in variant_options(names, axes)})
+    want = sorted({variant_name(c) for c in expand_runs(base, names, [base.seed], axes)})
     have = sorted({variant_name(c) for c in saved})
     if want != have:
         raise ConfigError(f"cannot resume {str(run)!r}: --grid names the variants "

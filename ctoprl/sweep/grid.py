@@ -9,17 +9,8 @@ from typing import Any
 
 from ..config import NON_NEGATIVE, ConfigError, TrainConfig, learner, learner_names
 from ..runs.packing import agent_dir, parse_seeds
-from ..storage.tracking import require_tracking
-from ..training.device import check_precision
-from ..training.envs import config_env
-from ..variants import (
-    Axis,
-    single_values,
-    unique_runs,
-    variant_config,
-    variant_name,
-    variant_options,
-)
+from ..runs.request import request_runs
+from ..variants import Axis, single_values, variant_name
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's Table 1: 3 algorithms x 3 tasks x 5 seeds, 1M env steps each.
@@ -125,14 +116,9 @@ def build_grid(spec: GridSpec) -> Grid:
     seeds = parse_seeds(_axis(spec, base, preset, "seeds", "seed"))
     if any(s < 0 for s in seeds):
         raise ConfigError("--seeds must be non-negative")
-    base = replace(base, **single_values(spec.axes))
-    options = variant_options(algos, spec.axes, listed)
-    configs = unique_runs([variant_config(replace(base, env=e, seed=s), v)
-                           for e in envs for v in options for s in seeds])
-    require_tracking(configs)  # --wandb without wandb installed
-    check_precision(configs)  # bf16 where it is emulated (on this machine), unless allowed
-    for c in {(c.env, c.env_kwargs): c for c in configs}.values():
-        config_env(c).close()  # unknown ids, bad kwargs, non-Box or unbounded actions
+    base = replace(base, **single_values(spec.axes))  # the grid's options of every run
+    # every run of envs x variants x seeds and every check, as `train`'s (ctoprl.runs.request)
+    configs = request_runs(base, algos, seeds, spec.axes, envs, listed)
     out_text = spec.out or preset.get("out")
     if not out_text:
         raise ConfigError("--out is required (or --preset NAME)")
