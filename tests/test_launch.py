@@ -5,14 +5,18 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from ctoprl.cli import main
 from ctoprl.cli import train as cli_train
 from ctoprl.config import TrainConfig
+from ctoprl.runs import packing
 from ctoprl.runs.packing import Disposition, make_jobs
 from ctoprl.runs.resume import plan_runs
 from ctoprl.runs.workers import run_job
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.sweep import build_grid
+from ctoprl.sweep.plan import Resources, make_plan
 from ctoprl.training import checkpointer
 from ctoprl.training.api import train_group
 from ctoprl.variants import variant_name
@@ -72,3 +76,27 @@ def test_train_and_sweep_expand_a_grid_identically(tmp_path, monkeypatch) -> Non
     assert {(c.gamma, c.tau) for c in trained} == {(0.95, 0.01)}
     assert [c.seed for c in grid.configs] == [0, 1] * 5
 
+
+@pytest.mark.parametrize("cores,processes", [(2, None), (4, None), (3, 2), (1, None), (4, 1)])
+def test_train_and_sweep_lay_out_stacks_threads_and_workers_alike(
+        tmp_path, monkeypatch, cores, processes) -> None:
+    """One rule for the stacks, their threads and the workers at once (on CPU): `train`'s
+    on this machine's cores and the local sweep's plan on the same number."""
+    monkeypatch.setattr(packing.os, "cpu_count", lambda: cores)
+    planned = []
+    monkeypatch.setattr(cli_train, "_train", lambda canonical, jobs, runs, procs, *a, **k:
+                        planned.append((canonical, procs)) or 0)
+    argv = ["--env", "Pendulum-v1", "--total-steps", "60", "--no-compile"]
+    more = ["--processes", str(processes)] if processes else []
+    assert main(["train", "--algo", "td3,ctop", "--seeds", "0-2", *argv,
+                 "--out", str(tmp_path / "t"), *more]) == 0
+    (canonical, procs), = planned
+    grid = build_grid(grid_spec(parse(["--algos", "td3,ctop", "--seeds", "0-2", *argv,
+                                       "--out", str(tmp_path / "t")])))
+    plan = make_plan(grid, Resources("local", cores), processes)
+    assert [j.run_dirs for j in canonical] == [j.run_dirs for j in plan.jobs]
+    assert {j.threads for j in canonical} == {j.threads for j in plan.jobs} == {plan.threads}
+    assert min(procs, len(canonical)) == plan.workers
+    expected = {(2, None): (4, 2, 1), (4, None): (6, 4, 1), (3, 2): (4, 2, 1),
+                (1, None): (2, 1, 1), (4, 1): (2, 1, 4)}[(cores, processes)]
+    assert (len(canonical), plan.workers, plan.threads) == expected

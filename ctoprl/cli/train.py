@@ -15,7 +15,7 @@ from ..runs.packing import (
     StackJob,
     agent_dir,
     check_jobs_memory,
-    make_jobs,
+    lay_out,
     parse_seeds,
 )
 from ..runs.request import check_runs, expand_runs, request_runs
@@ -80,8 +80,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     solo = len(configs) == 1
     run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]
-    canonical = make_jobs(configs, run_dirs, args.processes)
-    processes = args.processes or len(canonical)
+    canonical, workers = lay_out(configs, run_dirs, args.processes)  # as a sweep's
+    processes = args.processes or workers
     for d in run_dirs:
         check_new_run_dir(d, args.overwrite)
     # A sweep of one grid: every agent new (or redone with --overwrite), the same planner.

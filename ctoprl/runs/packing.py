@@ -96,10 +96,21 @@ def default_processes(n_agents: int, cores: int) -> int:
     return max(1, min(n_agents, cores))
 
 
-def make_jobs(configs: list[TrainConfig], run_dirs: list[Path],
-              processes: int | None = None) -> list[StackJob]:
-    """Group agents into stacks, then split them over at most ``processes`` workers."""
-    cores = os.cpu_count() or 1
+def stack_threads(cores: int, at_once: int, given: int | None = None) -> int:
+    """The one thread rule of ``train`` and ``sweep``: a stack's torch threads, ``given``
+    (--threads), else the cores (this machine's, or a cluster's CPUs) shared evenly by the
+    stacks that run at once."""
+    return given or max(1, cores // max(1, at_once))
+
+
+def lay_out(configs: list[TrainConfig], run_dirs: list[Path], processes: int | None = None,
+            cores: int | None = None) -> tuple[list[StackJob], int]:
+    """The one layout rule of ``train`` and ``sweep``: agents grouped into stacks by
+    :func:`ctoprl.config.stack_key`, each group split into at most ``processes`` near-equal
+    stacks (default: one per agent, at most one per core), their threads by
+    :func:`stack_threads`; and the workers that run them at once (at most ``processes``,
+    at most one per stack)."""
+    cores = cores or os.cpu_count() or 1
     groups: dict[tuple, list[int]] = {}
     for i, c in enumerate(configs):
         groups.setdefault(stack_key(c), []).append(i)
@@ -107,16 +118,21 @@ def make_jobs(configs: list[TrainConfig], run_dirs: list[Path],
     if procs < 1:
         raise ConfigError("--processes must be at least 1")
     jobs: list[StackJob] = []
-    # Split each group into at most `procs` near-equal stacks.
     for members in groups.values():
         parts = min(procs, len(members))
         for p in range(parts):
             share = members[p::parts]
             jobs.append(StackJob([configs[i] for i in share], [run_dirs[i] for i in share], 1))
-    threads = max(1, cores // min(procs, len(jobs)))
+    workers = min(procs, len(jobs))
     for job in jobs:
-        job.threads = configs[0].threads or threads
-    return jobs
+        job.threads = stack_threads(cores, workers, configs[0].threads)
+    return jobs, workers
+
+
+def make_jobs(configs: list[TrainConfig], run_dirs: list[Path],
+              processes: int | None = None, cores: int | None = None) -> list[StackJob]:
+    """The stacks of :func:`lay_out`."""
+    return lay_out(configs, run_dirs, processes, cores)[0]
 
 
 # ---------------------------------------------------------------------------

@@ -9,7 +9,14 @@ from dataclasses import dataclass, field
 import torch
 
 from ..config import ConfigError, TrainConfig
-from ..runs.packing import StackJob, available_memory, make_jobs, replay_bytes
+from ..runs.packing import (
+    StackJob,
+    available_memory,
+    lay_out,
+    make_jobs,
+    replay_bytes,
+    stack_threads,
+)
 from ..runs.resume import RunDecision, plan_runs
 from .grid import Grid
 
@@ -58,21 +65,18 @@ def make_plan(grid: Grid, resources: Resources, processes: int | None = None,
     """Pack the whole grid, fix threads, classify every run and keep what is left to do."""
     base = grid.configs[0]
     cuda = _cuda(base)
-    n = len(grid.configs)
     if cuda:  # every group one stack; ``processes`` stacks share the GPU(s)
-        canonical = make_jobs(grid.configs, grid.run_dirs, processes=processes or 1)
+        canonical = make_jobs(grid.configs, grid.run_dirs, processes or 1, resources.slots)
         workers = processes or max(1, min(len(canonical), resources.slots))
         if resources.backend == "ray":
             per = gpus_per_job or 1.0
             workers = max(1, int(resources.gpus // per)) if resources.gpus else 1
-    else:
-        procs = processes or max(1, min(n, resources.slots))
-        canonical = make_jobs(grid.configs, grid.run_dirs, processes=procs)
-        workers = min(procs, len(canonical))
+    else:  # the layout and workers of `train` (ctoprl.runs.packing.lay_out)
+        canonical, workers = lay_out(grid.configs, grid.run_dirs, processes, resources.slots)
     if resources.node_cpus and base.threads and base.threads > resources.node_cpus:
         raise ConfigError(f"--threads {base.threads} is more than the largest Ray node has "
                           f"({resources.node_cpus} CPUs): no node could run a stack")
-    threads = base.threads or max(1, resources.slots // max(1, min(workers, len(canonical))))
+    threads = stack_threads(resources.slots, min(workers, len(canonical)), base.threads)
     if resources.node_cpus:
         threads = min(threads, resources.node_cpus)
     if resources.backend == "ray" and not cuda:
