@@ -17,7 +17,6 @@ from ctoprl.runs.workers import run_job
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.sweep import build_grid
 from ctoprl.sweep.plan import Resources, make_plan
-from ctoprl.training import checkpointer
 from ctoprl.training.api import train_group
 from ctoprl.variants import variant_name
 from tests.test_sweep import grid_spec, parse
@@ -41,12 +40,14 @@ def test_the_planned_step_is_the_step_restored_each_checkpoint_read_once(
     assert [(j.disposition, j.step) for j in jobs] == [(Disposition.RESUME, 60)]
 
     reads = []
-    real = checkpointer.read_agent_checkpoint
-    monkeypatch.setattr(checkpointer, "read_agent_checkpoint",
-                        lambda d, step: reads.append((d.name, step)) or real(d, step))
+    real = ckpt.load_weights_only
+    monkeypatch.setattr(ckpt, "load_weights_only", lambda path, *a, **k: reads.append(
+        f"{path.parent.parent.name}/{path.name}") or real(path, *a, **k))
     capsys.readouterr()
     results = run_job(jobs[0], progress=False)
-    assert reads == [("a", 60), ("b", 60)]  # a's newest, 90, is not read: 60 was planned
+    # a's newest, 90, is not read: 60 was planned; each file of step 60 is read once
+    chunks = [f"replay_{a}-{b}.pt" for a, b in ((0, 30), (30, 60))]
+    assert reads == ["a/step_60.pt", "b/step_60.pt"] + [f"{d}/{c}" for d in "ab" for c in chunks]
     assert "falling back" not in capsys.readouterr().err  # nothing chosen again
     assert [r["state"] for r in results] == ["finished", "finished"]
     status = json.loads((dirs[0] / "status.json").read_text())

@@ -200,24 +200,36 @@ def needed_chunks(payload: dict[str, Any]) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in payload["replay"]["chunks"]]
 
 
-def read_agent_checkpoint(run_dir: str | Path, step: int) -> dict[str, Any]:
-    """An agent's checkpoint of ``step``, verified with every replay chunk it needs."""
+def read_agent_checkpoint(run_dir: str | Path, step: int, chunks: bool = True
+                          ) -> dict[str, Any]:
+    """An agent's checkpoint of ``step``, verified with every replay chunk it needs
+    (``chunks=False``: the chunks it lists must cover its buffer, but are read by their
+    one reader, :func:`read_chunk`, when the replay is filled)."""
     path = checkpoint_path(run_dir, step)
     payload = read_checkpoint(path)
     t = int(payload["env_step"])
     lo = t - int(payload["replay"]["size"])
-    chunks = needed_chunks(payload)
-    ends = [lo] + [b for _, b in chunks]
-    if lo < t and not (chunks and chunks[0][0] <= lo and ends[-1] == t
-                       and all(a == e for (a, _), e in zip(chunks[1:], ends[1:]))):
+    listed = needed_chunks(payload)
+    ends = [lo] + [b for _, b in listed]
+    if lo < t and not (listed and listed[0][0] <= lo and ends[-1] == t
+                       and all(a == e for (a, _), e in zip(listed[1:], ends[1:]))):
         raise CheckpointError(f"checkpoint {str(path)!r} lists replay chunks that do not "
                               f"cover its buffer (transitions {lo}..{t - 1})")
-    for a, b in chunks:
-        data = read_checkpoint(chunk_path(run_dir, a, b), fmt=REPLAY_FORMAT)
-        if (int(data["start"]), int(data["end"])) != (a, b):
-            raise CheckpointError(f"replay chunk {str(chunk_path(run_dir, a, b))!r} holds "
-                                  "other transitions than its name says")
+    if chunks:
+        for a, b in listed:
+            read_chunk(run_dir, a, b)
     return payload
+
+
+def read_chunk(run_dir: str | Path, start: int, end: int) -> dict[str, Any]:
+    """The replay chunk of transitions ``start``..``end - 1``, verified (CRC32, format,
+    and that it holds what its name says)."""
+    path = chunk_path(run_dir, start, end)
+    data = read_checkpoint(path, fmt=REPLAY_FORMAT)
+    if (int(data["start"]), int(data["end"])) != (start, end):
+        raise CheckpointError(f"replay chunk {str(path)!r} holds other transitions than "
+                              "its name says")
+    return data
 
 
 def latest_checkpoint(run_dir: str | Path, warn: Callable[[str], None] | None = None

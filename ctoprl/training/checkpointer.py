@@ -44,12 +44,14 @@ class Checkpointer:
     @staticmethod
     def read(run_dirs: list[Path], step: int | None = None) -> tuple[int, list[Snapshot]]:
         """The snapshots (of any version :class:`Snapshot` reads) of ``step``, the step a
-        plan chose (:mod:`ctoprl.runs.resume`), each member's read once and not chosen
-        again; without a step, the newest one every member holds and reads."""
+        plan chose (:mod:`ctoprl.runs.resume`), not chosen again: each member's file read
+        once here, its replay chunks once when the replay is filled
+        (:func:`~ctoprl.training.snapshot.restore_replay`); without a step, the newest one
+        every member holds and reads."""
         if step is None:
             step, payloads = group_checkpoints(run_dirs)
         else:
-            payloads = [read_agent_checkpoint(d, step) for d in run_dirs]
+            payloads = [read_agent_checkpoint(d, step, chunks=False) for d in run_dirs]
         return step, [Snapshot.from_dict(p, f"checkpoint {str(checkpoint_path(d, step))!r}")
                       for d, p in zip(run_dirs, payloads)]
 

@@ -26,7 +26,7 @@ from ..storage.checkpoints import (
     CheckpointError,
     checkpoint_path,
     chunk_path,
-    read_checkpoint,
+    read_chunk,
     reason,
     write_checkpoint,
 )
@@ -239,7 +239,7 @@ def restore_replay(replay: StackedReplay, run_dirs: list[Path],
         if set(p.replay.fields) != set(replay.data):
             raise CheckpointError(f"{str(checkpoint_path(d, t))!r}: the replay fields differ")
         for a, b in p.replay.chunks:
-            chunk = read_checkpoint(chunk_path(d, a, b), fmt=REPLAY_FORMAT)
+            chunk = read_chunk(d, a, b)  # its one read on a resume
             first = max(a, lo)
             slots = torch.arange(first, b) % replay.capacity
             for k, v in replay.data.items():
