@@ -10,8 +10,9 @@ _os.environ.setdefault(
                   "ctoprl", "inductor"))
 
 from .config import ConfigError, TrainConfig  # noqa: E402
+from .runs.api import train, train_group  # noqa: E402
 from .trained.policy import Policy, load_policy  # noqa: E402
-from .training.api import configure_torch, train, train_group  # noqa: E402
+from .training.api import configure_torch  # noqa: E402
 from .training.trainer import Trainer  # noqa: E402
 from .version import __version__  # noqa: E402
 

@@ -20,10 +20,10 @@ import torch
 import ctoprl
 from ctoprl.cli import main
 from ctoprl.config import TrainConfig
+from ctoprl.runs.api import train
 from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.evaluate import evaluate_policy
 from ctoprl.trained.saved import load_model
-from ctoprl.training.api import train
 from ctoprl.training.envs import make_env
 from ctoprl.training.seeding import eval_seed
 

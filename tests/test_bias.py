@@ -21,9 +21,9 @@ from ctoprl.algo.bias import bias_horizon, critic_bias, discounted_returns, usab
 from ctoprl.algo.controllers import BiasController
 from ctoprl.algo.learner import critic_forward
 from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.runs.api import train_group
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.logs import RunLogger
-from ctoprl.training.api import train_group
 from ctoprl.training.bias import EpisodeBias
 from ctoprl.training.trainer import Trainer
 from tests.helpers import assert_same_model, copy_run, make_grid, quiet_train

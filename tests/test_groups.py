@@ -13,10 +13,10 @@ from ctoprl import TrainConfig
 from ctoprl.algo.learner import init_agent_state, make_update_fn
 from ctoprl.config import stack_key as group_key
 from ctoprl.hardware import bf16_native, cpu_info
+from ctoprl.runs.api import train, train_group
 from ctoprl.runs.packing import StackJob as Job
 from ctoprl.runs.packing import make_jobs, parse_seeds
 from ctoprl.trained.saved import load_model
-from ctoprl.training.api import train, train_group
 from ctoprl.training.builder import learner_spec
 
 TINY = dict(env="Hopper-v5", total_steps=500, random_steps=200, learning_starts=100,

@@ -22,7 +22,7 @@ from ctoprl.hardware import (
     parse_cpuinfo,
 )
 from ctoprl.report.load import load_run
-from ctoprl.training.api import train
+from ctoprl.runs.api import train
 from ctoprl.training.device import WARNED_ENV, check_precision
 from tests.helpers import PENDULUM_TD3_CHECKPOINTED
 

@@ -19,11 +19,11 @@ import torch
 from ctoprl import TrainConfig, Trainer
 from ctoprl.algo.learner import actor_params
 from ctoprl.cli import main
+from ctoprl.runs.api import train, train_group
 from ctoprl.runs.resume import classify_run
 from ctoprl.storage.checkpoints import checkpoint_path, read_checkpoint
 from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.saved import load_model
-from ctoprl.training.api import train, train_group
 from tests.helpers import without_wall
 
 TINY = dict(env="InvertedPendulum-v5", total_steps=600, random_steps=200, learning_starts=100,

@@ -4,20 +4,24 @@ trainer reads each member's checkpoint of that step once, choosing nothing again
 from __future__ import annotations
 
 import json
+import os
+import socket
+from dataclasses import replace
 
 import pytest
 
 from ctoprl.cli import main
 from ctoprl.cli import train as cli_train
-from ctoprl.config import TrainConfig
-from ctoprl.runs import packing
+from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.runs import api, packing
+from ctoprl.runs.api import train_group
 from ctoprl.runs.packing import Disposition, make_jobs
 from ctoprl.runs.resume import plan_runs
 from ctoprl.runs.workers import run_job
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.sweep import build_grid
 from ctoprl.sweep.plan import Resources, make_plan
-from ctoprl.training.api import train_group
+from ctoprl.training.trainer import Trainer
 from ctoprl.variants import variant_name
 from tests.test_sweep import grid_spec, parse
 
@@ -101,3 +105,45 @@ def test_train_and_sweep_lay_out_stacks_threads_and_workers_alike(
     expected = {(2, None): (4, 2, 1), (4, None): (6, 4, 1), (3, 2): (4, 2, 1),
                 (1, None): (2, 1, 1), (4, 1): (2, 1, 4)}[(cores, processes)]
     assert (len(canonical), plan.workers, plan.threads) == expected
+
+
+def test_the_api_resume_goes_through_the_planner(tmp_path, monkeypatch) -> None:
+    """train(..., resume=True) plans as `train --resume` does: a live run is refused in
+    the planner's words, a finished one is left as it is (its result read back, nothing
+    read or written), and an interrupted stack goes on from the step plan_runs chose."""
+    configs = [TrainConfig(algo=a, seed=s, **TINY) for a, s in (("ctop", 0), ("top-td3", 1))]
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    train_group(configs, dirs, progress=False, tensorboard=False, write_plots=False)
+    quiet = dict(progress=False, tensorboard=False, write_plots=False)
+
+    status = json.loads((dirs[0] / "status.json").read_text())
+    live = {k: v for k, v in status.items() if k != "pid_start"}  # the parent, alive
+    live.update(state="running", pid=os.getppid(), host=socket.gethostname())
+    (dirs[0] / "status.json").write_text(json.dumps(live))
+    with pytest.raises(ConfigError, match=f"being trained by process {os.getppid()}; stop it"):
+        api.train(configs[0], dirs[0], resume=True, **quiet)
+    (dirs[0] / "status.json").write_text(json.dumps(status))
+
+    reads = []
+    real = ckpt.load_weights_only
+    monkeypatch.setattr(ckpt, "load_weights_only", lambda path, *a, **k: reads.append(
+        f"{path.parent.parent.name}/{path.name}") or real(path, *a, **k))
+    before = {p: p.stat().st_mtime_ns for d in dirs for p in d.rglob("*")}
+    results = train_group(configs, dirs, resume=True, **quiet)  # done: skipped
+    assert [(r["run_dir"], r["state"]) for r in results] == [(str(d), "finished") for d in dirs]
+    assert {p: p.stat().st_mtime_ns for d in dirs for p in d.rglob("*")} == before
+    assert reads == []
+
+    damaged = ckpt.checkpoint_path(dirs[1], 90)  # b's newest: the stack's common step is 60
+    damaged.write_bytes(damaged.read_bytes()[:100])
+    for d in dirs:
+        (d / "status.json").write_text(json.dumps({**status, "state": "interrupted"}))
+    longer = [replace(c, total_steps=120) for c in configs]
+    planned = plan_runs(make_jobs([c.resolved() for c in longer], dirs, 1))[1]
+    assert [(j.disposition, j.step) for j in planned] == [(Disposition.RESUME, 60)]
+    restored = []
+    monkeypatch.setattr(Trainer, "restore", lambda self, step, snaps, real=Trainer.restore:
+                        restored.append(step) or real(self, step, snaps))
+    results = api.train_group(longer, dirs, resume=True, **quiet)
+    assert restored == [60] and [r["state"] for r in results] == ["finished", "finished"]
+    assert json.loads((dirs[1] / "status.json").read_text())["env_step"] == 120

@@ -18,10 +18,10 @@ import pytest
 
 from ctoprl.cli import main
 from ctoprl.config import ConfigError, TrainConfig
+from ctoprl.runs.api import train
 from ctoprl.runs.packing import Disposition, StackJob
 from ctoprl.runs.progress import StackProgress
 from ctoprl.runs.resume import RunDecision
-from ctoprl.training.api import train
 from ctoprl.training.progress import (
     DEFAULT_EVERY_S,
     EVERY_ENV,

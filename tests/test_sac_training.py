@@ -21,9 +21,9 @@ from ctoprl.algo.sac import SACSpec
 from ctoprl.algo.spsa import ClockedSPSA
 from ctoprl.cli import main
 from ctoprl.config import TrainConfig
+from ctoprl.runs.api import train_group
 from ctoprl.runs.packing import make_jobs
 from ctoprl.trained.saved import load_model
-from ctoprl.training.api import train_group
 from ctoprl.training.builder import learner_spec, make_controller, resolve_at_start
 from ctoprl.training.envs import make_env
 from ctoprl.training.evaluation import evaluate_policies

@@ -25,10 +25,10 @@ from ctoprl.cli.options import config_from_args
 from ctoprl.config import NO_BOUND, TrainConfig
 from ctoprl.report import figures
 from ctoprl.report.load import load_run
+from ctoprl.runs.api import train_group
 from ctoprl.runs.resume import classify_run
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.files import KILL_AT_ENV
-from ctoprl.training.api import train_group
 from ctoprl.training.builder import default_stability, make_controller, resolve_at_start
 from ctoprl.training.envs import make_env
 from ctoprl.training.seeding import agent_seeds

@@ -15,8 +15,8 @@ import torch
 
 from ctoprl.config import TrainConfig
 from ctoprl.hardware import bf16_native, cpu_info
+from ctoprl.runs.api import train, train_group
 from ctoprl.trained.saved import load_model
-from ctoprl.training.api import train, train_group
 from ctoprl.training.seeding import agent_seeds
 from ctoprl.training.trainer import Trainer
 from tests.helpers import evaluate_saved

@@ -52,38 +52,38 @@ class LocalExecutor:
         alive, held = ctx.Pipe(duplex=False)  # the workers follow this process (held)
         pending, running = list(range(len(jobs))), {}
         stop, deadline = None, None
-        with stopping.stop_on_signals():
-            try:
-                while running or (pending and stop is None):
-                    while pending and stop is None and len(running) < self.workers:
-                        i = pending.pop(0)
-                        running[i] = self._start(ctx, i, jobs[i], slots, alive)
-                        events.started(i)
-                    wait([c for _, c in running.values()]
-                         + [p.sentinel for p, _ in running.values()], timeout=POLL_S)
-                    for i, (proc, conn) in list(running.items()):
-                        message = _collect(proc, conn)
-                        if message is not None:
-                            del running[i]
-                            events.finished(i, *message)
-                    for i, report in enumerate(read_slots(slots, len(jobs))):
-                        events.report(i, *report)
-                    events.poll()
-                    if stop is None and stopping.requested() is not None:
-                        stop = stopping.requested()
-                        events.stopping(len(running))
-                        self._pass_on(stop, running)
-                        if self.stop_wait_s is not None:
-                            deadline = time.monotonic() + self.stop_wait_s
-                    if deadline is not None and time.monotonic() > deadline:
-                        break
-            finally:
-                for proc, _ in running.values():  # past the stop's wait, or our own error
-                    if proc.is_alive():
-                        proc.kill() if deadline is not None else proc.terminate()
-                        proc.join(timeout=5)
-                held.close()
-                alive.close()
+        # stop signals are recorded by the caller (run_jobs; the sweep's _execute)
+        try:
+            while running or (pending and stop is None):
+                while pending and stop is None and len(running) < self.workers:
+                    i = pending.pop(0)
+                    running[i] = self._start(ctx, i, jobs[i], slots, alive)
+                    events.started(i)
+                wait([c for _, c in running.values()]
+                     + [p.sentinel for p, _ in running.values()], timeout=POLL_S)
+                for i, (proc, conn) in list(running.items()):
+                    message = _collect(proc, conn)
+                    if message is not None:
+                        del running[i]
+                        events.finished(i, *message)
+                for i, report in enumerate(read_slots(slots, len(jobs))):
+                    events.report(i, *report)
+                events.poll()
+                if stop is None and stopping.requested() is not None:
+                    stop = stopping.requested()
+                    events.stopping(len(running))
+                    self._pass_on(stop, running)
+                    if self.stop_wait_s is not None:
+                        deadline = time.monotonic() + self.stop_wait_s
+                if deadline is not None and time.monotonic() > deadline:
+                    break
+        finally:
+            for proc, _ in running.values():  # past the stop's wait, or our own error
+                if proc.is_alive():
+                    proc.kill() if deadline is not None else proc.terminate()
+                    proc.join(timeout=5)
+            held.close()
+            alive.close()
         return stop
 
     def _start(self, ctx, i: int, job: StackJob, slots, alive) -> tuple[Any, Any]:
@@ -130,6 +130,14 @@ def run_jobs(jobs: list[StackJob], processes: int, progress: bool = True,
     this process: ``runs``, every run of the plan, planned or skipped; by default the
     stacks' members as new). A stop signal raises Stopped once every stack has stopped;
     a stack's error is raised here once every stack has ended."""
+    with stopping.stop_on_signals():  # the command's run of its plan: recorded once, here
+        return _run_jobs(jobs, processes, progress, overwrite, resume_hint, progress_every,
+                         runs)
+
+
+def _run_jobs(jobs: list[StackJob], processes: int, progress: bool, overwrite: bool,
+              resume_hint: str | None, progress_every: float | None,
+              runs: list[RunDecision] | None) -> list[dict]:
     workers = min(processes, len(jobs))
     if workers <= 1:
         return run_here(jobs, progress, overwrite, resume_hint, progress_every)

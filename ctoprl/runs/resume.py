@@ -74,8 +74,11 @@ class RunDecision:
     step: int = 0  # env steps already done: total (skip) or the checkpoint's step (resume)
 
 
-def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) -> RunDecision:
-    """What to do with one run folder to train ``config`` there (see the module docstring)."""
+def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False,
+                 resume_failed: bool = False) -> RunDecision:
+    """What to do with one run folder to train ``config`` there (see the module docstring;
+    ``resume_failed``: a failed run resumes from its newest intact checkpoint too, as the
+    Python API's ``train(..., resume=True)`` does after a full disk)."""
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"output path {str(run_dir)!r} exists and is not a folder")
     if not run_dir.is_dir() or not is_run_dir(run_dir):
@@ -94,7 +97,7 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False) ->
         return RunDecision(config, run_dir, Disposition.SKIP,
                            f"stopped: {status.get('message') or '?'}",
                            int(status.get("env_step", 0) or 0))
-    if state == RunState.FAILED:
+    if state == RunState.FAILED and not resume_failed:
         return RunDecision(config, run_dir, Disposition.REDO,
                            f"failed: {status.get('message') or '?'}")
     if running_elsewhere(status):
@@ -186,12 +189,13 @@ def _intact(run_dir: Path, step: int) -> bool:
     return True
 
 
-def plan_runs(canonical: list[StackJob], overwrite: bool = False, threads: int | None = None
-              ) -> tuple[dict[Path, RunDecision], list[StackJob]]:
-    """The one planner of ``train`` (fresh or ``--resume``) and ``sweep``: every member of
-    the stacks as laid out classified (by folder, in the stacks' order), and the stacks left
-    to train (:func:`plan_stacks`)."""
-    runs = {d: classify_run(c, d, overwrite) for j in canonical
+def plan_runs(canonical: list[StackJob], overwrite: bool = False, threads: int | None = None,
+              resume_failed: bool = False) -> tuple[dict[Path, RunDecision], list[StackJob]]:
+    """The one planner of ``train`` (fresh or ``--resume``), ``sweep`` and the Python API's
+    resume (``resume_failed``, see :func:`classify_run`): every member of the stacks as
+    laid out classified (by folder, in the stacks' order), and the stacks left to train
+    (:func:`plan_stacks`)."""
+    runs = {d: classify_run(c, d, overwrite, resume_failed) for j in canonical
             for c, d in zip(j.configs, j.run_dirs)}
     return runs, plan_stacks(canonical, runs, threads)
 

@@ -28,7 +28,7 @@ from ..errors import describe, first_line
 from ..learners import import_plugins
 from ..storage.runfolder import RunState, read_status
 from ..training import stopping
-from ..training.api import train_group
+from ..training.api import train_stack
 from ..training.progress import OwnDisplay
 from .locks import lock_runs, release
 from .packing import Disposition, StackJob
@@ -104,9 +104,9 @@ def run_job(job: StackJob, progress: bool = False, overwrite: bool = False,
     options = {"progress": shown, "write_plots": True, "resume_hint": hint}
     if job.disposition == Disposition.RESUME:
         # the step the plan chose is the step restored: not chosen again from disk
-        return train_group(configs, job.run_dirs, resume=True, step=job.step, **options)
+        return train_stack(configs, job.run_dirs, resume=True, step=job.step, **options)
     redo = job.disposition == Disposition.REDO or overwrite
-    return train_group(configs, job.run_dirs, overwrite=redo, **options)
+    return train_stack(configs, job.run_dirs, overwrite=redo, **options)
 
 
 def _finished_result(config: TrainConfig, run_dir: Path) -> dict:
@@ -135,11 +135,12 @@ def run_here(jobs: list[StackJob], progress: bool = True, overwrite: bool = Fals
              ) -> list[dict]:
     """Every planned stack in this process, one after another, each with its own display
     (``progress_every``: seconds between plain progress lines when the output is not a
-    terminal; ``resume_hint``: how to go on after a stop by a signal, for the status)."""
+    terminal; ``resume_hint``: how to go on after a stop by a signal, for the status).
+    Stop signals are recorded by the caller (:func:`ctoprl.runs.executor.run_jobs`), also
+    between stacks and while one is built."""
     results = []
-    with stopping.stop_on_signals():  # also between stacks and while one is built
-        for job in jobs:
-            results += run_job(job, progress, overwrite, resume_hint, progress_every)
+    for job in jobs:
+        results += run_job(job, progress, overwrite, resume_hint, progress_every)
     return results
 
 
@@ -173,8 +174,7 @@ def run_stack(job: StackJob, hint: str | None = SWEEP_RESUME_HINT, overwrite: bo
     """Train one planned stack here (``lock``: holding the lock of each of its runs)."""
     fds = lock_runs(job.run_dirs) if lock else []
     try:
-        with stopping.stop_on_signals():
-            return run_job(job, False, overwrite, hint, report=report)
+        return run_job(job, False, overwrite, hint, report=report)
     finally:
         for fd in fds:
             release(fd)
@@ -183,9 +183,13 @@ def run_stack(job: StackJob, hint: str | None = SWEEP_RESUME_HINT, overwrite: bo
 def stack_task(job: StackJob, options: WorkerOptions = SWEEP_WORKER,
                report: Report | None = None) -> tuple[str, Any]:
     """One stack, its outcome as data: ("done", results), ("stopped", signal number) or
-    ("error", (one line, the exception where it can be sent back))."""
+    ("error", (one line, the exception where it can be sent back)). The entry of a Ray
+    task: stop signals are recorded from here (a ray.cancel is a SIGINT); in a worker
+    process, which records them for its life (:func:`worker_main`), this adds nothing."""
     try:
-        return "done", run_stack(job, options.hint, options.overwrite, options.lock, report)
+        with stopping.stop_on_signals():
+            return "done", run_stack(job, options.hint, options.overwrite, options.lock,
+                                     report)
     except stopping.Stopped as exc:  # checkpointed at a signal
         return "stopped", exc.signum
     except KeyboardInterrupt:  # a Ray task's cancel, before its stack began to train

@@ -113,27 +113,27 @@ class RayBackend:
         task = ray.remote(stack_task)
         pending = list(range(len(jobs)))
         refs: dict[Any, int] = {}
-        with stopping.stop_on_signals():
-            while (pending or refs) and stopping.requested() is None:
-                while pending and len(refs) < workers:
-                    i = pending.pop(0)
-                    sj = jobs[i]
-                    options: dict[str, Any] = {"num_cpus": sj.threads, "max_retries": 0,
-                                               "name": f"ctoprl {sj.label}"}
-                    if gpus_per_job:
-                        options["num_gpus"] = gpus_per_job
-                    refs[task.options(**options).remote(sj)] = i
-                    events.started(i)
-                ready, _ = ray.wait(list(refs), num_returns=1, timeout=STATUS_POLL_S)
-                for ref in ready:
-                    i = refs.pop(ref)
-                    events.finished(i, *self._result(ref))
-                for i in refs.values():
-                    events.report(i, *status_report(jobs[i]))
-                events.poll()
-            stop = stopping.requested()
-            if stop is not None:
-                self._cancel(refs, events)
+        # stop signals are recorded by the caller (the sweep's _execute)
+        while (pending or refs) and stopping.requested() is None:
+            while pending and len(refs) < workers:
+                i = pending.pop(0)
+                sj = jobs[i]
+                options: dict[str, Any] = {"num_cpus": sj.threads, "max_retries": 0,
+                                           "name": f"ctoprl {sj.label}"}
+                if gpus_per_job:
+                    options["num_gpus"] = gpus_per_job
+                refs[task.options(**options).remote(sj)] = i
+                events.started(i)
+            ready, _ = ray.wait(list(refs), num_returns=1, timeout=STATUS_POLL_S)
+            for ref in ready:
+                i = refs.pop(ref)
+                events.finished(i, *self._result(ref))
+            for i in refs.values():
+                events.report(i, *status_report(jobs[i]))
+            events.poll()
+        stop = stopping.requested()
+        if stop is not None:
+            self._cancel(refs, events)
         return stop
 
     def _cancel(self, refs: dict[Any, int], events: Progress) -> None:

@@ -16,6 +16,7 @@ from ..runs.workers import one_line
 from ..storage.files import read_json, write_json_atomic
 from ..storage.runfolder import DONE_STATES
 from ..storage.tracking import Tracking
+from ..training import stopping
 from ..training.progress import default_every_s
 from .backends import LocalBackend, RayBackend
 from .estimate import calibrate, estimate
@@ -155,7 +156,8 @@ def _execute(plan: Plan, backend, bar: bool, every_s: float | None = None) -> in
     # (ctoprl.training.stopping) and stops its stacks.
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        stop = backend.run(plan, progress)
+        with stopping.stop_on_signals():  # the sweep's run of its plan: recorded once, here
+            stop = backend.run(plan, progress)
     finally:
         signal.signal(signal.SIGINT, old)
         progress.close()

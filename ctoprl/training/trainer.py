@@ -60,7 +60,7 @@ from .snapshot import (
     saved_next_action,
 )
 from .stack import make_stack
-from .stopping import Stopped, requested, signal_name, stop_on_signals
+from .stopping import Stopped, requested, signal_name
 
 DIVERGED_LOSS = 1e12
 
@@ -197,13 +197,12 @@ class Trainer:
 
     # -- the run --
     def run(self) -> list[dict[str, Any]]:
-        """Train to ``total_steps``. Stopped by SIGINT, SIGTERM or SIGUSR1 (in the main
-        thread): the checkpoint of the current env step is written, every active agent is
-        marked interrupted, and :class:`ctoprl.training.stopping.Stopped` is raised."""
-        with stop_on_signals():
-            return self._run()
-
-    def _run(self) -> list[dict[str, Any]]:
+        """Train to ``total_steps``. Stopped by a signal that
+        :func:`ctoprl.training.stopping.stop_on_signals` records (SIGINT, SIGTERM or
+        SIGUSR1; installed once where the process starts: the command line, a worker
+        process, ``ctoprl.train``/``train_group``; around a Trainer of your own, enter it
+        yourself): the checkpoint of the current env step is written, every active agent
+        is marked interrupted, and :class:`ctoprl.training.stopping.Stopped` is raised."""
         self._t0 = time.perf_counter() - self.loop.wall_s
         try:
             self._open_logs()
