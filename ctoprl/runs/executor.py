@@ -131,31 +131,24 @@ def run_jobs(jobs: list[StackJob], processes: int, progress: bool = True,
     stacks' members as new). A stop signal raises Stopped once every stack has stopped;
     a stack's error is raised here once every stack has ended."""
     with stopping.stop_on_signals():  # the command's run of its plan: recorded once, here
-        return _run_jobs(jobs, processes, progress, overwrite, resume_hint, progress_every,
-                         runs)
-
-
-def _run_jobs(jobs: list[StackJob], processes: int, progress: bool, overwrite: bool,
-              resume_hint: str | None, progress_every: float | None,
-              runs: list[RunDecision] | None) -> list[dict]:
-    workers = min(processes, len(jobs))
-    if workers <= 1:
-        return run_here(jobs, progress, overwrite, resume_hint, progress_every)
-    if runs is None:
-        runs = [RunDecision(c, d, j.disposition, step=j.step)
-                for j in jobs for c, d in zip(j.configs, j.run_dirs)]
-    events = StackProgress(runs, jobs, "train", enabled=progress, every_s=progress_every)
-    options = WorkerOptions(hint=resume_hint, overwrite=overwrite)
-    try:
-        own = LocalExecutor(workers, options).run(jobs, events)
-    finally:
-        events.close()
-    outcomes = [events.results[i] for i in sorted(events.results)]
-    for kind, payload in outcomes:
-        if kind == "error":
-            line, exc = payload
-            raise exc if exc is not None else RuntimeError(line)
-    stops = [payload for kind, payload in outcomes if kind == "stopped"]
-    if own is not None or stops:
-        raise stopped_error(own or stops[0], resume_hint)
-    return [r for kind, payload in outcomes if kind == "done" for r in payload]
+        workers = min(processes, len(jobs))
+        if workers <= 1:
+            return run_here(jobs, progress, overwrite, resume_hint, progress_every)
+        if runs is None:
+            runs = [RunDecision(c, d, j.disposition, step=j.step)
+                    for j in jobs for c, d in zip(j.configs, j.run_dirs)]
+        events = StackProgress(runs, jobs, "train", enabled=progress, every_s=progress_every)
+        options = WorkerOptions(hint=resume_hint, overwrite=overwrite)
+        try:
+            own = LocalExecutor(workers, options).run(jobs, events)
+        finally:
+            events.close()
+        outcomes = [events.results[i] for i in sorted(events.results)]
+        for kind, payload in outcomes:
+            if kind == "error":
+                line, exc = payload
+                raise exc if exc is not None else RuntimeError(line)
+        stops = [payload for kind, payload in outcomes if kind == "stopped"]
+        if own is not None or stops:
+            raise stopped_error(own or stops[0], resume_hint)
+        return [r for kind, payload in outcomes if kind == "done" for r in payload]
