@@ -24,8 +24,8 @@ from ctoprl.hardware import (
     parse_cpuinfo,
 )
 from ctoprl.report.load import load_run
+from ctoprl.runs.api import train
 from ctoprl.trained.saved import load_model
-from ctoprl.training.api import train
 from ctoprl.training.device import WARNED_ENV, check_precision
 from tests.helpers import PENDULUM_TD3, PENDULUM_TD3_CHECKPOINTED
 
