@@ -328,20 +328,24 @@ LEARN = dict(actor_hidden="64,64", critic_hidden="64,64", batch_size=128, compil
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["td3", "top-td3", "ctop"])
-def test_learns_pendulum(tmp_path, algo):
-    config = TrainConfig(algo=algo, env="Pendulum-v1", seed=0, total_steps=10_000, **LEARN)
-    result = train(config, tmp_path / algo, progress=False, tensorboard=False,
-                   write_plots=False)
-    assert result["state"] == "finished"
-    _, evals = read_csv(tmp_path / algo / "evals.csv")
-    scores = [float(r["return_mean"]) for r in evals]
-    assert len(scores) == 5
-    # A random (or untrained) policy scores about -1200 to -1500 on Pendulum; a learned
-    # swing-up about -150. Pendulum learning can dip for one evaluation, so the best of the
-    # last two evaluations (8k, 10k steps) must clear -400.
-    assert scores[0] < -600, scores  # at 2k steps (1k updates) it has not learned yet
-    assert max(scores[-2:]) > -400, scores
+@pytest.mark.parametrize("algos", [("td3",), ("top-td3", "ctop")], ids="+".join)
+def test_learns_pendulum(tmp_path, algos):
+    """TOP-TD3 and cTOP learn as one stack (one process, one 2-agent update graph: a
+    member of a stack equals its solo run bit for bit, tests/test_groups.py), TD3 alone."""
+    configs = [TrainConfig(algo=a, env="Pendulum-v1", seed=0, total_steps=10_000, **LEARN)
+               for a in algos]
+    results = train_group(configs, [tmp_path / a for a in algos], progress=False,
+                          tensorboard=False, write_plots=False)
+    for algo, result in zip(algos, results):
+        assert result["state"] == "finished"
+        _, evals = read_csv(tmp_path / algo / "evals.csv")
+        scores = [float(r["return_mean"]) for r in evals]
+        assert len(scores) == 5
+        # A random (or untrained) policy scores about -1200 to -1500 on Pendulum; a learned
+        # swing-up about -150. Pendulum learning can dip for one evaluation, so the best of
+        # the last two evaluations (8k, 10k steps) must clear -400.
+        assert scores[0] < -600, (algo, scores)  # at 2k steps (1k updates): not learned yet
+        assert max(scores[-2:]) > -400, (algo, scores)
 
 
 @pytest.mark.slow
