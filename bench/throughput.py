@@ -1,19 +1,23 @@
-"""Training throughput of the real loop, side by side with SBX's TD3.
+"""Training throughput of the real loop, side by side with SBX's TD3 and SAC.
 
 Measures env-steps/s after learning starts for the whole training loop (env
 stepping, action selection, replay sampling, the compiled update, logging),
 not the update alone. Every case runs in this one invocation, so the ratios
 compare like with like on the same machine at the same moment.
 
-    python bench/throughput.py --quick          # < 5 minutes on 2 cores
+    python bench/throughput.py --quick          # both families, ~15 minutes on 2 cores
+    python bench/throughput.py --quick --family sac   # the SAC family alone
     python bench/throughput.py --precision f32  # the default precision
     python bench/throughput.py --profile        # where an update's time goes
 
-The cases are those of the speed goals: TD3 on Hopper-v5, TOP-TD3 (and cTOP) alone on
-HalfCheetah-v5, and 5 cTOP + 5 TOP-TD3 on HalfCheetah-v5; SBX's TD3 on Hopper-v5 (``make
-bench-setup`` installs it from bench/constraints.txt) is the peer every ratio is taken
-against. Beside GFLOP/s against the measured matmul ceiling, each case shows the memory
-traffic its optimizer steps need at the least against the measured streaming bandwidth.
+The cases are those of the speed goals. The TD3 family: TD3 on Hopper-v5, TOP-TD3 (and
+cTOP) alone on HalfCheetah-v5, and 5 cTOP + 5 TOP-TD3 on HalfCheetah-v5, against SBX's TD3
+on Hopper-v5. The SAC family: SAC on Hopper-v5, TOP-SAC alone on HalfCheetah-v5, and 5
+cTOP-SAC + 5 TOP-SAC on HalfCheetah-v5, against SBX's SAC on Hopper-v5 with our SAC's
+networks and hyper-parameters (bench/sbx_peers.py). ``make bench-setup`` installs SBX
+from bench/constraints.txt. Beside GFLOP/s against the measured matmul ceiling, each case
+shows the memory traffic its optimizer steps need at the least against the measured
+streaming bandwidth.
 
 Rates come from each run's train.csv (``steps_per_s`` per agent, every 1,000
 steps), dropping the first two intervals, which hold the compiles.
@@ -34,9 +38,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from sbx_peers import sbx_sac_rate, sbx_td3_rate  # noqa: E402  (bench/, beside this file)
+
 from ctoprl.algo.networks import MLPLayout  # noqa: E402
 from ctoprl.config import ConfigError, TrainConfig, parse_sizes  # noqa: E402
 from ctoprl.hardware import describe  # noqa: E402
+from ctoprl.learners import learner  # noqa: E402
 from ctoprl.runs.executor import run_jobs  # noqa: E402
 from ctoprl.runs.packing import StackJob  # noqa: E402
 from ctoprl.training.device import check_precision  # noqa: E402
@@ -105,17 +112,29 @@ def bandwidth_ceiling(threads: int) -> float:
     return 3 * 4 * a.numel() / best / 1e9
 
 
+def update_shape(config: TrainConfig, obs_dim: int, act_dim: int) -> tuple:
+    """(actor sizes, critic sizes, policy delay, target actor?) of one agent's update. A
+    SAC-family actor's head gives a mean and a log_std per action dimension; SAC steps its
+    actor every update and has no target actor."""
+    c = config.resolved()
+    sac = learner(c.algo).family == "sac"
+    n_out = c.n_quantiles if c.is_top else 1
+    actor = (obs_dim, *parse_sizes(c.actor_hidden), (2 if sac else 1) * act_dim)
+    critic = (obs_dim + act_dim, *parse_sizes(c.critic_hidden), n_out)
+    return actor, critic, 1 if sac else c.policy_delay, not sac
+
+
 def optimizer_bytes(config: TrainConfig, obs_dim: int, act_dim: int) -> float:
     """Bytes that Adam and the target averaging must stream per update (per agent), at the
     least: Adam reads a parameter, its gradient and both moments and writes three (28 B
     per f32 parameter); the averaging reads a target and its parameter and writes the
     target (12 B). The critics step every update, the actor and all targets every
-    ``policy_delay``-th."""
-    c = config.resolved()
-    n_out = c.n_quantiles if c.is_top else 1
-    actor = MLPLayout((obs_dim, *parse_sizes(c.actor_hidden), act_dim)).n_params
-    critics = 2 * MLPLayout((obs_dim + act_dim, *parse_sizes(c.critic_hidden), n_out)).n_params
-    return 28.0 * critics + (28.0 * actor + 12.0 * (actor + critics)) / c.policy_delay
+    ``policy_delay``-th (SAC: every update, and no target actor)."""
+    actor_sizes, critic_sizes, delay, target_actor = update_shape(config, obs_dim, act_dim)
+    actor = MLPLayout(actor_sizes).n_params
+    critics = 2 * MLPLayout(critic_sizes).n_params
+    targets = critics + (actor if target_actor else 0)
+    return 28.0 * critics + (28.0 * actor + 12.0 * targets) / delay
 
 
 def mlp_flops(sizes: tuple[int, ...], batch: int) -> float:
@@ -125,17 +144,17 @@ def mlp_flops(sizes: tuple[int, ...], batch: int) -> float:
 def update_flops(config: TrainConfig, obs_dim: int, act_dim: int) -> float:
     """Matmul FLOPs of one update (per agent), averaged over the policy delay.
 
-    Critic step: target actor forward, two target critics forward, two critics
-    forward + backward (backward ~ 2x forward). Actor step (every policy_delay-th):
-    actor forward + backward, two critics forward + input-gradient backward.
+    Critic step: (target) actor forward on s', two target critics forward, two critics
+    forward + backward (backward ~ 2x forward). Actor step (every policy_delay-th; SAC:
+    every update): actor forward + backward, two critics forward + input-gradient
+    backward. SAC's actor forward on s for the temperature is the actor step's own.
     """
-    c = config.resolved()
-    n_out = c.n_quantiles if c.is_top else 1
-    actor = mlp_flops((obs_dim, *parse_sizes(c.actor_hidden), act_dim), c.batch_size)
-    critic = mlp_flops((obs_dim + act_dim, *parse_sizes(c.critic_hidden), n_out), c.batch_size)
+    actor_sizes, critic_sizes, delay, _ = update_shape(config, obs_dim, act_dim)
+    batch = config.resolved().batch_size
+    actor, critic = mlp_flops(actor_sizes, batch), mlp_flops(critic_sizes, batch)
     critic_step = actor + 2 * critic + 2 * 3 * critic
     actor_step = 3 * actor + 2 * 2 * critic
-    return critic_step + actor_step / c.policy_delay
+    return critic_step + actor_step / delay
 
 
 def read_rates(run_dir: Path) -> list[float]:
@@ -164,23 +183,6 @@ def run_case(name: str, configs: list[TrainConfig], processes: int, root: Path,
     return {"name": name, "agents": len(configs), "processes": processes,
             "agent_steps_per_s": sum(per_agent), "per_agent": per_agent, "wall_s": wall,
             "config": configs[0]}
-
-
-def sbx_td3_rate(env_id: str, measure_steps: int) -> float | None:
-    """SBX TD3 (JAX) with the same 256-256 nets and batch 256, after learning starts."""
-    try:
-        from sbx import TD3
-    except ImportError:
-        return None
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    model = TD3("MlpPolicy", env, learning_starts=WARMUP, batch_size=256, train_freq=1,
-                gradient_steps=1, policy_kwargs={"net_arch": [256, 256]}, seed=0, verbose=0)
-    model.learn(WARMUP + 500)  # includes the jit compile
-    t = time.perf_counter()
-    model.learn(measure_steps, reset_num_timesteps=False)
-    return measure_steps / (time.perf_counter() - t)
 
 
 def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
@@ -239,31 +241,55 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
     return "\n".join(lines)
 
 
-# The cases, and the goals in SBX units (issue 12: the TOP reference ran at 0.19x SBX on the
-# development machine, so 10x and 12x the TOP reference read 1.9x and 2.25x SBX).
-SOLO_CASES = {"td3": "Hopper-v5", "top-td3": "HalfCheetah-v5", "ctop": "HalfCheetah-v5"}
-GOALS = {"td3 Hopper-v5": 3.0, "top-td3 HalfCheetah-v5": 1.9, "5 ctop + 5 top-td3": 2.25}
+# The cases of each family: solo learners (and their envs), the 10-agent group's two learners
+# (5 seeds each, HalfCheetah-v5), the goals in units of the family's SBX peer, which runs on
+# Hopper-v5. TD3 family (issue 12: the TOP reference ran at 0.19x SBX on the development
+# machine, so 10x and 12x the TOP reference read 1.9x and 2.25x SBX); SAC family: issue 25.
+FAMILIES = {
+    "td3": {"solo": {"td3": "Hopper-v5", "top-td3": "HalfCheetah-v5", "ctop": "HalfCheetah-v5"},
+            "group": ("group", "ctop", "top-td3"), "default": "td3,top-td3,ctop,group",
+            "peer": "SBX TD3 Hopper-v5 (JAX, same nets)",
+            "goals": {"td3 Hopper-v5": 3.0, "top-td3 HalfCheetah-v5": 1.9,
+                      "5 ctop + 5 top-td3": 2.25}},
+    "sac": {"solo": {"sac": "Hopper-v5", "top-sac": "HalfCheetah-v5",
+                     "ctop-sac": "HalfCheetah-v5"},
+            "group": ("sac-group", "ctop-sac", "top-sac"), "default": "sac,top-sac,sac-group",
+            "peer": "SBX SAC Hopper-v5 (JAX, same nets + hyper-params)",
+            "goals": {"sac Hopper-v5": 1.5, "top-sac HalfCheetah-v5": 1.0,
+                      "5 ctop-sac + 5 top-sac": 2.0}},
+}
+PEER_RATES = {"td3": sbx_td3_rate, "sac": sbx_sac_rate}
 
 
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="short budgets (< 5 minutes)")
+    parser.add_argument("--quick", action="store_true",
+                        help="short budgets (about 7 minutes a family on 2 cores)")
     parser.add_argument("--precision", default="bf16", choices=("f32", "bf16"))
     parser.add_argument("--allow-slow-bf16", action="store_true",
                         help="measure bf16 where it is emulated (no AMX or AVX512-BF16: "
                              "~45x slower than f32); else such a run is refused")
     parser.add_argument("--steps", type=int, default=None, help="measured steps per case")
-    parser.add_argument("--cases", default="td3,top-td3,ctop,group",
-                        help="which cases: td3 (Hopper-v5), top-td3, ctop (HalfCheetah-v5), "
-                             "group, none")
+    parser.add_argument("--family", default="td3,sac",
+                        help="the families whose default cases run: td3, sac or td3,sac")
+    parser.add_argument("--cases", default=None,
+                        help="which cases (default: the families' own): td3 (Hopper-v5), "
+                             "top-td3, ctop (HalfCheetah-v5), group (5 ctop + 5 top-td3); "
+                             "sac (Hopper-v5), top-sac, ctop-sac (HalfCheetah-v5), sac-group "
+                             "(5 ctop-sac + 5 top-sac); none")
     parser.add_argument("--group-processes", default=None,
-                        help="process counts tried for the 10-agent group "
+                        help="process counts tried for each 10-agent group "
                              "(default 1,2; --quick: 2, the default plan on 2 cores)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads of a solo agent (default: all cores)")
     parser.add_argument("--no-sbx", action="store_true", help="skip SBX")
     parser.add_argument("--profile", action="store_true", help="print the update's profile")
-    return parser.parse_args()
+    args = parser.parse_args()
+    families = args.family.split(",")
+    if unknown := [f for f in families if f not in FAMILIES]:
+        parser.error(f"--family: unknown {', '.join(unknown)} (td3, sac)")
+    args.cases = (args.cases or ",".join(FAMILIES[f]["default"] for f in families)).split(",")
+    return args
 
 
 def measured_steps(args: argparse.Namespace) -> int:
@@ -272,27 +298,43 @@ def measured_steps(args: argparse.Namespace) -> int:
 
 
 def run_cases(args: argparse.Namespace, cores: int) -> list[dict]:
+    """Every case asked for, family by family (its solo learners, then its group)."""
     threads = args.threads or cores
     measured = measured_steps(args)
     group_measured = max(2000, measured // 2) if args.quick else measured
-    cases = args.cases.split(",")
     group_processes = args.group_processes or ("2" if args.quick else "1,2")
     results = []
     with tempfile.TemporaryDirectory(prefix="ctoprl-bench-") as tmp:
         root = Path(tmp)
-        for algo, env in SOLO_CASES.items():
-            if algo in cases:
-                results.append(run_case(f"{algo} {env}", [bench_config(args, algo, env)], 1,
-                                        root, threads))
-                print(f"  done: {results[-1]['name']}", flush=True)
-        if "group" in cases:
+        for family, spec in FAMILIES.items():
+            for algo, env in spec["solo"].items():
+                if algo in args.cases:
+                    results.append(run_case(f"{algo} {env}", [bench_config(args, algo, env)],
+                                            1, root, threads) | {"family": family})
+                    print(f"  done: {results[-1]['name']}", flush=True)
+            case, first, second = spec["group"]
+            if case not in args.cases:
+                continue
             group = [bench_config(args, a, "HalfCheetah-v5", s, group_measured)
-                     for a in ("ctop", "top-td3") for s in range(5)]
+                     for a in (first, second) for s in range(5)]
             for procs in (int(p) for p in group_processes.split(",")):
-                results.append(run_case(f"5 ctop + 5 top-td3 HalfCheetah-v5 ({procs} proc)",
-                                        [replace(c) for c in group], procs, root, cores))
+                name = f"5 {first} + 5 {second} HalfCheetah-v5 ({procs} proc)"
+                results.append(run_case(name, [replace(c) for c in group], procs, root, cores)
+                               | {"family": family})
                 print(f"  done: {results[-1]['name']}", flush=True)
     return results
+
+
+def peer_rates(args: argparse.Namespace, results: list[dict]) -> dict[str, float | None]:
+    """Each measured family's SBX peer on Hopper-v5 (None: not installed, or --no-sbx)."""
+    families = [f for f in FAMILIES if any(r["family"] == f for r in results)]
+    if args.no_sbx:
+        return dict.fromkeys(families)
+    rates = {}
+    for family in families:
+        rates[family] = PEER_RATES[family]("Hopper-v5", WARMUP, measured_steps(args))
+        print(f"  done: {FAMILIES[family]['peer']}", flush=True)
+    return rates
 
 
 def bench_config(args: argparse.Namespace, algo: str, env: str, seed: int = 0,
@@ -304,46 +346,50 @@ def bench_config(args: argparse.Namespace, algo: str, env: str, seed: int = 0,
                        compile=True, allow_slow_bf16=args.allow_slow_bf16)
 
 
-def print_table(results: list[dict], sbx: float | None, precision: str, cores: int,
-                threads: int, sbx_skipped: bool = False) -> None:
+def print_table(results: list[dict], peers: dict[str, float | None], precision: str,
+                cores: int, threads: int, sbx_skipped: bool = False) -> None:
     ceiling, bandwidth = matmul_ceiling(precision, cores), bandwidth_ceiling(cores)
     print(f"\nctoprl throughput, precision {precision}, {cores} cores "
           f"(solo agents: {threads} thread(s)), torch {torch.__version__}; ceilings: matmul "
           f"{ceiling:.0f} GFLOP/s, memory {bandwidth:.1f} GB/s; {describe('cpu')}")
-    print(f"{'case':48s} {'agent-steps/s':>13s} {'GFLOP/s':>8s} {'% ceil':>7s} "
+    print(f"{'case':50s} {'agent-steps/s':>13s} {'GFLOP/s':>8s} {'% ceil':>7s} "
           f"{'opt GB/s':>8s} {'% ceil':>7s} {'vs SBX':>7s}")
     for r in results:
         c = r["config"]
         env = make_env(c.env)
         obs_dim, act_dim = env_dims(env)
         env.close()
-        rate = r["agent_steps_per_s"]
+        rate, sbx = r["agent_steps_per_s"], peers.get(r["family"])
         gflops = rate * update_flops(c, obs_dim, act_dim) / 1e9
         gbytes = rate * optimizer_bytes(c, obs_dim, act_dim) / 1e9
         ratio = f"{rate / sbx:.2f}x" if sbx else ""
-        print(f"{r['name']:48s} {rate:13.1f} {gflops:8.1f} {100 * gflops / ceiling:6.1f}% "
+        print(f"{r['name']:50s} {rate:13.1f} {gflops:8.1f} {100 * gflops / ceiling:6.1f}% "
               f"{gbytes:8.2f} {100 * gbytes / bandwidth:6.1f}% {ratio:>7s}")
-    if sbx is not None:
-        print(f"{'SBX TD3 Hopper-v5 (JAX, same nets)':48s} {sbx:13.1f}")
-    elif sbx_skipped:
+    for family, sbx in peers.items():
+        if sbx is not None:
+            print(f"{FAMILIES[family]['peer']:50s} {sbx:13.1f}")
+    if peers and sbx_skipped:
         print("SBX skipped (--no-sbx): no side-by-side ratio")
-    else:
+    elif peers and None in peers.values():
         print("SBX not installed (`make bench-setup`): no side-by-side ratio")
-    print("  (opt GB/s: the bytes Adam and the target averaging stream at the least)")
+    print("  (vs SBX: against the family's peer, SBX TD3 or SBX SAC; opt GB/s: the bytes "
+          "Adam and the target averaging stream at the least)")
 
 
-def print_goals(results: list[dict], sbx: float | None) -> None:
+def print_goals(results: list[dict], peers: dict[str, float | None]) -> None:
     print("\ngoals (side by side with SBX in this invocation):")
     for r in results:
-        goal = next((g for prefix, g in GOALS.items() if r["name"].startswith(prefix)), None)
+        goals = FAMILIES[r["family"]]["goals"]
+        goal = next((g for prefix, g in goals.items() if r["name"].startswith(prefix)), None)
         if goal is None:
             continue
-        rate = r["agent_steps_per_s"]
+        rate, sbx = r["agent_steps_per_s"], peers.get(r["family"])
+        peer = "SBX " + r["family"].upper()
         if sbx is None:
-            print(f"  {r['name']:48s} {rate:8.1f}  no SBX: not judged")
+            print(f"  {r['name']:50s} {rate:8.1f}  no {peer}: not judged")
             continue
         verdict = "met" if rate >= goal * sbx else "NOT met"
-        print(f"  {r['name']:48s} {rate / sbx:5.2f}x SBX, goal >= {goal:.2f}x  {verdict}")
+        print(f"  {r['name']:50s} {rate / sbx:5.2f}x {peer}, goal >= {goal:.2f}x  {verdict}")
 
 
 def main() -> None:
@@ -355,14 +401,14 @@ def main() -> None:
         sys.exit(2)
     cores = os.cpu_count() or 1
     results = run_cases(args, cores)
-    sbx = None if args.no_sbx else sbx_td3_rate("Hopper-v5", measured_steps(args))
-    print_table(results, sbx, args.precision, cores, args.threads or cores, args.no_sbx)
-    print_goals(results, sbx)
+    peers = peer_rates(args, results)
+    print_table(results, peers, args.precision, cores, args.threads or cores, args.no_sbx)
+    print_goals(results, peers)
     if args.profile:
         print(f"\nprofile of one cTOP update (compiled, 1 agent, HalfCheetah shapes; "
               f"CPU: {cpu_description()}):")
         print(profile_update(bench_config(args, "ctop", "HalfCheetah-v5"), 1))
-        if "td3" in args.cases.split(","):
+        if "td3" in args.cases:
             print("\nprofile of one TD3 update (compiled, 1 agent, Hopper shapes):")
             print(profile_update(bench_config(args, "td3", "Hopper-v5"), 1))
 
