@@ -5,8 +5,8 @@ stepping, action selection, replay sampling, the compiled update, logging),
 not the update alone. Every case runs in this one invocation, so the ratios
 compare like with like on the same machine at the same moment.
 
-    python bench/throughput.py --quick          # both families, ~15 minutes on 2 cores
-    python bench/throughput.py --quick --family sac   # the SAC family alone
+    python bench/throughput.py --quick          # both families' cases, short budgets
+    python bench/throughput.py --quick --family sac   # the SAC family's cases alone
     python bench/throughput.py --precision f32  # the default precision
     python bench/throughput.py --profile        # where an update's time goes
 
@@ -264,7 +264,7 @@ PEER_RATES = {"td3": sbx_td3_rate, "sac": sbx_sac_rate}
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
-                        help="short budgets (about 7 minutes a family on 2 cores)")
+                        help="short budgets (4,000 steps a solo case, 3,000 a group agent)")
     parser.add_argument("--precision", default="bf16", choices=("f32", "bf16"))
     parser.add_argument("--allow-slow-bf16", action="store_true",
                         help="measure bf16 where it is emulated (no AMX or AVX512-BF16: "
