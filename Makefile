@@ -38,13 +38,12 @@ demo: setup
 		--random-steps 5000 --eval-every 2500 --eval-episodes 5 --out runs/demo --overwrite
 	@echo "plots: runs/demo/learning_curve.png runs/demo/beta.png"
 
-# The suite on PYTEST_WORKERS pytest-xdist workers (0, the default: in the pytest process
-# alone; on an idle 2-core machine with a cold inductor cache 2 workers took 1,017 s of
-# pytest against 921 s in one process, see docs/ARCHITECTURE.md), each test file on one
-# worker (--dist loadfile: a module fixture is made once). A fixed order (pytest-randomly
-# off; `make test-random` shuffles it, its seed printed at the top), and the 15 slowest
-# tests at the end.
-PYTEST_WORKERS ?= 0
+# The suite on PYTEST_WORKERS pytest-xdist workers (default: one per core, at most 4; every
+# run a test makes is pinned to one thread, so the workers do not oversubscribe the cores;
+# 0: in the pytest process alone), each test file on one worker (--dist loadfile: a module
+# fixture is made once). A fixed order (pytest-randomly off; `make test-random` shuffles
+# it, its seed printed at the top), and the 15 slowest tests at the end.
+PYTEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
 PYTEST := $(PY) -m pytest -q -p no:randomly -n $(PYTEST_WORKERS) --dist loadfile
 
 test: setup
