@@ -44,9 +44,9 @@ from ctoprl.algo.networks import MLPLayout  # noqa: E402
 from ctoprl.config import ConfigError, TrainConfig, parse_sizes  # noqa: E402
 from ctoprl.hardware import describe  # noqa: E402
 from ctoprl.learners import learner  # noqa: E402
+from ctoprl.process.device import check_precision  # noqa: E402
 from ctoprl.runs.executor import run_jobs  # noqa: E402
 from ctoprl.runs.packing import StackJob  # noqa: E402
-from ctoprl.training.device import check_precision  # noqa: E402
 from ctoprl.training.envs import env_dims, make_env  # noqa: E402
 
 WARMUP = 1000  # random steps == learning_starts: updates from step 1000 on

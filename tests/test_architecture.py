@@ -176,6 +176,8 @@ def test_functions_stay_short() -> None:
                      "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
     ("ctoprl.storage", ("ctoprl.training", "ctoprl.runs", "ctoprl.sweep", "ctoprl.report",
                         "ctoprl.cli")),
+    ("ctoprl.process", ("ctoprl.algo", "ctoprl.storage", "ctoprl.training", "ctoprl.trained",
+                        "ctoprl.runs", "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
     ("ctoprl.training", ("ctoprl.trained", "ctoprl.runs", "ctoprl.sweep", "ctoprl.report",
                          "ctoprl.cli")),
     ("ctoprl.trained", ("ctoprl.runs", "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),

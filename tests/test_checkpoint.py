@@ -21,12 +21,12 @@ import pytest
 
 from ctoprl.cli import main as cli_main
 from ctoprl.config import ConfigError
+from ctoprl.process.signals import Stopped
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.logs import CsvLog
 from ctoprl.storage.runfolder import pid_alive, read_status
 from ctoprl.training.envs import make_env
 from ctoprl.training.snapshot import restore_env
-from ctoprl.training.stopping import Stopped
 from ctoprl.training.trainer import Trainer
 from tests.helpers import HOPPER_RESUME as OPTIONS
 from tests.helpers import RESUME_EVERY as EVERY

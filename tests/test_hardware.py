@@ -23,10 +23,10 @@ from ctoprl.hardware import (
     describe,
     parse_cpuinfo,
 )
+from ctoprl.process.device import WARNED_ENV, check_precision
 from ctoprl.report.load import load_run
 from ctoprl.runs.api import train
 from ctoprl.trained.saved import load_model
-from ctoprl.training.device import WARNED_ENV, check_precision
 from tests.helpers import PENDULUM_TD3, PENDULUM_TD3_CHECKPOINTED
 
 # The first processor of /proc/cpuinfo texts, trimmed to what is read.

@@ -18,11 +18,7 @@ import pytest
 
 from ctoprl.cli import main
 from ctoprl.config import ConfigError, TrainConfig
-from ctoprl.runs.api import train
-from ctoprl.runs.packing import Disposition, StackJob
-from ctoprl.runs.progress import StackProgress
-from ctoprl.runs.resume import RunDecision
-from ctoprl.training.progress import (
+from ctoprl.process.display import (
     DEFAULT_EVERY_S,
     EVERY_ENV,
     ProgressDisplay,
@@ -31,6 +27,10 @@ from ctoprl.training.progress import (
     format_progress,
     rate_and_eta,
 )
+from ctoprl.runs.api import train
+from ctoprl.runs.packing import Disposition, StackJob
+from ctoprl.runs.progress import StackProgress
+from ctoprl.runs.resume import RunDecision
 from tests.helpers import pythonpath_env
 
 LINE = re.compile(r"^progress: (\d+)/(\d+) agent-steps \((\d+\.\d)%\), (\?|\d+) agent-steps/s, "

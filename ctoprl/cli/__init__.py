@@ -8,7 +8,7 @@ import argparse
 import sys
 
 from ..config import ConfigError
-from ..training.stopping import Stopped
+from ..process.signals import Stopped
 from ..training.trainer import OutputError
 from ..version import __version__
 from .evaluate import add_evaluate_parser

@@ -7,8 +7,8 @@ import argparse
 from dataclasses import fields
 
 from ..config import TrainConfig
+from ..process.display import DEFAULT_EVERY_S, EVERY_ENV
 from ..sweep import PRESETS, GridSpec, SweepOptions, build_grid, run_sweep
-from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV
 from .options import add_config_options, config_from_args, file_options, grid_axes
 
 

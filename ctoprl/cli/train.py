@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, TrainConfig
+from ..process.display import DEFAULT_EVERY_S, EVERY_ENV, default_every_s
 from ..runs.executor import run_jobs
 from ..runs.manifest import run_configs, write_manifest
 from ..runs.packing import (
@@ -18,12 +19,11 @@ from ..runs.packing import (
     lay_out,
     parse_seeds,
 )
+from ..runs.plan_text import train_plan_text
 from ..runs.request import check_runs, expand_runs, request_runs
 from ..runs.resume import RunDecision, plan_runs, resume_changes, resume_jobs
-from ..runs.text import train_plan_text
 from ..runs.workers import skipped_results
 from ..storage.runfolder import DONE_STATES, RunState, check_new_run_dir
-from ..training.progress import DEFAULT_EVERY_S, EVERY_ENV, default_every_s
 from ..variants import single_values, variant_name
 from .options import add_config_options, config_from_args, explicit_options, grid_axes
 

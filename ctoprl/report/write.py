@@ -54,7 +54,7 @@ from .reference_render import (
 from .render import CSV_COLUMNS, render_latex, render_markdown, table_csv_rows
 from .stability import STABILITY_COLUMNS, stability_rows, write_spread_figures
 from .table import ResultsTable, build_table
-from .tracking import log_report
+from .wandb_copy import log_report
 
 
 class ReportError(ValueError):

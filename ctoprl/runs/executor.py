@@ -6,13 +6,13 @@ training modules once, else spawned: no forked torch thread pools), at most
 ``workers`` at once; its outcome comes back over a pipe (or, for a worker that died
 without one, its exit code), its progress through its slot of a shared array
 (:mod:`ctoprl.runs.progress`). A stop signal (SIGINT, SIGTERM, SIGUSR1) is recorded here
-(:mod:`ctoprl.training.stopping`) and passed on to every running worker, which
+(:mod:`ctoprl.process.signals`) and passed on to every running worker, which
 checkpoints its current env step and exits; stacks not started yet are left for the
 resume. So a signal to this process alone (Kubernetes signals PID 1) stops them all, and
 one to every process (SLURM, a terminal's Ctrl-C) stops each once.
 
 :func:`run_jobs` is ``ctoprl train``'s runner: one worker trains here, several in this
-executor; a stop raises :class:`~ctoprl.training.stopping.Stopped`, a stack's error is
+executor; a stop raises :class:`~ctoprl.training.signals.Stopped`, a stack's error is
 raised again here.
 """
 
@@ -26,7 +26,7 @@ from multiprocessing.connection import wait
 from typing import Any
 
 from ..learners import plugin_modules
-from ..training import stopping
+from ..process import signals
 from .packing import StackJob
 from .progress import SLOTS, StackProgress, read_slots
 from .resume import RunDecision
@@ -69,8 +69,8 @@ class LocalExecutor:
                 for i, report in enumerate(read_slots(slots, len(jobs))):
                     events.report(i, *report)
                 events.poll()
-                if stop is None and stopping.requested() is not None:
-                    stop = stopping.requested()
+                if stop is None and signals.requested() is not None:
+                    stop = signals.requested()
                     events.stopping(len(running))
                     self._pass_on(stop, running)
                     if self.stop_wait_s is not None:
@@ -130,7 +130,7 @@ def run_jobs(jobs: list[StackJob], processes: int, progress: bool = True,
     this process: ``runs``, every run of the plan, planned or skipped; by default the
     stacks' members as new). A stop signal raises Stopped once every stack has stopped;
     a stack's error is raised here once every stack has ended."""
-    with stopping.stop_on_signals():  # the command's run of its plan: recorded once, here
+    with signals.stop_on_signals():  # the command's run of its plan: recorded once, here
         workers = min(processes, len(jobs))
         if workers <= 1:
             return run_here(jobs, progress, overwrite, resume_hint, progress_every)

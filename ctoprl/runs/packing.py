@@ -1,5 +1,5 @@
 """Packing agents into stacks: which agents train together, in which worker, how many
-threads, and the replay memory they need (the plan text is :mod:`ctoprl.runs.text`).
+threads, and the replay memory they need (the plan text is :mod:`ctoprl.runs.plan_text`).
 
 Agents whose configs share :func:`ctoprl.config.stack_key` (cTOP and TOP-TD3 on one env
 do) form one group, trained as one stack. A group may be split over worker processes, each

@@ -8,7 +8,7 @@ shared memory costs nothing; one writer per slot and a reader that tolerates a s
 so no lock); a Ray task on another node, which shares no memory with the driver, is read
 from its runs' status.json (:func:`status_report`). :class:`StackProgress` shows the sum of
 every stack's report, from where each begins, on one display
-(:class:`ctoprl.training.progress.ProgressDisplay`); the executors tell it when a stack
+(:class:`ctoprl.process.display.ProgressDisplay`); the executors tell it when a stack
 starts and ends (the sweep prints a line then).
 """
 
@@ -18,13 +18,13 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from ..process.display import ProgressDisplay, Report
 from ..storage.runfolder import DONE_STATES, RunState, read_status
-from ..training.progress import ProgressDisplay, Report
 from .packing import Disposition, StackJob
 from .resume import RunDecision
 
 SLOTS = 3  # per stack: agent env steps, sum of the last evaluations, how many
-# Report (training.progress): a stack's (env steps, sum of last evaluations, how many)
+# Report (process.display): a stack's (env steps, sum of last evaluations, how many)
 
 
 def slot_reporter(array, index: int) -> Report:

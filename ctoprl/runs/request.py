@@ -17,8 +17,8 @@ from dataclasses import replace
 from typing import Any
 
 from ..config import TrainConfig
+from ..process.device import check_precision
 from ..storage.tracking import require_tracking
-from ..training.device import check_precision
 from ..training.envs import config_env
 from ..variants import Axis, single_values, unique_runs, variant_config, variant_options
 

@@ -53,7 +53,7 @@ from .manifest import run_configs, write_manifest
 from .packing import Disposition, StackJob, make_jobs
 
 # Options a resume takes from the command that resumes, never from the run: the override
-# of the bf16 refusal is about the machine that goes on (ctoprl.training.device).
+# of the bf16 refusal is about the machine that goes on (ctoprl.process.device).
 RESUMING_COMMANDS_OWN = {"allow_slow_bf16": False}
 
 

@@ -5,7 +5,7 @@
 train`` with one worker. :func:`worker_main` is a worker process of the local executor
 (:mod:`ctoprl.runs.executor`) and :func:`stack_task` a Ray task's body: one stack, its
 outcome as data. A stop signal (SIGINT, SIGTERM, SIGUSR1) stops a stack after a checkpoint
-of its current env step (:mod:`ctoprl.training.stopping`); stacks not started yet are left
+of its current env step (:mod:`ctoprl.process.signals`); stacks not started yet are left
 for the resume.
 """
 
@@ -26,10 +26,10 @@ from typing import Any
 from ..config import ConfigError, TrainConfig
 from ..errors import describe, first_line
 from ..learners import import_plugins
+from ..process import signals
+from ..process.display import OwnDisplay
 from ..storage.runfolder import RunState, read_status
-from ..training import stopping
 from ..training.api import train_stack
-from ..training.progress import OwnDisplay
 from .locks import lock_runs, release
 from .packing import Disposition, StackJob
 from .progress import Report, slot_reporter
@@ -96,7 +96,7 @@ def run_job(job: StackJob, progress: bool = False, overwrite: bool = False,
     """Carry out one planned stack: resume it, or train it from scratch ("redo", or
     "new" replacing what is there only with ``overwrite``). ``report``: the stack's
     progress goes there instead of a display of its own (see :class:`Trainer`)."""
-    signum = stopping.requested()
+    signum = signals.requested()
     if signum is not None:  # stopped before this stack began: it is left as it is
         raise stopped_error(signum, hint)
     configs = [replace(c, threads=job.threads) for c in job.configs]
@@ -119,8 +119,8 @@ def _finished_result(config: TrainConfig, run_dir: Path) -> dict:
             "message": str(status.get("message") or "") if stopped else ""}
 
 
-def stopped_error(signum: int, hint: str | None) -> stopping.Stopped:
-    return stopping.Stopped(signum, f"stopped by {stopping.signal_name(signum)}"
+def stopped_error(signum: int, hint: str | None) -> signals.Stopped:
+    return signals.Stopped(signum, f"stopped by {signals.signal_name(signum)}"
                                     + (f"; {hint}" if hint else ""))
 
 
@@ -187,10 +187,10 @@ def stack_task(job: StackJob, options: WorkerOptions = SWEEP_WORKER,
     task: stop signals are recorded from here (a ray.cancel is a SIGINT); in a worker
     process, which records them for its life (:func:`worker_main`), this adds nothing."""
     try:
-        with stopping.stop_on_signals():
+        with signals.stop_on_signals():
             return "done", run_stack(job, options.hint, options.overwrite, options.lock,
                                      report)
-    except stopping.Stopped as exc:  # checkpointed at a signal
+    except signals.Stopped as exc:  # checkpointed at a signal
         return "stopped", exc.signum
     except KeyboardInterrupt:  # a Ray task's cancel, before its stack began to train
         return "stopped", int(signal.SIGINT)
@@ -219,7 +219,7 @@ def worker_main(conn, job: StackJob, index: int, slots, alive, options: WorkerOp
     import_plugins(plugins)
     if options.ignore_sigint:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    stopping.record_for_life()
+    signals.record_for_life()
     die_with_parent(options.orphan_signal)
     follow_parent(alive, options.orphan_signal)  # also if the parent died already
     result = stack_task(job, options, slot_reporter(slots, index))

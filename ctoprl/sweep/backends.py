@@ -11,12 +11,12 @@ import socket
 from typing import Any
 
 from ..config import ConfigError
+from ..process import signals
 from ..runs.executor import LocalExecutor
 from ..runs.progress import status_report
 from ..runs.workers import SWEEP_WORKER, one_line, stack_task
-from ..training import stopping
 from .plan import Plan, Resources
-from .progress import Progress
+from .progress import SweepProgress
 
 STOP_WAIT_S = 60.0  # how long a stopped sweep waits for its workers to write their status
 STATUS_POLL_S = 2.0  # how often the Ray driver reads its tasks' status files
@@ -35,7 +35,7 @@ class LocalBackend:
             cores = os.cpu_count() or 1
         return Resources("local", cores)
 
-    def run(self, plan: Plan, events: Progress) -> int | None:
+    def run(self, plan: Plan, events: SweepProgress) -> int | None:
         """Each planned stack in a fresh worker process, ``plan.workers`` at once; the stop
         signal received, if any."""
         return LocalExecutor(plan.workers, SWEEP_WORKER, STOP_WAIT_S).run(plan.jobs, events)
@@ -104,7 +104,7 @@ class RayBackend:
         note = f", {len(nodes)} node(s)"
         return Resources("ray", cpus, float(total.get("GPU", 0)), node_cpus, note)
 
-    def run(self, plan: Plan, events: Progress) -> int | None:
+    def run(self, plan: Plan, events: SweepProgress) -> int | None:
         """Each planned stack as one Ray task, ``plan.workers`` at once; the stop signal
         received, if any. The tasks' progress is read from their runs' status.json (a
         worker on another node shares no memory with this driver)."""
@@ -114,7 +114,7 @@ class RayBackend:
         pending = list(range(len(jobs)))
         refs: dict[Any, int] = {}
         # stop signals are recorded by the caller (the sweep's _execute)
-        while (pending or refs) and stopping.requested() is None:
+        while (pending or refs) and signals.requested() is None:
             while pending and len(refs) < workers:
                 i = pending.pop(0)
                 sj = jobs[i]
@@ -131,16 +131,16 @@ class RayBackend:
             for i in refs.values():
                 events.report(i, *status_report(jobs[i]))
             events.poll()
-        stop = stopping.requested()
+        stop = signals.requested()
         if stop is not None:
             self._cancel(refs, events)
         return stop
 
-    def _cancel(self, refs: dict[Any, int], events: Progress) -> None:
+    def _cancel(self, refs: dict[Any, int], events: SweepProgress) -> None:
         ray = self.ray
         events.stopping(len(refs))
         # ray.cancel simulates a SIGINT in the task's main thread: a stack that trains
-        # records it and stops after a checkpoint of its env step (ctoprl.stopping).
+        # records it and stops after a checkpoint of its env step (ctoprl.process.signals).
         for ref in refs:
             with contextlib.suppress(Exception):
                 ray.cancel(ref)

@@ -18,10 +18,10 @@ from ..config import TrainConfig, cost_key, learner, parse_env_kwargs
 from ..hardware import describe
 from ..learners import import_plugins, plugin_modules
 from ..learners.registry import CRITICS
+from ..process.device import resolve_device
 from ..runs.packing import StackJob
 from ..runs.workers import one_line
 from ..training.builder import learner_spec
-from ..training.device import resolve_device
 from ..training.envs import env_dims, make_env
 from ..training.stack import Stack, make_stack
 from .plan import Plan, order_jobs

@@ -10,20 +10,19 @@ import time
 from dataclasses import dataclass
 
 from ..config import AT_LEAST_ONE, POSITIVE, ConfigError, cost_key
+from ..process import signals
+from ..process.display import default_every_s, fmt_duration
 from ..runs.locks import SWEEP_LOCK, locked, release, try_lock, wait_for_run_locks
 from ..runs.packing import check_memory
 from ..runs.workers import one_line
 from ..storage.files import read_json, write_json_atomic
 from ..storage.runfolder import DONE_STATES
 from ..storage.tracking import Tracking
-from ..training import stopping
-from ..training.progress import default_every_s
 from .backends import LocalBackend, RayBackend
 from .estimate import calibrate, estimate
 from .grid import Grid
-from .plan import Plan, make_plan, order_jobs, peak_memory
-from .progress import Progress
-from .text import fmt_duration, plan_text
+from .plan import Plan, make_plan, order_jobs, peak_memory, plan_text
+from .progress import SweepProgress
 
 SWEEP_FILE = "sweep.json"
 
@@ -150,13 +149,13 @@ def report_command(grid: Grid) -> str:
 
 
 def _execute(plan: Plan, backend, bar: bool, every_s: float | None = None) -> int:
-    progress = Progress(plan, bar=bar, every_s=every_s)
+    progress = SweepProgress(plan, bar=bar, every_s=every_s)
     # Ctrl-C, ``kill -INT`` (even where a shell started us with SIGINT ignored) and a
     # scheduler's SIGTERM or SIGUSR1 all stop the sweep cleanly: the backend records them
-    # (ctoprl.training.stopping) and stops its stacks.
+    # (ctoprl.process.signals) and stops its stacks.
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        with stopping.stop_on_signals():  # the sweep's run of its plan: recorded once, here
+        with signals.stop_on_signals():  # the sweep's run of its plan: recorded once, here
             stop = backend.run(plan, progress)
     finally:
         signal.signal(signal.SIGINT, old)
@@ -164,7 +163,7 @@ def _execute(plan: Plan, backend, bar: bool, every_s: float | None = None) -> in
     return _summary(plan, progress, stop is not None)
 
 
-def _summary(plan: Plan, progress: Progress, interrupted: bool) -> int:
+def _summary(plan: Plan, progress: SweepProgress, interrupted: bool) -> int:
     results = progress.results
     agents = [r for kind, payload in results.values() if kind == "done" for r in payload]
     finished = sum(r["state"] in DONE_STATES for r in agents)  # stopped by a hook: done

@@ -1,21 +1,21 @@
 """Progress of a sweep: one line per stack when it starts and ends, and the one display
 over every agent's env steps of :class:`ctoprl.runs.progress.StackProgress` (a bar on a
 terminal, else a plain line every ``every_s`` seconds; see
-:mod:`ctoprl.training.progress`)."""
+:mod:`ctoprl.process.display`)."""
 
 from __future__ import annotations
 
 import time
 from typing import Any
 
+from ..process.display import fmt_duration
 from ..runs.packing import Disposition
 from ..runs.progress import StackProgress
 from ..storage.runfolder import DONE_STATES, RunState
 from .plan import Plan
-from .text import fmt_duration
 
 
-class Progress(StackProgress):
+class SweepProgress(StackProgress):
     def __init__(self, plan: Plan, bar: bool = True, every_s: float | None = None):
         super().__init__(plan.runs, plan.jobs, "sweep", enabled=bar, every_s=every_s)
         self.plan = plan

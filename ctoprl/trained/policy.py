@@ -27,8 +27,8 @@ import torch
 
 from ..algo.families import deterministic_act_fn
 from ..config import parse_env_kwargs
+from ..process.device import resolve_device
 from ..storage.checkpoints import CheckpointError, reason
-from ..training.device import resolve_device
 from ..training.envs import ActionScaler, make_env
 from .saved import SavedAgent, load_saved_agent, note
 

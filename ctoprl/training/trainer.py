@@ -27,6 +27,9 @@ import numpy as np
 import torch
 
 from ..config import ConfigError, TrainConfig, keep_run_values, learner, stack_key
+from ..process.device import check_precision, resolve_device
+from ..process.display import ProgressDisplay, ProgressOption, own_display
+from ..process.signals import Stopped, requested, signal_name
 from ..storage.checkpoints import checkpoint_path
 from ..storage.files import read_json
 from ..storage.names import CONFIG_FILE
@@ -42,13 +45,11 @@ from .agent import Agent, build_agent
 from .bias import EpisodeBias
 from .builder import held_draw_warning, learner_spec, resolve_at_start
 from .checkpointer import Checkpointer
-from .device import check_precision, resolve_device
 from .envs import config_env, env_dims
 from .evaluation import evaluate_policies
 from .hooks import Callback, Evaluation, check_callbacks, stop_reason
 from .metrics import TrainMetrics
 from .outputs import RunOutputs
-from .progress import ProgressDisplay, ProgressOption, own_display
 from .snapshot import (
     LoopCounters,
     agent_snapshot,
@@ -60,7 +61,6 @@ from .snapshot import (
     saved_next_action,
 )
 from .stack import make_stack
-from .stopping import Stopped, requested, signal_name
 
 DIVERGED_LOSS = 1e12
 
@@ -73,9 +73,9 @@ class Trainer:
     """Trains a stack of agents whose configs share :func:`ctoprl.config.stack_key`.
 
     Build one with :meth:`fresh` or :meth:`resumed`; every check runs before anything is
-    written. ``progress`` (:data:`ctoprl.training.progress.ProgressOption`): True for a display of
+    written. ``progress`` (:data:`ctoprl.process.display.ProgressOption`): True for a display of
     its own (a bar on a terminal, else a plain line every 30 s; an
-    :class:`~ctoprl.training.progress.OwnDisplay` names the interval), False for none, or a
+    :class:`~ctoprl.process.display.OwnDisplay` names the interval), False for none, or a
     callable given (agent env steps, sum of the last evaluations, how many) every 100 env
     steps, for a display elsewhere; ``write_plots``: the run's plots at the end;
     ``resume_hint``: how to go on after a stop by a signal, for the status message;
@@ -198,11 +198,11 @@ class Trainer:
     # -- the run --
     def run(self) -> list[dict[str, Any]]:
         """Train to ``total_steps``. Stopped by a signal that
-        :func:`ctoprl.training.stopping.stop_on_signals` records (SIGINT, SIGTERM or
+        :func:`ctoprl.training.signals.stop_on_signals` records (SIGINT, SIGTERM or
         SIGUSR1; installed once where the process starts: the command line, a worker
         process, ``ctoprl.train``/``train_group``; around a Trainer of your own, enter it
         yourself): the checkpoint of the current env step is written, every active agent
-        is marked interrupted, and :class:`ctoprl.training.stopping.Stopped` is raised."""
+        is marked interrupted, and :class:`ctoprl.training.signals.Stopped` is raised."""
         self._t0 = time.perf_counter() - self.loop.wall_s
         try:
             self._open_logs()

@@ -1,12 +1,12 @@
 """The one plan text: what ``ctoprl train`` and ``ctoprl sweep`` print before they start
-(the sweep adds its grid, backend and estimate lines, :mod:`ctoprl.sweep.text`)."""
+(the sweep adds its grid, backend and estimate lines, :func:`ctoprl.sweep.plan.plan_text`)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..training.progress import fmt_duration
+from ..process.display import fmt_duration
 from .packing import Disposition, StackJob, available_memory, replay_bytes
 from .resume import RunDecision
 
