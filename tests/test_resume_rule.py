@@ -13,9 +13,11 @@ from pathlib import Path
 import pytest
 
 from ctoprl.config import ConfigError, TrainConfig
-from ctoprl.runs.packing import StackJob
+from ctoprl.runs.packing import Disposition, StackJob
 from ctoprl.runs.resume import classify_run, plan_runs
 from ctoprl.storage import checkpoints as ckpt
+from ctoprl.storage.runfolder import read_status, running_elsewhere
+from ctoprl.training.trainer import Trainer
 
 TOTAL = 600
 
@@ -124,6 +126,25 @@ def test_another_config_a_longer_run_or_a_live_process_is_refused(tmp_path):
                     host=socket.gethostname())
     with pytest.raises(ConfigError, match=f"being trained by process {os.getppid()}"):
         decide(live)
+
+
+def test_one_liveness_rule_for_the_planner_and_a_resumed_trainer(tmp_path):
+    """runfolder.running_elsewhere is the rule: a live writer on this host keeps both the
+    planner and Trainer.resumed off; this process's own status does not; another host's
+    status counts as live for the trainer (it holds no lock) and is left to the run locks
+    by the planner."""
+    here, other = socket.gethostname(), socket.gethostname() + "-elsewhere"
+    live = make_run(tmp_path / "live", "running", 450, (400,), pid=os.getppid(), host=here)
+    mine = make_run(tmp_path / "mine", "running", 450, (400,), pid=os.getpid(), host=here)
+    remote = make_run(tmp_path / "remote", "running", 450, (400,), pid=1, host=other)
+    assert [running_elsewhere(read_status(r)) for r in (live, mine, remote)] == [
+        True, False, False]
+    assert [running_elsewhere(read_status(r), remote_counts=True)
+            for r in (live, mine, remote)] == [True, False, True]
+    assert decide(remote)[0] == Disposition.RESUME  # the planner: the lock decides
+    for run in (live, remote):
+        with pytest.raises(ConfigError, match=r"is still running \(pid \d+\); stop it"):
+            Trainer.resumed([config().resolved()], [run])
 
 
 # --------------------------------------------------------------------------- plan_stacks

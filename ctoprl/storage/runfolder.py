@@ -145,10 +145,14 @@ def effective_state(status: dict[str, Any] | None) -> str:
     return state
 
 
-def running_elsewhere(status: dict[str, Any] | None) -> bool:
-    """A "running" status whose process is alive on this host and is not this process
-    (the check that keeps a resume or a sweep off a live run; a run on another host is
-    kept off by the run locks on the shared folder, :mod:`ctoprl.runs.locks`)."""
-    if not status or status.get("state") != RunState.RUNNING or not on_this_host(status):
+def running_elsewhere(status: dict[str, Any] | None, remote_counts: bool = False) -> bool:
+    """The one rule that keeps a resume or a sweep off a live run: a "running" status
+    whose writer lives and is not this process. A status from another host cannot be
+    checked from here: with ``remote_counts`` it counts as live (a stack resumed through
+    the API, which holds no lock, refuses it); without, the run locks on the shared folder
+    keep the other host's run off (:mod:`ctoprl.runs.locks`, the planner's)."""
+    if not status or status.get("state") != RunState.RUNNING:
         return False
+    if not on_this_host(status):
+        return remote_counts
     return status.get("pid") != os.getpid() and _writer_alive(status)

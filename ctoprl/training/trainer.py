@@ -16,7 +16,6 @@ snapshot and :meth:`Trainer.restore` takes them back.
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -36,8 +35,8 @@ from ..storage.names import CONFIG_FILE
 from ..storage.runfolder import (
     RunState,
     check_new_run_dir,
-    effective_state,
     read_status,
+    running_elsewhere,
 )
 from ..storage.schema import Snapshot
 from ..storage.tracking import require_tracking
@@ -431,9 +430,7 @@ def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
 
 
 def _check_not_running(run_dir: Path) -> None:
-    # A status from another host counts as live (a shared folder): refused, unlike the
-    # sweep's plan, which holds the runs' locks (runfolder.running_elsewhere).
     status = read_status(run_dir)
-    if effective_state(status) == RunState.RUNNING and status.get("pid") != os.getpid():
+    if running_elsewhere(status, remote_counts=True):
         raise ConfigError(f"run {str(run_dir)!r} is still running (pid {status['pid']}); "
                           "stop it before resuming")
