@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from ctoprl import config as cfg
+from ctoprl.cli import main
 from ctoprl.config import TrainConfig
 from ctoprl.runs.packing import make_jobs
 
@@ -139,3 +140,20 @@ def test_tracking_fields_are_per_agent_outside_identity_and_resume_mutable(name:
     assert cfg.differences(BASE.to_dict(), other, cfg.IDENTITY_FIELDS) == []
     cfg.check_resume_config(BASE.to_dict(), other, "run")  # no error
     cfg.check_resume_config(other.to_dict(), BASE, "run")
+
+
+def test_a_run_too_short_to_learn_warns_once_in_one_line(tmp_path, capsys):
+    """SAC's default learning_starts (10,000) past a 60-step run: one warning line, and
+    the run still trains (random steps only); a run that learns gets no warning."""
+    short = ["train", "--env", "Pendulum-v1", "--algo", "sac", "--seeds", "0,1",
+             "--total-steps", "60", "--batch-size", "8", "--actor-hidden", "8",
+             "--critic-hidden", "8", "--eval-every", "60", "--eval-episodes", "1",
+             "--no-compile", "--threads", "1", "--processes", "1", "--no-progress"]
+    assert main([*short, "--out", str(tmp_path / "short")]) == 0
+    warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warned == ["ctoprl: warning: --learning-starts 10000 is not below --total-steps "
+                      "60: sac will make no update (set --learning-starts lower for a short "
+                      "run)"]
+    assert main([*short, "--random-steps", "30", "--learning-starts", "30",
+                 "--out", str(tmp_path / "learns")]) == 0
+    assert "warning" not in capsys.readouterr().err

@@ -67,6 +67,18 @@ def resolve_at_start(config: TrainConfig, env) -> TrainConfig:
     return dataclasses.replace(config, **changes) if changes else config
 
 
+def no_updates_warning(config: TrainConfig) -> str | None:
+    """The one-line warning for a run too short to learn: its updates begin at
+    ``learning_starts`` (a learner's default: 25,000 for TD3, 10,000 for the SAC family),
+    at or past its last env step."""
+    starts = config.learning_starts
+    if starts is None or starts < config.total_steps:
+        return None
+    return (f"ctoprl: warning: --learning-starts {starts} is not below --total-steps "
+            f"{config.total_steps}: {config.algo} will make no update (set "
+            "--learning-starts lower for a short run)")
+
+
 def held_draw_warning(config: TrainConfig) -> str | None:
     """The one-line warning for a drawn beta_init under spall, held through warm-up."""
     if not (config.beta_init_at_start and config.beta_init is not None

@@ -42,7 +42,7 @@ from ..storage.schema import Snapshot
 from ..storage.tracking import require_tracking
 from .agent import Agent, build_agent
 from .bias import EpisodeBias
-from .builder import held_draw_warning, learner_spec, resolve_at_start
+from .builder import held_draw_warning, learner_spec, no_updates_warning, resolve_at_start
 from .checkpointer import Checkpointer
 from .envs import config_env, env_dims
 from .evaluation import evaluate_policies
@@ -138,7 +138,8 @@ class Trainer:
         ``overwrite`` (its run's files are removed when training starts)."""
         for d in run_dirs:
             check_new_run_dir(d, overwrite)
-        for warning in sorted({w for w in map(held_draw_warning, configs) if w}):
+        warnings = [*map(held_draw_warning, configs), *map(no_updates_warning, configs)]
+        for warning in sorted({w for w in warnings if w}):
             print(warning, file=sys.stderr)
         return cls(configs, run_dirs, **options)
 
