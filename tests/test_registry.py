@@ -158,3 +158,12 @@ def test_a_registered_learner_trains_sweeps_reports_evaluates_and_exports(
     card = (export / "README.md").read_text()
     assert "toy-fixed (a test's own): TOP-TD3 at a fixed beta" in card
     assert json.loads((export / "config.json").read_text())["config"]["algo"] == "toy-fixed"
+
+
+def test_each_stack_kind_has_its_own_words():
+    """The sweep's calibration line names a stack by its kind: the SAC family's apart
+    from the TD3 family's."""
+    labels = {a: learners.learner(a).stack_label for a in
+              ("td3", "top-td3", "ctop", "ctop-bias", "sac", "top-sac", "ctop-sac")}
+    assert labels == {"td3": "td3", "top-td3": "top", "ctop": "top", "ctop-bias": "top",
+                      "sac": "sac", "top-sac": "top-sac", "ctop-sac": "top-sac"}

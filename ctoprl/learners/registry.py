@@ -84,6 +84,14 @@ class Learner:
         """Agents share a stack (one update) only within one kind."""
         return (self.family, self.critic)
 
+    @property
+    def stack_label(self) -> str:
+        """The stack kind in words: the family's name for scalar critics ("td3", "sac"),
+        "top" (the TD3 family's) or "top-<family>" for quantile critics."""
+        if self.critic == CRITICS[0]:
+            return self.family
+        return self.critic if self.family == "td3" else f"{self.critic}-{self.family}"
+
     def read_options(self, config: Any) -> frozenset[str]:
         """The options of :func:`learner_options` this learner reads under ``config``."""
         return frozenset(n for n, when in self.reads.items() if when is None or when(config))

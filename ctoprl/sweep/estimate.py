@@ -45,7 +45,7 @@ class CalibrationRates:
     threads: int = 1
     compile: bool = False
     device: str = "cpu"
-    kind: str = CRITICS[0]                  # the critic kind: "td3" (scalar) or "top"
+    kind: str = CRITICS[0]                  # the stack kind: "td3", "top", "sac", "top-sac"
     hardware: str = ""                      # the machine that measured (hardware.describe)
 
 
@@ -122,7 +122,7 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
         n=n, update_s=update_s, add_s=add_s, act_s=_act_seconds(stack, (n, obs_dim), rng),
         eval_act_s=_act_seconds(stack, (n, config.eval_episodes, obs_dim), rng),
         env=env_cost, warm_s=warm_s, threads=threads, compile=bool(config.compile),
-        device=str(device), kind=learner(config.algo).critic, hardware=describe(device))
+        device=str(device), kind=learner(config.algo).stack_label, hardware=describe(device))
 
 
 def _env_dims(env_id: str, kwargs: dict) -> tuple[int, int]:
