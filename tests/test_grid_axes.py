@@ -4,10 +4,10 @@ ignores, the refusals, ``--dry-run``, ``train --grid``, and the report by varian
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import json
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -34,10 +34,9 @@ from ctoprl.variants import (
     variant_name,
     variant_record,
 )
-from tests.helpers import ROOT, make_run, pythonpath_env
+from tests.helpers import expect_user_error, make_run
 from tests.test_sweep import grid_spec, parse
 
-PY = sys.executable
 # Pendulum cut to 20-step episodes, 60 env steps, one evaluation at the end: the sweep's
 # and train's tiny runs.
 TRAIN_OPTIONS = ["--env-kwargs", '{"max_episode_steps": 20}', "--total-steps", "60",
@@ -58,9 +57,13 @@ def grid(*argv: str) -> sweep_mod.Grid:
     return sweep_mod.build_grid(grid_spec(parse([*TINY, "--out", "unused", *argv])))
 
 
-def cli(*argv: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run([PY, "-m", "ctoprl", *argv], capture_output=True, text=True,
-                          env=pythonpath_env(), timeout=300, cwd=cwd)
+def cli(*argv: str) -> tuple[int, str]:
+    """``ctoprl ARGV`` in this process (its runs in the sweep's worker processes): the exit
+    code and what it printed."""
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main(list(argv))
+    return code, printed.getvalue()
 
 
 # --------------------------------------------------------------------------- names
@@ -220,13 +223,15 @@ def test_config_file_grid_mapping_and_the_command_line_over_it(tmp_path, capsys)
     (["--grid", "spsa_lr"], "--grid must look like FIELD=V1,V2 or FIELD=[JSON values]"),
     (["--grid", "spsa_lr=[0.1,"], "--grid spsa_lr: cannot read '[0.1,' as a JSON list"),
 ])
-def test_bad_grids_are_one_line_errors_before_any_work(tmp_path, argv, message):
+def test_bad_grids_are_one_line_errors_before_any_work(tmp_path, capsys, argv, message):
     out = tmp_path / "out"
-    proc = cli("sweep", *TINY, "--algos", "ctop,td3", "--out", str(out), *argv)
-    err = proc.stderr.strip()
-    assert proc.returncode == 2 and err.startswith("ctoprl: error:"), proc.stderr
+    capsys.readouterr()
+    code = main(["sweep", *TINY, "--algos", "ctop,td3", "--out", str(out), *argv])
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert code == 2 and err.startswith("ctoprl: error:"), captured.err
     assert message in err and "\n" not in err, err
-    assert not out.exists() and proc.stdout == ""
+    assert not out.exists() and captured.out == ""
 
 
 def test_train_refuses_a_bad_grid_too(tmp_path, capsys):
@@ -257,10 +262,10 @@ def test_dry_run_lists_every_variant_and_the_calibrated_cost(tmp_path, capsys):
 def variant_sweep(tmp_path_factory) -> tuple[Path, str]:
     """2 spsa_lr values x cTOP, and TD3 (which ignores them), x seed 0: a real sweep."""
     out = tmp_path_factory.mktemp("grid") / "sweep"
-    proc = cli("sweep", *TINY, "--algos", "td3,ctop", "--grid", "spsa_lr=0.05,0.2",
-               "--no-calibrate", "--out", str(out))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out, proc.stdout
+    code, printed = cli("sweep", *TINY, "--algos", "td3,ctop", "--grid", "spsa_lr=0.05,0.2",
+                        "--no-calibrate", "--out", str(out))
+    assert code == 0, printed
+    return out, printed
 
 
 def test_a_variant_sweep_writes_one_folder_per_variant_and_reruns_skip(variant_sweep):
@@ -273,9 +278,9 @@ def test_a_variant_sweep_writes_one_folder_per_variant_and_reruns_skip(variant_s
     assert saved["config"]["variant"] == "spsa_lr" and saved["config"]["spsa_decay"] == 0.8
     td3 = json.loads((out / "Pendulum-v1/td3/seed_0/config.json").read_text())
     assert td3["variant"]["name"] == "td3" and td3["config"]["spsa_lr"] == 0.1
-    proc = cli("sweep", *TINY, "--algos", "td3,ctop", "--grid", "spsa_lr=0.05,0.2",
-               "--no-calibrate", "--out", str(out))
-    assert proc.returncode == 0 and "runs: 3 finished (skipped)" in proc.stdout, proc.stdout
+    code, printed = cli("sweep", *TINY, "--algos", "td3,ctop", "--grid", "spsa_lr=0.05,0.2",
+                        "--no-calibrate", "--out", str(out))
+    assert code == 0 and "runs: 3 finished (skipped)" in printed, printed
 
 
 def test_the_report_groups_a_real_sweep_by_variant(variant_sweep, monkeypatch, tmp_path):
@@ -333,16 +338,16 @@ def test_report_aggregates_per_variant_and_keeps_the_paper_for_plain_algorithms(
     assert "| cTOP spsa_lr=0.2 | 3.000 |" in md and "P(cTOP > cTOP spsa_lr=0.05)" in md
 
 
-def test_train_grid_trains_each_variant_and_resume_checks_them(tmp_path):
+def test_train_grid_trains_each_variant_and_resume_checks_them(tmp_path, capsys):
     out = tmp_path / "t"
-    proc = cli("train", "--env", "Pendulum-v1", "--algo", "top-td3,ctop", "--grid",
-               "spsa_c=0.5,2", *TRAIN_OPTIONS, "--out", str(out))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    code, printed = cli("train", "--env", "Pendulum-v1", "--algo", "top-td3,ctop", "--grid",
+                        "spsa_c=0.5,2", *TRAIN_OPTIONS, "--out", str(out))
+    assert code == 0, printed + capsys.readouterr().err
     names = sorted(p.name for p in (out / "Pendulum-v1").iterdir())
     assert names == ["ctop-spsa_c=0.5", "ctop-spsa_c=2.0", "top-td3"]
-    bad = cli("train", "--resume", str(out), "--grid", "spsa_c=0.5,3")
-    assert bad.returncode == 2 and "--grid names the variants ctop-spsa_c=0.5, " \
-        "ctop-spsa_c=3.0, top-td3, not the run's" in bad.stderr, bad.stderr
+    expect_user_error(capsys, ["train", "--resume", str(out), "--grid", "spsa_c=0.5,3"],
+                      "--grid names the variants ctop-spsa_c=0.5, ctop-spsa_c=3.0, top-td3, "
+                      "not the run's")
 
 
 # --------------------------------------------------------------------------- review fixes
