@@ -36,8 +36,7 @@ from ctoprl.training.seeding import agent_seeds
 from .helpers import (
     assert_same_run,
     copy_run,
-    ctoprl_cli,
-    one_error_line,
+    expect_user_error,
     pythonpath_env,
     quiet_train,
 )
@@ -275,21 +274,19 @@ REFUSED = [
 
 
 @pytest.mark.parametrize("extra, words", REFUSED)
-def test_refusals_are_one_line_and_write_nothing(tmp_path, extra, words):
+def test_refusals_are_one_line_and_write_nothing(tmp_path, capsys, extra, words):
     out = tmp_path / "out"
-    proc = ctoprl_cli("train", "--env", "Pendulum-v1", "--total-steps", "50", "--no-compile",
-                      "--no-progress", "--out", str(out), *extra)
-    assert proc.returncode == 2, proc.stderr
-    one_error_line(proc.stderr, words)
+    expect_user_error(capsys, ["train", "--env", "Pendulum-v1", "--total-steps", "50",
+                               "--no-compile", "--no-progress", "--out", str(out), *extra],
+                      words)
     assert not out.exists()
 
 
-def test_a_bad_bound_in_a_config_file_is_refused(tmp_path):
+def test_a_bad_bound_in_a_config_file_is_refused(tmp_path, capsys):
     options = tmp_path / "o.yaml"
     options.write_text("spsa_schedule: spall\nbeta_min: low\n")
-    proc = ctoprl_cli("train", "--config", str(options), "--out", str(tmp_path / "out"))
-    assert proc.returncode == 2
-    one_error_line(proc.stderr, "beta_min", "'low'")
+    expect_user_error(capsys, ["train", "--config", str(options), "--out",
+                               str(tmp_path / "out")], "beta_min", "'low'")
 
 
 def test_a_checkpoint_between_the_two_episodes_of_a_pair_resumes_exactly(two_sided, tmp_path):
