@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import ctoprl
+from ctoprl.cli import evaluate as cli_evaluate
 from ctoprl.cli import main
 from ctoprl.training.envs import make_env
 from tests.helpers import (
@@ -34,14 +35,31 @@ def _frames(path: Path) -> tuple[dict, list[np.ndarray]]:
     return meta, [np.frombuffer(f, np.uint8).reshape(height, width, 3) for f in reader]
 
 
-def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypatch):
+def unset_mujoco_gl(monkeypatch) -> None:
+    """MUJOCO_GL unset for this test, and whatever ``--video`` sets undone afterwards
+    (Gymnasium's renderer reads MUJOCO_GL when it renders, not when MuJoCo is imported)."""
+    monkeypatch.setenv("MUJOCO_GL", "egl")  # records the value before the test
+    monkeypatch.delenv("MUJOCO_GL")
+
+
+def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypatch, capsys):
     videos = tmp_path / "videos"
-    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}  # egl by default
-    proc = ctoprl_cli("evaluate", str(hopper_run), "--episodes", "2", "--seed", "4",
-                      "--video", str(videos), env=env)
-    assert proc.returncode == 0, proc.stderr
+    unset_mujoco_gl(monkeypatch)  # egl by default
+    calls = []  # what the library call under the command returned, and its video_dir
+
+    def spied(*args, **kwargs):
+        calls.append((kwargs.get("video_dir"), real(*args, **kwargs)))
+        return calls[-1][1]
+
+    real = cli_evaluate.evaluate_policy
+    monkeypatch.setattr(cli_evaluate, "evaluate_policy", spied)
+    capsys.readouterr()
+    assert main(["evaluate", str(hopper_run), "--episodes", "2", "--seed", "4",
+                 "--video", str(videos)]) == 0
+    assert os.environ["MUJOCO_GL"] == "egl"
+    printed = capsys.readouterr().out
     mean, std, _ = evaluate_saved(hopper_run, episodes=2, seed=4)
-    assert proc.stdout.strip().splitlines() == [
+    assert printed.strip().splitlines() == [
         f"videos: {videos / 'episode_0.mp4'} .. episode_1.mp4",
         f"{hopper_run}: return {mean:.2f} ± {std:.2f} over 2 episode(s)"]  # as without
     assert sorted(p.name for p in videos.iterdir()) == ["episode_0.mp4", "episode_1.mp4"]
@@ -58,10 +76,10 @@ def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypa
         assert all(f.shape == size for f in frames) and size == (480, 480, 3)
         assert len({f.tobytes() for f in frames}) > 1
         assert 20 < float(np.mean(frames[0])) < 235  # a picture, not a blank frame
-    # the library call: the same returns, bit for bit, as an evaluation without videos
-    assert evaluate_saved(hopper_run, episodes=2, seed=4, video_dir=tmp_path / "again") == (
-        evaluate_saved(hopper_run, episodes=2, seed=4))
-    assert len(_frames(tmp_path / "again" / "episode_1.mp4")[1]) == lengths[1] + 1
+    # the library call that filmed them: the same returns, bit for bit, as an evaluation
+    # without videos
+    assert [video_dir for video_dir, _ in calls] == [str(videos)]
+    assert calls[0][1] == evaluate_saved(hopper_run, episodes=2, seed=4)
 
 
 def test_video_of_a_sac_policy_films_its_tanh_mean_episode(tmp_path, capsys, monkeypatch):
@@ -99,26 +117,47 @@ def _osmesa_missing() -> bool:
     return ctypes.util.find_library("OSMesa") is None
 
 
-@pytest.mark.parametrize("backend, fragment", [
-    ("bogus", "MUJOCO_GL='bogus' is no backend"),
-    pytest.param("osmesa", "cannot start with MUJOCO_GL=osmesa", marks=pytest.mark.skipif(
-        not _osmesa_missing(), reason="this machine has OSMesa: it would render")),
-])
-def test_video_without_a_gl_backend_stops_before_any_work(hopper_run, tmp_path, backend,
-                                                          fragment):
+def assert_no_backend_refused(videos, code, out, err, fragment) -> None:
+    """Exit 2, one line naming the fragment and both headless backends' packages, and
+    nothing printed or written."""
+    assert code == 2 and out == ""
+    line = one_error_line(err, fragment, "libegl1", "libosmesa6")
+    assert re.search(r"MUJOCO_GL=egl \(Debian: libegl1 libgl1-mesa-dri\)", line)
+    assert not videos.exists()
+
+
+def test_video_with_a_bogus_gl_backend_stops_before_any_work(hopper_run, tmp_path,
+                                                             monkeypatch, capsys):
+    videos = tmp_path / "videos"
+    before = snapshot(hopper_run)
+    monkeypatch.setenv("MUJOCO_GL", "bogus")
+    capsys.readouterr()
+    start = time.monotonic()
+    code = main(["evaluate", str(hopper_run), "--video", str(videos)])
+    captured = capsys.readouterr()
+    assert_no_backend_refused(videos, code, captured.out, captured.err,
+                              "MUJOCO_GL='bogus' is no backend")
+    assert snapshot(hopper_run) == before
+    assert time.monotonic() - start < 120
+
+
+@pytest.mark.skipif(not _osmesa_missing(), reason="this machine has OSMesa: it would render")
+def test_video_without_osmesa_stops_before_any_work(hopper_run, tmp_path):
+    """A fresh process: the probe of OSMesa in one that has rendered through EGL would fail
+    for another reason (PyOpenGL's platform is chosen once a process)."""
     videos = tmp_path / "videos"
     before = snapshot(hopper_run)
     start = time.monotonic()
     proc = ctoprl_cli("evaluate", str(hopper_run), "--video", str(videos),
-                      env=dict(os.environ, MUJOCO_GL=backend))
-    assert proc.returncode == 2 and proc.stdout == ""
-    line = one_error_line(proc.stderr, fragment, "libegl1", "libosmesa6")
-    assert re.search(r"MUJOCO_GL=egl \(Debian: libegl1 libgl1-mesa-dri\)", line)
-    assert not videos.exists() and snapshot(hopper_run) == before
+                      env=dict(os.environ, MUJOCO_GL="osmesa"))
+    assert_no_backend_refused(videos, proc.returncode, proc.stdout, proc.stderr,
+                              "cannot start with MUJOCO_GL=osmesa")
+    assert snapshot(hopper_run) == before
     assert time.monotonic() - start < 120
 
 
 def test_a_bad_mujoco_gl_without_video_is_one_line_too(hopper_run):
+    """A fresh process: MuJoCo reads MUJOCO_GL when it is imported."""
     proc = ctoprl_cli("evaluate", str(hopper_run), env=dict(os.environ, MUJOCO_GL="bogus"))
     assert proc.returncode == 2 and proc.stdout == ""
     one_error_line(proc.stderr, "cannot create env 'Hopper-v5': invalid value for "
