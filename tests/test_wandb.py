@@ -58,6 +58,25 @@ def ctoprl(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.Comple
     return proc
 
 
+IN_TURN = """
+import json, sys
+from ctoprl.cli import main
+for argv in json.loads(sys.argv[1]):
+    code = main(argv)
+    if code:
+        sys.exit(code)
+"""
+
+
+def ctoprl_in_turn(argvs: list[list[str]], env: dict[str, str], cwd: Path) -> None:
+    """Each ``ctoprl ARGV`` in turn, in one fresh process (one interpreter and one W&B
+    service for them all); every one exits 0."""
+    cwd.mkdir(exist_ok=True)
+    proc = subprocess.run([sys.executable, "-c", IN_TURN, json.dumps(argvs)],
+                          capture_output=True, text=True, env=env, cwd=cwd, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
 def wandb_records(path: Path):
     """The protobuf records of a ``.wandb`` file, checksums checked."""
     from wandb.proto import wandb_internal_pb2 as pb
@@ -194,10 +213,10 @@ def test_a_resume_continues_the_same_wandb_run(tmp_path):
     entropy reach W&B too."""
     env = offline_env(tmp_path)
     run_dir, cwd = tmp_path / "solo", tmp_path / "cwd"
-    ctoprl(["train", *PENDULUM_SHORT_EPISODES, "--algo", "ctop-sac", "--total-steps", "100",
-            "--wandb", "--out", str(run_dir)], env, cwd)
-    ctoprl(["train", "--resume", str(run_dir), "--total-steps", "200", "--no-progress"],
-           env, cwd)
+    ctoprl_in_turn([["train", *PENDULUM_SHORT_EPISODES, "--algo", "ctop-sac", "--total-steps",
+                     "100", "--wandb", "--out", str(run_dir)],
+                    ["train", "--resume", str(run_dir), "--total-steps", "200",
+                     "--no-progress"]], env, cwd)
     run_id = json.loads((run_dir / "wandb_run.json").read_text())["id"]
     first, second = offline_runs(tmp_path / "wb", run_id)
     assert not (run_dir / "wandb").exists()
@@ -260,16 +279,8 @@ def cell_matches(got, text: str) -> bool:
 
 
 # --------------------------------------------------------------------------- without wandb
-BLOCKED = """
-import sys
-sys.modules["wandb"] = None  # as if wandb were not installed: importing it fails
-from ctoprl.cli import main
-codes = [main(argv) for argv in {argvs!r}]
-print(codes)
-"""
-
-
-def test_wandb_without_the_package_is_one_line_error_before_any_work(tmp_path):
+def test_wandb_without_the_package_is_one_line_error_before_any_work(tmp_path, capsys,
+                                                                      monkeypatch):
     """--wandb (train, sweep), a --wandb-* option (report) without wandb: exit 2, one line
     each, nothing written; and ctoprl trains without wandb."""
     make_grid(tmp_path / "results", envs=("Hopper-v5",), seeds=1)
@@ -281,11 +292,16 @@ def test_wandb_without_the_package_is_one_line_error_before_any_work(tmp_path):
              ["report", str(tmp_path / "results"), "--wandb-tags", "x"],
              ["train", *PENDULUM_SHORT_EPISODES, "--total-steps", "60",
               "--out", str(tmp_path / "c")]]
-    env = offline_env(tmp_path)
-    proc = subprocess.run([sys.executable, "-c", BLOCKED.format(argvs=argvs)],
-                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
-    assert proc.stdout.strip().splitlines()[-1] == "[2, 2, 2, 0]", proc.stderr
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("ctoprl: error")]
+    for key in [k for k in os.environ if k.startswith("WANDB_")]:
+        monkeypatch.delenv(key)
+    for key, value in offline_env(tmp_path).items():
+        monkeypatch.setenv(key, value)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "wandb", None)  # as if not installed: importing fails
+    capsys.readouterr()
+    assert [main(argv) for argv in argvs] == [2, 2, 2, 0]
+    errors = [line for line in capsys.readouterr().err.splitlines()
+              if line.startswith("ctoprl: error")]
     assert len(errors) == 3
     for line in errors:
         one_error_line(line, INSTALL)
