@@ -5,7 +5,9 @@ and ``ctoprl report`` on a tiny real run."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import shutil
 import subprocess
 import sys
@@ -15,9 +17,10 @@ import numpy as np
 import pytest
 
 from ctoprl import report
+from ctoprl.cli import main
 from ctoprl.report import reference as ref_mod
 from ctoprl.report.reference_render import REFERENCE_COLUMNS, reference_bands
-from tests.helpers import ROOT, ctoprl_cli, expect_user_error, make_grid, make_run, snapshot
+from tests.helpers import ROOT, expect_user_error, make_grid, make_run, snapshot
 
 SHARED = ROOT.parent / "shared" / "reference" / "top-curves"  # CI copies shared/ beside
 TASKS = ["Ant-v2", "HalfCheetah-v2", "Hopper-v2", "Humanoid-v2", "InvertedDoublePendulum-v2",
@@ -257,8 +260,6 @@ def test_bad_references_are_one_line_exit_2_and_write_nothing(tmp_path, capsys, 
 
 
 def test_reference_and_normalisers_together(tmp_path, capsys):
-    from ctoprl.cli import main
-
     make_grid(tmp_path, envs=("Hopper-v5",), seeds=3)
     assert main(["report", str(tmp_path), "--no-plots", "--bootstrap-reps", "50",
                  "--reference", "Hopper=1000", "--reference", "none"]) == 0
@@ -278,20 +279,31 @@ REAL = ["train", "--env", "Hopper-v5", "--algo", "top-td3,td3", "--seed", "0",
 @pytest.fixture(scope="module")
 def real_runs(tmp_path_factory) -> Path:
     """TOP-TD3 and TD3 on Hopper-v5, 1,000 env steps (100 updates of 8-unit networks),
-    evaluations at 500 and 1,000: trained by ``ctoprl train`` in a subprocess."""
+    evaluations at 500 and 1,000: trained by ``ctoprl train`` (``main``, in this process)."""
     out = tmp_path_factory.mktemp("real") / "sweep"
-    proc = ctoprl_cli(*REAL, "--out", str(out))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main([*REAL, "--out", str(out)])
+    assert code == 0, printed.getvalue()
     return out
 
 
-def test_report_of_real_runs_prints_the_reference_and_draws_its_band(real_runs, tmp_path):
+def report_main(capsys, *argv: str) -> str:
+    """``ctoprl report ARGV`` in this process: exit 0; what it printed."""
+    capsys.readouterr()
+    code = main(["report", *argv])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    return printed.out
+
+
+def test_report_of_real_runs_prints_the_reference_and_draws_its_band(real_runs, tmp_path,
+                                                                     capsys):
     root = shutil.copytree(real_runs, tmp_path / "runs")
-    proc = ctoprl_cli("report", str(root), "--bootstrap-reps", "50")
-    assert proc.returncode == 0, proc.stderr
+    printed = report_main(capsys, str(root), "--bootstrap-reps", "50")
     mean, std = window_ref(slice(1, 2))  # at 1k: the one evaluation at 1k
     d = 0 if abs(mean) >= 100 else 1
-    line = next(x for x in proc.stdout.splitlines() if x.startswith("| Hopper-v5 | TOP-TD3"))
+    line = next(x for x in printed.splitlines() if x.startswith("| Hopper-v5 | TOP-TD3"))
     assert line.count(f"{mean:.{d}f} ± {std:.{d}f} (10, 1k): ") == 2, line
     rows = {r["algo"]: r for r in read_rows(root / "table.csv")}
     for algo in ("top-td3", "td3"):
@@ -302,15 +314,14 @@ def test_report_of_real_runs_prints_the_reference_and_draws_its_band(real_runs, 
         assert float(rows[algo]["ref_mean"]) == pytest.approx(mean, rel=1e-12)
     assert (root / "curves_Hopper-v5.png").stat().st_size > 1000
 
-    off = ctoprl_cli("report", str(root), "--reference", "none", "--no-plots",
-                     "--bootstrap-reps", "50")
-    assert off.returncode == 0 and "Reference at" not in off.stdout
+    off = report_main(capsys, str(root), "--reference", "none", "--no-plots",
+                      "--bootstrap-reps", "50")
+    assert "Reference at" not in off
     assert "verdict" not in (root / "table.csv").read_text().splitlines()[0]
 
-    again = ctoprl_cli("report", str(root), "--reference", str(real_runs),
-                       "--reference-variant", "td3", "--no-plots", "--bootstrap-reps", "50")
-    assert again.returncode == 0, again.stderr
+    again = report_main(capsys, str(root), "--reference", str(real_runs),
+                        "--reference-variant", "td3", "--no-plots", "--bootstrap-reps", "50")
     rows = {r["algo"]: r for r in read_rows(root / "table.csv")}
     assert rows["td3"]["verdict"] == "within" and rows["td3"]["ref_std"] == "0.0"
     assert rows["td3"]["ref_mean"] == rows["td3"]["mean"]
-    assert "| Hopper-v5 | td3, Hopper-v5 | " in again.stdout
+    assert "| Hopper-v5 | td3, Hopper-v5 | " in again
