@@ -38,8 +38,8 @@ from ctoprl.training.evaluation import evaluate_policies
 from tests.helpers import (
     HOPPER_CTOP_300,
     ROOT,
-    ctoprl_cli,
     evaluate_saved,
+    expect_user_error,
     one_error_line,
     play_side_by_side,
     pythonpath_env,
@@ -161,7 +161,7 @@ def test_policy_of_a_checkpoint_scores_what_the_training_logged(hopper_run, caps
 
 
 # --------------------------------------------------------------------------- a killed run
-def test_a_killed_run_evaluates_its_newest_checkpoint(tmp_path):
+def test_a_killed_run_evaluates_its_newest_checkpoint(tmp_path, capsys):
     out = tmp_path / "killed"
     argv = [a if a != "300" else "200000" for a in HOPPER_CTOP_300] + ["--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "ctoprl", *argv], env=pythonpath_env(),
@@ -177,18 +177,20 @@ def test_a_killed_run_evaluates_its_newest_checkpoint(tmp_path):
     newest = ckpt.list_checkpoints(out)[0][0]
     assert newest >= 300 and not (out / "final_model.pt").exists()
     assert json.loads((out / "status.json").read_text())["state"] == "running"
-    proc = ctoprl_cli("evaluate", str(out), "--episodes", "2")
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stderr.strip() == (f"ctoprl: note: {str(out)!r} holds no final_model.pt "
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "2"]) == 0
+    printed = capsys.readouterr()
+    assert printed.err.strip() == (f"ctoprl: note: {str(out)!r} holds no final_model.pt "
                                    "(run state: interrupted); using its newest checkpoint, "
                                    f"step {newest}")
     mean, std, _ = evaluate_saved(out, episodes=2, step=newest)
-    assert proc.stdout.strip() == f"{out}: return {mean:.2f} ± {std:.2f} over 2 episode(s)"
+    assert printed.out.strip() == f"{out}: return {mean:.2f} ± {std:.2f} over 2 episode(s)"
     policy = ctoprl.load_policy(out, warn=lambda message: None)
     assert policy.env_step == newest and policy.kind == "checkpoint"
 
 
-def test_a_damaged_newest_checkpoint_is_passed_over_a_planted_one_refused(run, tmp_path):
+def test_a_damaged_newest_checkpoint_is_passed_over_a_planted_one_refused(run, tmp_path,
+                                                                          capsys):
     (run / "final_model.pt").unlink()
     newest = run / "checkpoints" / "step_300.pt"
     newest.write_bytes(newest.read_bytes()[:500])
@@ -204,9 +206,8 @@ def test_a_damaged_newest_checkpoint_is_passed_over_a_planted_one_refused(run, t
     torch.save(data, newest)
     with pytest.raises(ckpt.UnsafeFileError, match="could run code"):
         ctoprl.load_policy(run, warn=said.append)
-    proc = ctoprl_cli("evaluate", str(run), "--episodes", "1")
-    assert proc.returncode == 2
-    one_error_line(proc.stderr, f"checkpoint {str(newest)!r}", "refused")
+    expect_user_error(capsys, ["evaluate", str(run), "--episodes", "1"],
+                      f"checkpoint {str(newest)!r}", "refused")
     assert not marker.exists()
 
 
@@ -253,12 +254,12 @@ def test_bad_paths_and_steps_to_evaluate_are_one_line_errors(run, tmp_path, caps
 
 
 # --------------------------------------------------------------------------- export
-def test_export_writes_safetensors_a_config_and_a_model_card(hopper_run, tmp_path):
+def test_export_writes_safetensors_a_config_and_a_model_card(hopper_run, tmp_path, capsys):
     out = tmp_path / "export"
-    proc = ctoprl_cli("export", str(hopper_run), "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == (f"exported ctop seed 3 on Hopper-v5 at env step 300 "
-                                   f"(final model) -> {out}")
+    capsys.readouterr()
+    assert main(["export", str(hopper_run), "--out", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == (
+        f"exported ctop seed 3 on Hopper-v5 at env step 300 (final model) -> {out}")
     assert sorted(p.name for p in out.iterdir()) == ["README.md", "config.json",
                                                      "model.safetensors"]
     tensors = load_file(out / "model.safetensors")  # safetensors alone, no ctoprl
