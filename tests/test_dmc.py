@@ -8,6 +8,7 @@ evaluated with a video, exported, swept and reported, as a user would drive it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -62,6 +63,15 @@ def _env() -> dict[str, str]:
 def ctoprl(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "ctoprl", *args], capture_output=True,
                           text=True, env=_env(), timeout=timeout)
+
+
+def in_process(*args: str) -> tuple[int, str]:
+    """``ctoprl ARGS`` through ``main`` in this process: the exit code and what it printed
+    (stdout and stderr)."""
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+        code = main(list(args))
+    return code, printed.getvalue()
 
 
 def train_cmd(out: Path) -> list[str]:
@@ -138,13 +148,13 @@ def runs(tmp_path_factory):
     p_kill.communicate(timeout=60)
     out, err = p_ref.communicate(timeout=300)
     assert p_ref.returncode == 0, err
-    resumed = ctoprl("train", "--resume", str(killed), "--no-progress")
+    resumed = in_process("train", "--resume", str(killed), "--no-progress")
     return {"root": root, "ref": ref, "killed": killed, "out": out, "resumed": resumed}
 
 
 def test_a_dmc_stack_trains_and_resumes_byte_identically_after_kill_9(runs):
     ref, killed = runs["ref"], runs["killed"]
-    assert runs["resumed"].returncode == 0, runs["resumed"].stderr
+    assert runs["resumed"][0] == 0, runs["resumed"][1]
     assert f"->  {ref / AGENTS[0]}" in runs["out"]
     for agent in AGENTS:
         episodes = list(csv.DictReader(open(ref / agent / "episodes.csv")))
@@ -169,6 +179,8 @@ def test_the_checkpointed_env_reset_is_the_legacy_random_state(runs):
 
 
 def test_evaluate_with_video_export_and_the_export_evaluates_the_same(runs, tmp_path):
+    """The video in a fresh process without MUJOCO_GL: dm_control picks its GL backend once,
+    when it is imported, after --video has set egl."""
     run = runs["ref"] / AGENTS[0]
     videos = tmp_path / "videos"
     proc = ctoprl("evaluate", str(run), "--episodes", "1", "--seed", "2", "--video",
@@ -186,19 +198,19 @@ def test_evaluate_with_video_export_and_the_export_evaluates_the_same(runs, tmp_
     assert len(frames) == 101  # the reset state, then one frame per step
     assert len({f.tobytes() for f in frames}) > 1 and 20 < float(np.mean(frames[0])) < 235
     export = tmp_path / "export"
-    proc = ctoprl("export", str(run), "--out", str(export))
-    assert proc.returncode == 0, proc.stderr
+    code, printed = in_process("export", str(run), "--out", str(export))
+    assert code == 0, printed
     assert evaluate_saved(export, episodes=1, seed=2) == (mean, std, _)
 
 
 def test_a_dmc_sweep_and_its_report(runs, tmp_path):
     out = tmp_path / "sweep"
-    proc = ctoprl("sweep", "--algos", "td3", "--envs", TASK, "--seeds", "0", "--processes",
-                  "1", "--no-calibrate", "--out", str(out), *TINY)
-    assert proc.returncode == 0, proc.stderr
+    code, printed = in_process("sweep", "--algos", "td3", "--envs", TASK, "--seeds", "0",
+                               "--processes", "1", "--no-calibrate", "--out", str(out), *TINY)
+    assert code == 0, printed
     assert read_status(out / FOLDER / "td3" / "seed_0")["state"] == "finished"
-    proc = ctoprl("report", str(out), str(runs["ref"]))
-    assert proc.returncode == 0, proc.stderr
+    code, printed = in_process("report", str(out), str(runs["ref"]))
+    assert code == 0, printed
     table = list(csv.DictReader(open(out / "table.csv")))
     assert {(r["task"], r["algo"]) for r in table} >= {(TASK, "td3")}
     rows = {r["algo"]: r for r in table if r["task"] == TASK}
