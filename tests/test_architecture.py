@@ -9,6 +9,7 @@ carries a comment on its line or the line above that says why.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -22,6 +23,12 @@ MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 60
 # The compiled update is one function by design: torch.compile traces it whole.
 LONG_FUNCTIONS_ALLOWED = {"ctoprl.algo.learner.make_update_fn"}
+
+
+@functools.cache
+def parsed(path: Path) -> ast.Module:
+    """The syntax tree of ``path``, parsed once for every test (they only read it)."""
+    return ast.parse(path.read_text())
 
 
 def modules() -> dict[str, Path]:
@@ -44,7 +51,7 @@ def resolve(module: str, path: Path, node: ast.ImportFrom) -> str:
 
 def imports(module: str, path: Path, known: set[str]):
     """(target module, line, inside a function) for each import in ``module``."""
-    tree = ast.parse(path.read_text())
+    tree = parsed(path)
     inside: set[int] = set()
     for node in ast.walk(tree):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
@@ -66,7 +73,7 @@ def imports(module: str, path: Path, known: set[str]):
 def type_checking_lines(path: Path) -> set[int]:
     """Lines inside ``if TYPE_CHECKING:`` blocks (imports for annotations only)."""
     lines: set[int] = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(parsed(path)):
         if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
             for n in node.body:
                 lines.update(range(n.lineno, (n.end_lineno or n.lineno) + 1))
@@ -88,6 +95,12 @@ def graph() -> dict[str, set[str]]:
                 # package's own business: an edge to the named module is what counts
                 edges[module].add(target)
     return edges
+
+
+@pytest.fixture(scope="module")
+def edges() -> dict[str, set[str]]:
+    """The import graph, walked once for the tests that read it."""
+    return graph()
 
 
 def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
@@ -121,8 +134,7 @@ def test_find_cycle_sees_a_cycle() -> None:
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
 
 
-def test_import_graph_has_no_cycle() -> None:
-    edges = graph()
+def test_import_graph_has_no_cycle(edges) -> None:
     assert sum(len(v) for v in edges.values()) > 20  # the walk sees the package's imports
     cycle = find_cycle(edges)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
@@ -153,7 +165,7 @@ def test_modules_stay_under_the_size_limit() -> None:
 def test_functions_stay_short() -> None:
     too_long = []
     for module, path in modules().items():
-        tree = ast.parse(path.read_text())
+        tree = parsed(path)
         for node in ast.walk(tree):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 n = (node.end_lineno or node.lineno) - node.lineno + 1
@@ -183,8 +195,7 @@ def test_functions_stay_short() -> None:
     ("ctoprl.sweep", ("ctoprl.report", "ctoprl.cli")),
     ("ctoprl.report", ("ctoprl.training", "ctoprl.runs", "ctoprl.sweep", "ctoprl.cli")),
 ])
-def test_layers_import_downwards_only(layer: str, forbidden: tuple[str, ...]) -> None:
-    edges = graph()
+def test_layers_import_downwards_only(layer: str, forbidden: tuple[str, ...], edges) -> None:
     members = [m for m in edges if m == layer or m.startswith(layer + ".")]
     assert members, f"no package {layer}"
     up = [f"{m} -> {t}" for m in members for t in edges[m]
@@ -208,7 +219,7 @@ def builtin_learners() -> set[str]:
 def learner_strings(module: str, path: Path, names: set[str]) -> list[str]:
     """``module:line 'name'`` for each string constant that is a learner's name, outside
     the assignments of the module's allowed data (LEARNER_DATA)."""
-    tree = ast.parse(path.read_text())
+    tree = parsed(path)
     allowed: set[int] = set()
     for node in ast.walk(tree):
         targets = (node.targets if isinstance(node, ast.Assign)
@@ -240,8 +251,7 @@ def test_only_the_registry_and_the_learners_name_a_learner() -> None:
     assert not found, "a learner named outside the registry:\n" + "\n".join(found)
 
 
-def test_the_registry_imports_nothing_above_it() -> None:
-    edges = graph()
+def test_the_registry_imports_nothing_above_it(edges) -> None:
     # the registry and the learners' modules: the pure algorithm, the config's readers
     # of text values and the errors, nothing that imports the config
     allowed = ("ctoprl.learners", "ctoprl.algo", "ctoprl.config_values", "ctoprl.errors")
