@@ -25,7 +25,7 @@ from ctoprl.runs.manifest import load_run_config
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.trained.saved import load_model
 from ctoprl.training.trainer import Trainer
-from tests.helpers import PENDULUM_TOP_TD3, ctoprl_cli, one_error_line, snapshot
+from tests.helpers import PENDULUM_TOP_TD3, one_error_line, snapshot
 
 
 class RunsCode:
@@ -93,14 +93,16 @@ def test_what_a_weights_only_load_refuses_is_never_written(tmp_path):
 
 
 # --------------------------------------------------------------------------- planted files
-def test_evaluate_refuses_a_planted_model_without_running_it(run, tmp_path):
+def test_evaluate_refuses_a_planted_model_without_running_it(run, tmp_path, capsys):
     marker = tmp_path / "pwned"
     model = run / "final_model.pt"
     plant(model, marker)
-    proc = ctoprl_cli("evaluate", str(run), timeout=120)
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    one_error_line(proc.stderr, f"model {str(model)!r}", "could run code", "refused")
-    assert proc.stdout == ""
+    capsys.readouterr()
+    code = main(["evaluate", str(run)])
+    printed = capsys.readouterr()
+    assert code == 2, printed.out + printed.err
+    one_error_line(printed.err, f"model {str(model)!r}", "could run code", "refused")
+    assert printed.out == ""
     assert not marker.exists()
 
 
