@@ -168,13 +168,13 @@ def _bandit_probabilities(rows: list[dict], lr: float, decay: float) -> list[lis
 def test_bandit_decay_reaches_the_controller_of_a_run(tmp_path):
     out = tmp_path / "run"
     argv = ["train", "--out", str(out), *PENDULUM_TD3, "--algo", "top-td3", "--n-quantiles", "3",
-            "--total-steps", "1000", "--eval-every", "1000", "--bandit-lr", "0.2",
-            "--bandit-decay", "0.5"]
+            "--env-kwargs", '{"max_episode_steps": 25}', "--total-steps", "125",
+            "--eval-every", "125", "--bandit-lr", "0.2", "--bandit-decay", "0.5"]
     assert main(argv) == 0
     assert json.loads((out / "config.json").read_text())["config"]["bandit_decay"] == 0.5
     with open(out / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 5  # 200-step episodes
+    assert len(rows) == 5  # 25-step episodes
     logged = [float(r[f"p_{k}"]) for r in rows for k in (0, 1)]
 
     def expected(decay: float) -> list[float]:
