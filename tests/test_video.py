@@ -144,14 +144,18 @@ def test_video_with_a_bogus_gl_backend_stops_before_any_work(hopper_run, tmp_pat
 @pytest.mark.skipif(not _osmesa_missing(), reason="this machine has OSMesa: it would render")
 def test_video_without_osmesa_stops_before_any_work(hopper_run, tmp_path):
     """A fresh process: the probe of OSMesa in one that has rendered through EGL would fail
-    for another reason (PyOpenGL's platform is chosen once a process)."""
+    for another reason (PyOpenGL's platform is chosen once a process). Without the
+    PYOPENGL_PLATFORM=egl that MuJoCo's EGL backend leaves in this process's environment,
+    else the refusal would name that, not the missing library."""
     videos = tmp_path / "videos"
     before = snapshot(hopper_run)
     start = time.monotonic()
+    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
     proc = ctoprl_cli("evaluate", str(hopper_run), "--video", str(videos),
-                      env=dict(os.environ, MUJOCO_GL="osmesa"))
+                      env=dict(env, MUJOCO_GL="osmesa"))
     assert_no_backend_refused(videos, proc.returncode, proc.stdout, proc.stderr,
                               "cannot start with MUJOCO_GL=osmesa")
+    assert "PYOPENGL_PLATFORM" not in proc.stderr, proc.stderr
     assert snapshot(hopper_run) == before
     assert time.monotonic() - start < 120
 
