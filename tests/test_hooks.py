@@ -140,9 +140,11 @@ def test_stop_at_return_cli_status_and_resume(reference, tmp_path, capsys):
 
 
 def test_one_agent_stopping_leaves_the_others_unchanged(tmp_path):
-    """A stack of three, once without hooks and once with agent 0 stopping at a target
-    (agent 2's target is never reached): agents 1 and 2 write the same bytes."""
-    plain = [config(), config(seed=1), config(algo="top-td3", seed=2)]
+    """A stack of three, 400 env steps, once without hooks and once with agent 0 stopping
+    at a target at step 300 (agent 2's target is never reached): agents 1 and 2 write the
+    same bytes, through the evaluation after the stop."""
+    plain = [config(total_steps=400), config(seed=1, total_steps=400),
+             config(algo="top-td3", seed=2, total_steps=400)]
     hooked = [replace(plain[0], stop_at_return=10.0), plain[1],
               replace(plain[2], stop_at_return=1e6)]
     ref_dirs = [tmp_path / "ref" / str(i) for i in range(3)]
@@ -151,13 +153,13 @@ def test_one_agent_stopping_leaves_the_others_unchanged(tmp_path):
     seen = []
     results = train_group(hooked, dirs, callbacks=[lambda e: seen.append(e.index)], **QUIET)
     assert [r["state"] for r in results] == ["stopped", "finished", "finished"]
-    assert seen == [0, 1, 2] * 3 + [1, 2] * 3  # a stopped agent is evaluated no more
+    assert seen == [0, 1, 2] * 3 + [1, 2]  # a stopped agent is evaluated no more
     for ref, other in zip(ref_dirs[1:], dirs[1:]):
         assert (other / "episodes.csv").read_bytes() == (ref / "episodes.csv").read_bytes()
         assert without_wall(other / "evals.csv") == without_wall(ref / "evals.csv")
     assert read_status(dirs[0])["env_step"] == 300
     assert without_wall(dirs[0] / "evals.csv") == without_wall(ref_dirs[0] / "evals.csv")[:4]
-    saved = read_checkpoint(checkpoint_path(dirs[0], 600))["agent"]
+    saved = read_checkpoint(checkpoint_path(dirs[0], 400))["agent"]
     assert (saved["active"], saved["outcome"], saved["env_step"]) == (False, "stopped", 300)
 
 
