@@ -21,6 +21,7 @@ import pytest
 
 from ctoprl.cli import main as cli_main
 from ctoprl.config import ConfigError
+from ctoprl.runs.api import train_group
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.logs import CsvLog
 from ctoprl.storage.runfolder import pid_alive, read_status
@@ -33,6 +34,7 @@ from tests.helpers import RESUME_EVERY as EVERY
 from tests.helpers import RESUME_MULTI as MULTI
 from tests.helpers import RESUME_TOTAL as TOTAL
 from tests.helpers import (
+    assert_same_model,
     assert_same_run,
     copy_run,
     launch,
@@ -268,17 +270,23 @@ def test_resume_without_checkpoint_is_refused(tmp_path):
 
 
 @pytest.mark.slow
-def test_compiled_run_resumes_identically(tmp_path):
+def test_compiled_stack_resumes_identically(tmp_path):
     """With the compiled update too (inductor kernels, the C++ wrapper, the next action
-    computed inside the update and saved in the checkpoint), a run resumed from a
-    checkpoint repeats the uninterrupted run."""
-    cfg = config(compile=True, eval_every=EVERY)
-    ref = tmp_path / "ref"
-    quiet_train(cfg, ref)
-    run = copy_run(ref, tmp_path / "run")
-    ckpt.checkpoint_path(run, TOTAL).unlink()  # as if killed after the step-400 checkpoint
-    (run / "status.json").write_text(json.dumps({"state": "interrupted"}))
-    payload = ckpt.read_checkpoint(ckpt.checkpoint_path(run, TOTAL - EVERY))
-    assert payload["env"]["next_action"] is not None  # updates were running at the checkpoint
-    quiet_train(cfg, run, resume=True)
-    assert_same_run(ref, run)
+    computed inside the update and saved in the checkpoint), a cTOP + TOP-TD3 stack
+    resumed from its step-400 checkpoint repeats the uninterrupted stack (the kills of
+    tests/test_faults.py run eager: where a kill lands does not depend on the update)."""
+    configs = [config(algo, compile=True, eval_every=EVERY) for algo in ("ctop", "top-td3")]
+    ref, run = tmp_path / "ref", tmp_path / "run"
+    train_group(configs, [ref / c.algo for c in configs], progress=False, tensorboard=False,
+                write_plots=False)
+    copy_run(ref, run)
+    for c in configs:  # as if killed after the step-400 checkpoint
+        ckpt.checkpoint_path(run / c.algo, TOTAL).unlink()
+        (run / c.algo / "status.json").write_text(json.dumps({"state": "interrupted"}))
+        payload = ckpt.read_checkpoint(ckpt.checkpoint_path(run / c.algo, TOTAL - EVERY))
+        assert payload["env"]["next_action"] is not None  # updates ran at the checkpoint
+    train_group(configs, [run / c.algo for c in configs], resume=True, progress=False,
+                tensorboard=False, write_plots=False)
+    for c in configs:
+        assert_same_run(ref / c.algo, run / c.algo)
+        assert_same_model(run / c.algo / "final_model.pt", ref / c.algo / "final_model.pt")

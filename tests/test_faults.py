@@ -1,11 +1,14 @@
-"""Resume proven under faults: a compiled cTOP + TOP-TD3 stack and a 2-stack sweep are
-SIGKILLed at moments drawn from a seeded generator over the whole run, some while a
-checkpoint, a replay chunk, status.json or the final model is being written (the test-only
+"""Resume proven under faults: a cTOP + TOP-TD3 stack and a 2-stack sweep are SIGKILLed
+at moments drawn from a seeded generator over the whole run, some while a checkpoint, a
+replay chunk, status.json or the final model is being written (the test-only
 ``CTOPRL_KILL_AT`` makes the process kill itself at that write: its temporary file
 complete and not yet renamed, or just renamed), the rest at random env steps while it
 trains.
 After each kill the same command goes on; at the end every log and model equals an
 uninterrupted run's bit for bit, and no kill ever left a folder that the command refused.
+The updates are eager and the networks tiny: where a kill lands and what a resume
+restores do not depend on them (a compiled stack's resume is tests/test_checkpoint.py's
+test_compiled_stack_resumes_identically).
 """
 
 from __future__ import annotations
@@ -28,18 +31,18 @@ pytestmark = pytest.mark.slow
 
 TOTAL, EVERY = 3000, 250
 OPTIONS = ["--env", "Hopper-v5", "--seeds", "4", "--total-steps", str(TOTAL),
-           "--random-steps", "200", "--learning-starts", "200", "--actor-hidden", "32,32",
-           "--critic-hidden", "32,32", "--n-quantiles", "8", "--batch-size", "32",
-           "--eval-every", "500", "--eval-episodes", "2", "--log-every", "250",
+           "--random-steps", "200", "--learning-starts", "200", "--actor-hidden", "8",
+           "--critic-hidden", "8", "--n-quantiles", "3", "--batch-size", "8",
+           "--eval-every", "500", "--eval-episodes", "1", "--log-every", "250",
            "--checkpoint-every", str(EVERY), "--threads", "1", "--no-progress"]
-TRAIN = ["train", "--algo", "ctop,top-td3", "--processes", "1", "--compile", *OPTIONS]
+TRAIN = ["train", "--algo", "ctop,top-td3", "--processes", "1", "--no-compile", *OPTIONS]
 AGENTS = ("Hopper-v5/ctop/seed_4", "Hopper-v5/top-td3/seed_4")
 SWEEP_TOTAL = 1200
 SWEEP = ["sweep", "--algos", "td3,ctop", "--envs", "Hopper-v5", "--seeds", "0",
          "--total-steps", str(SWEEP_TOTAL), "--random-steps", "200",
          "--learning-starts", "200",
-         "--actor-hidden", "32,32", "--critic-hidden", "32,32", "--n-quantiles", "8",
-         "--batch-size", "32", "--no-compile", "--eval-every", "400", "--eval-episodes", "2",
+         "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
+         "--batch-size", "8", "--no-compile", "--eval-every", "400", "--eval-episodes", "1",
          "--checkpoint-every", "300", "--processes", "2", "--threads", "1", "--no-calibrate",
          "--no-progress"]
 SWEEP_RUNS = ("Hopper-v5/td3/seed_0", "Hopper-v5/ctop/seed_0")
@@ -141,7 +144,7 @@ def assert_same_results(run: Path, ref: Path, agents: tuple[str, ...]) -> None:
         assert read_status(run / a)["state"] == "finished"
 
 
-def test_a_compiled_stack_resumes_identically_after_20_kills(tmp_path):
+def test_a_stack_resumes_identically_after_20_kills(tmp_path):
     ref, run = tmp_path / "ref", tmp_path / "run"
     reference = start([*TRAIN, "--out", str(ref)])
     outcomes = []
