@@ -1,7 +1,7 @@
 """``ctoprl sweep``: input checks, planning, the local and Ray backends, and reruns.
 
 The end-to-end tests run real sweeps of a tiny grid (td3 and ctop x Hopper-v5 x seeds
-0-1, 800 env steps, 32-32 networks, eager) as ``python -m ctoprl sweep`` subprocesses,
+0-1, 800 env steps, 8-unit networks, batch 8, eager) as ``python -m ctoprl sweep`` subprocesses,
 and compare every run's evals.csv (without its wall-clock column) and episodes.csv with
 those of one uninterrupted local sweep: CPU results are deterministic for a fixed thread
 count, and the sweep fixes the threads of every stack.
@@ -39,8 +39,8 @@ RUNS = ("td3/seed_0", "td3/seed_1", "ctop/seed_0", "ctop/seed_1")
 TOTAL = 800
 TINY = ["--algos", "td3,ctop", "--envs", "Hopper-v5", "--seeds", "0-1",
         "--total-steps", str(TOTAL), "--random-steps", "200", "--learning-starts", "200",
-        "--actor-hidden", "32,32", "--critic-hidden", "32,32", "--batch-size", "32",
-        "--no-compile", "--eval-episodes", "2", "--eval-every", "400",
+        "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
+        "--batch-size", "8", "--no-compile", "--eval-episodes", "1", "--eval-every", "400",
         "--checkpoint-every", "400", "--processes", "2", "--threads", "1", "--no-progress"]
 SWEEP_TIMEOUT = 300
 
@@ -249,7 +249,7 @@ def test_plan_groups_resumes_by_checkpoint_step(tmp_path, monkeypatch):
     # A run with other hyperparameters is refused, naming the option.
     other = sweep_mod.build_grid(grid_spec(parse([*TINY, "--algos", "ctop", "--seeds", "0-3",
                                         "--batch-size", "64", "--out", str(tmp_path)])))
-    with pytest.raises(ConfigError, match="--batch-size \\(32 in the run, 64 now\\)"):
+    with pytest.raises(ConfigError, match="--batch-size \\(8 in the run, 64 now\\)"):
         sweep_mod.make_plan(other, sweep_mod.Resources("local", 2))
 
 
