@@ -1,5 +1,7 @@
 """One rule for a stack with a failed or corrupt member, from ``ctoprl train --resume`` and
-``ctoprl sweep`` alike (ctoprl.runs.resume.plan_stacks): real CLI runs in subprocesses.
+``ctoprl sweep`` alike (ctoprl.runs.resume.plan_stacks): real CLI runs, ``ctoprl train``
+in this process (``ctoprl.cli.main``), ``ctoprl sweep`` (whose stacks run in worker
+processes) in a subprocess.
 
 A stack of three agents trained to 200 env steps; then agent 0's status says it failed and
 agent 1's only checkpoint is damaged; then the same agents are asked for 400 env steps.
@@ -15,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from ctoprl.cli import main
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.runfolder import read_status
 from tests.helpers import assert_same_run, ctoprl_cli, without_wall
@@ -28,17 +31,26 @@ TRAIN = ["train", "--algo", "ctop", "--seeds", "0-2", *OPTIONS]
 SWEEP = ["sweep", "--algos", "ctop", "--seeds", "0-2", "--no-calibrate", *OPTIONS]
 
 
-def cli(*args: str) -> str:
-    proc = ctoprl_cli(*args, timeout=600)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return proc.stdout
+def cli(capsys, *args: str) -> str:
+    """``ctoprl ARGS``: ``train`` here (one worker: its stacks train in this process),
+    ``sweep`` in a subprocess; its stdout."""
+    if args[0] == "sweep":
+        proc = ctoprl_cli(*args, timeout=600)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        return proc.stdout
+    capsys.readouterr()
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    assert code == 0, out + err
+    return out
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> Path:
-    """The three agents trained to 400 env steps without a stop."""
+    """The three agents trained to 400 env steps without a stop (here, as ``ctoprl train``
+    with one worker trains them)."""
     out = tmp_path_factory.mktemp("policy") / "ref"
-    cli(*TRAIN, "--total-steps", "400", "--out", str(out))
+    assert main([*TRAIN, "--total-steps", "400", "--out", str(out)]) == 0
     return out
 
 
@@ -56,15 +68,15 @@ def fail_and_damage(out: Path) -> list[list[str]]:
 
 @pytest.mark.parametrize("command", ["train", "sweep"])
 def test_a_failed_and_a_corrupt_member_are_redone_and_the_rest_resumes(reference, tmp_path,
-                                                                       command):
+                                                                       capsys, command):
     out = tmp_path / command
     first = TRAIN if command == "train" else SWEEP
-    cli(*first, "--total-steps", "200", "--out", str(out))
+    cli(capsys, *first, "--total-steps", "200", "--out", str(out))
     kept = fail_and_damage(out)
     assert [r[0] for r in kept[1:]] == ["200"]
     again = (["train", "--resume", str(out), "--no-progress"] if command == "train"
              else [*SWEEP, "--out", str(out)])
-    text = cli(*again, "--total-steps", "400")
+    text = cli(capsys, *again, "--total-steps", "400")
     assert "runs: 1 to resume, 2 to redo" in text, text
     assert f"redo: {AGENTS[0]} (failed: critic loss diverged)" in text
     assert f"redo: {AGENTS[1]} (finished, no checkpoint)" in text
