@@ -65,14 +65,14 @@ HOPPER_CTOP_300 = [
     "--eval-every", "150", "--eval-episodes", "2", "--checkpoint-every", "150",
     "--no-compile", "--threads", "1", "--no-progress"]
 
-# TrainConfig options. HOPPER_RESUME: Hopper-v5, 600 steps, 32-unit networks, eager
-# updates, one thread, a checkpoint every 200 (tests/test_checkpoint*.py).
+# TrainConfig options. HOPPER_RESUME: Hopper-v5, 600 steps, 8-unit networks, batch 8,
+# eager updates, one thread, a checkpoint every 200 (tests/test_checkpoint*.py).
 RESUME_TOTAL, RESUME_EVERY, RESUME_EVAL = 600, 200, 100
 HOPPER_RESUME = {
     "env": "Hopper-v5", "seed": 3, "total_steps": RESUME_TOTAL, "random_steps": 100,
-    "learning_starts": 100, "batch_size": 32, "actor_hidden": "32,32",
-    "critic_hidden": "32,32", "n_quantiles": 8, "compile": False, "eval_every": RESUME_EVAL,
-    "eval_episodes": 2, "log_every": 100, "checkpoint_every": RESUME_EVERY, "threads": 1,
+    "learning_starts": 100, "batch_size": 8, "actor_hidden": "8", "critic_hidden": "8",
+    "n_quantiles": 3, "compile": False, "eval_every": RESUME_EVAL, "eval_episodes": 1,
+    "log_every": 100, "checkpoint_every": RESUME_EVERY, "threads": 1,
 }
 
 

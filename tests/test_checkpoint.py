@@ -2,7 +2,7 @@
 members disagree, the env restored, and what a resume refuses (faults while writing and
 damaged files are test_checkpoint_faults.py's).
 
-Runs are tiny (Hopper-v5, 600 steps, 32-unit networks, eager updates, one thread:
+Runs are tiny (Hopper-v5, 600 steps, 8-unit networks, eager updates, one thread:
 helpers.HOPPER_RESUME) so the file stays fast; the reference runs are made once (the
 ``runs`` fixture of conftest.py) and copied.
 """
@@ -256,8 +256,8 @@ def test_resume_refuses_another_config(runs, tmp_path, capsys):
     with pytest.raises(ConfigError, match="--gamma"):
         Trainer.resumed([config(gamma=0.9)], [run])
     # options given again with the run's values are fine
-    assert cli_main(["train", "--resume", str(run), "--batch-size", "32",
-                     "--no-progress"]) == 0
+    assert cli_main(["train", "--resume", str(run), "--batch-size",
+                     str(OPTIONS["batch_size"]), "--no-progress"]) == 0
 
 
 def test_resume_without_checkpoint_is_refused(tmp_path):
