@@ -322,6 +322,14 @@ def test_episode_beta_column(tmp_path, algo):
 # ~3x slower. lr 1e-3 and gamma 0.98 (rl-zoo's Pendulum settings) instead of the SPEC's
 # 3e-4 / 0.99, which need far more steps. Final evaluations over seeds 0-3 at 10k steps:
 # td3 -128/-231/-148/-197, top-td3 -125/-227/-150/-197, ctop -123/-220/-149/-198.
+# LEARN_STEPS: how long each learns. Evaluations every 1k steps of seeds 0-3, each family
+# trained as one stack (a member equals its solo run bit for bit), at 7k, 8k, 9k, 10k:
+# td3 seed 0 -426 -81 -162 -79, 1 -463 -185 -104 -180, 2 -176 -123 -122 -122, 3 -544 -203
+# -171 -155: every seed clears -400 from 8k on, so TD3 learns 8k steps (7k updates, 22%
+# fewer); with its actor's gradient sign flipped (measured once, eager, not kept) its run
+# scores -1607 -1645 -1651 -1720 -1777 at 1.6k ... 8k. cTOP seed 3: -256 -843 -563 -153
+# (it clears -400 at 10k, not at 8k), so TOP-TD3 + cTOP keep 10k.
+LEARN_STEPS = {"td3": 8000, "top-td3+ctop": 10_000}
 LEARN = dict(actor_hidden="64,64", critic_hidden="64,64", batch_size=128, compile=True,
              n_quantiles=25, actor_lr=1e-3, critic_lr=1e-3, gamma=0.98, eval_every=2000,
              eval_episodes=5, threads=1, random_steps=1000, learning_starts=1000)
@@ -332,8 +340,9 @@ LEARN = dict(actor_hidden="64,64", critic_hidden="64,64", batch_size=128, compil
 def test_learns_pendulum(tmp_path, algos):
     """TOP-TD3 and cTOP learn as one stack (one process, one 2-agent update graph: a
     member of a stack equals its solo run bit for bit, tests/test_groups.py), TD3 alone."""
-    configs = [TrainConfig(algo=a, env="Pendulum-v1", seed=0, total_steps=10_000, **LEARN)
-               for a in algos]
+    steps = LEARN_STEPS["+".join(algos)]
+    configs = [TrainConfig(algo=a, env="Pendulum-v1", seed=0, total_steps=steps,
+                           **{**LEARN, "eval_every": steps // 5}) for a in algos]
     results = train_group(configs, [tmp_path / a for a in algos], progress=False,
                           tensorboard=False, write_plots=False)
     for algo, result in zip(algos, results):
@@ -343,8 +352,10 @@ def test_learns_pendulum(tmp_path, algos):
         assert len(scores) == 5
         # A random (or untrained) policy scores about -1200 to -1500 on Pendulum; a learned
         # swing-up about -150. Pendulum learning can dip for one evaluation, so the best of
-        # the last two evaluations (8k, 10k steps) must clear -400.
-        assert scores[0] < -600, (algo, scores)  # at 2k steps (1k updates): not learned yet
+        # the last two evaluations (at 4/5 and all of the steps: 8k and 10k for TOP-TD3 and
+        # cTOP, 6.4k and 8k for TD3) must clear -400.
+        # At 2k steps (1k updates; TD3: 1.6k, 600): not learned yet.
+        assert scores[0] < -600, (algo, scores)
         assert max(scores[-2:]) > -400, (algo, scores)
 
 
