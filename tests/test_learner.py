@@ -288,22 +288,36 @@ def test_policy_delay_through_trainer(tmp_path):
 
 
 # --------------------------------------------------------------------------- (d) compile
-def test_compiled_update_matches_eager():
+# The compiled tests (d) and (g) share one spec, one input signature (two agents, act_obs
+# given) and one compiled update: its two graphs (critic-only, with the actor) are compiled
+# once per module, a cold inductor compile each.
+COMPILED_SPEC = make_spec("top", actor_hidden=(16,), critic_hidden=(16,))
+ACT_OBS = torch.randn(2, OBS, generator=torch.Generator().manual_seed(9))
+
+
+@pytest.fixture(scope="module")
+def compiled_update():
+    """make_update_fn(COMPILED_SPEC, compile=True): a pure function, which the tests only
+    call (each graph is compiled at its first call, whichever test makes it)."""
+    return make_update_fn(COMPILED_SPEC, compile=True)
+
+
+def test_compiled_update_matches_eager(compiled_update):
     """torch.compile (inductor) fuses kernels and reorders float reductions (sums of
     products, the loss means), so the compiled update equals the eager one only up to
     float32 rounding, which Adam's normalisation can magnify slightly for tiny gradients;
     hence a tolerance of ~1e-5 rather than bitwise equality."""
-    spec = make_spec("top", actor_hidden=(16,), critic_hidden=(16,))
+    spec = COMPILED_SPEC
     state = make_state(spec, seeds=(5, 6))
     eager = make_update_fn(spec, compile=False)
-    compiled = make_update_fn(spec, compile=True)
+    compiled = compiled_update
     se, sc = copy.deepcopy(state), copy.deepcopy(state)
     beta = torch.tensor([-1.0, 0.3])
     for step, actor in enumerate((False, True, False)):
         batch, noise = make_batch(2, 10 + step), make_noise(2, 20 + step)
-        se, me = eager(se, batch, beta, noise, actor)
-        sc, mc = compiled(sc, batch, beta, noise, actor)
-        for key in ("critic_loss", "q_mean"):
+        se, me = eager(se, batch, beta, noise, actor, ACT_OBS)
+        sc, mc = compiled(sc, batch, beta, noise, actor, ACT_OBS)
+        for key in ("critic_loss", "q_mean", "action"):
             torch.testing.assert_close(mc[key], me[key], rtol=1e-5, atol=1e-6)
     for key in ("actor", "critic", "actor_target", "critic_target", "actor_m", "critic_m",
                 "actor_v", "critic_v"):
@@ -366,14 +380,17 @@ def test_top_belief_with_beta_zero_is_mean_of_critics():
 
 # --------------------------------------------------------------------------- (g) next action
 @pytest.mark.parametrize("compile", [False, True])
-def test_update_computes_the_next_action_as_act_fn(compile: bool):
+def test_update_computes_the_next_action_as_act_fn(compile: bool, request):
     """The action the update returns for ``act_obs`` is the updated actor's deterministic
-    action: bit for bit the eager act_fn's, and to float rounding when compiled."""
-    spec = make_spec("td3")
+    action: bit for bit the eager act_fn's, and to float rounding when compiled. (Eager:
+    TD3; compiled: the update of test (d), whose graphs are then compiled once. The next
+    action is the same actor forward in both families.)"""
+    spec = COMPILED_SPEC if compile else make_spec("td3")
     state = make_state(spec, seeds=(3, 4))
-    update = make_update_fn(spec, compile=compile)
+    update = (request.getfixturevalue("compiled_update") if compile
+              else make_update_fn(spec, compile=False))
     act = make_act_fn(spec)
-    obs = torch.randn(2, OBS, generator=torch.Generator().manual_seed(9))
+    obs = ACT_OBS
     for step, actor in enumerate((False, True)):
         batch, noise = make_batch(2, 50 + step), make_noise(2, 60 + step)
         before = state["actor"]
