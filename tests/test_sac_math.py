@@ -335,8 +335,22 @@ def test_log_std_is_clamped_and_the_mean_is_the_first_half():
 
 
 # --------------------------------------------------------------------------- stacking
-def run_updates(spec, state, betas, steps, agents, compile):
-    update = make_sac_update_fn(spec, compile=compile)
+@pytest.fixture(scope="module")
+def compiled_updates():
+    """kind -> make_sac_update_fn(make_spec(kind), compile=True), made at first use: pure
+    functions, which the tests only call, so that each graph (a kind and a number of
+    agents) is compiled once per module, a cold inductor compile each."""
+    made = {}
+
+    def get(kind: str):
+        if kind not in made:
+            made[kind] = make_sac_update_fn(make_spec(kind), compile=True)
+        return made[kind]
+
+    return get
+
+
+def run_updates(spec, state, betas, steps, agents, update):
     obs = torch.randn(2, OBS, generator=torch.Generator().manual_seed(99))
     metrics = None
     for step in range(steps):
@@ -348,7 +362,7 @@ def run_updates(spec, state, betas, steps, agents, compile):
 
 @pytest.mark.parametrize("compile", [False, pytest.param(True, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("kind, betas", [("top", [-1.0, 0.37]), ("sac", [0.0, 0.0])])
-def test_stacked_agents_equal_solo_agents_bit_for_bit(kind, betas, compile):
+def test_stacked_agents_equal_solo_agents_bit_for_bit(kind, betas, compile, request):
     """A TOP-SAC agent (beta an arm, -1) and a cTOP-SAC agent (a continuous beta) in one
     stack; two SAC seeds in another: each agent's parameters, Adam moments, temperature
     and next Gaussian equal its solo run's bit for bit, eager and compiled (three compiles
@@ -356,9 +370,11 @@ def test_stacked_agents_equal_solo_agents_bit_for_bit(kind, betas, compile):
     a reduction over another number of agents may round them differently in the last bit
     (seen for SAC's critic loss), which no parameter sees."""
     spec = make_spec(kind)
-    stack, ms = run_updates(spec, make_state(spec, seeds=(1, 2)), betas, 3, [0, 1], compile)
+    update = (request.getfixturevalue("compiled_updates")(kind) if compile
+              else make_sac_update_fn(spec, compile=False))
+    stack, ms = run_updates(spec, make_state(spec, seeds=(1, 2)), betas, 3, [0, 1], update)
     for i, seed in enumerate((1, 2)):
-        alone, mi = run_updates(spec, make_state(spec, seeds=(seed,)), betas, 3, [i], compile)
+        alone, mi = run_updates(spec, make_state(spec, seeds=(seed,)), betas, 3, [i], update)
         sub = select_sac_agents(stack, [i])
         for key in SAC_PARAM_KEYS:
             assert torch.equal(sub[key], alone[key]), key
@@ -369,11 +385,14 @@ def test_stacked_agents_equal_solo_agents_bit_for_bit(kind, betas, compile):
     assert not torch.equal(stack["actor"][0], stack["actor"][1])
 
 
-def test_compiled_update_matches_eager_and_returns_the_next_action():
-    spec = make_spec("top", actor_hidden=(16,), critic_hidden=(16,))
+def test_compiled_update_matches_eager_and_returns_the_next_action(compiled_updates):
+    """The TOP spec and signature (two agents) of the compiled stacking test above: the
+    same compiled update, so its graph is compiled once per module."""
+    spec = make_spec("top")
     state = make_state(spec, seeds=(5, 6))
-    se, me = run_updates(spec, state, [-1.0, 0.3], 3, [0, 1], compile=False)
-    sc, mc = run_updates(spec, state, [-1.0, 0.3], 3, [0, 1], compile=True)
+    se, me = run_updates(spec, state, [-1.0, 0.3], 3, [0, 1],
+                         make_sac_update_fn(spec, compile=False))
+    sc, mc = run_updates(spec, state, [-1.0, 0.3], 3, [0, 1], compiled_updates("top"))
     for key in SAC_PARAM_KEYS:
         assert_close(sc[key], se[key], atol=1e-6, rtol=1e-5)
     for key in ("critic_loss", "actor_loss", "q_mean", "alpha", "entropy", "action"):
