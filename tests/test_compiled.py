@@ -44,9 +44,12 @@ def test_a_dtype_change_is_a_new_entry_not_a_stale_graph():
 
 def test_the_update_compiled_directly_equals_torch_compile_bit_for_bit():
     """The direct compile hands inductor the graph dynamo would: the same kernels, so the
-    same bits after a critic-only and an actor update (bench/compile_ab.py times both)."""
-    spec = LearnerSpec(kind="top", obs_dim=5, act_dim=2, actor_hidden=(16, 16),
-                       critic_hidden=(16, 16), n_quantiles=7, gamma=0.99, tau=0.005,
+    same bits after a critic-only and an actor update (bench/compile_ab.py times both).
+    One hidden layer: every kind of op of the update (bmm, ReLU, tanh, the quantile Huber
+    loss, Adam, Polyak, the next action) is in the graph, and inductor's compile time
+    grows with the graph's size (four compiles here), not with its tensors'."""
+    spec = LearnerSpec(kind="top", obs_dim=5, act_dim=2, actor_hidden=(8,),
+                       critic_hidden=(8,), n_quantiles=7, gamma=0.99, tau=0.005,
                        actor_lr=1e-3, critic_lr=1e-3, target_noise=0.2, target_noise_clip=0.5,
                        kappa=1.0, sigma_eps=1e-4, precision="bf16")
     g = torch.Generator().manual_seed(1)
