@@ -40,7 +40,6 @@ from tests.helpers import (
     assert_same_run,
     cli_args,
     expect_user_error,
-    finish,
     kill_after,
     pythonpath_env,
     quiet_train,
@@ -213,15 +212,18 @@ def test_a_stack_resumes_to_the_uninterrupted_run_after_sigkill_and_sigterm(tmp_
     past 250 (a graceful stop: a checkpoint of the step it reached, exit 143). Each resumed
     with ``train --resume`` is the uninterrupted run (train.csv's alpha and entropy
     included) with the same final networks, bit for bit; the env kwargs' 50-step episodes
-    hold throughout."""
+    hold throughout. The signalled runs are processes; the uninterrupted one, whose
+    process is not under test, trains in this one (``main``, one thread: the same bits)."""
+    train_args = ["--algo", "top-sac,ctop-sac", "--seeds", "4", "--processes", "1",
+                  *cli_args(RESUME)]
+
     def launch(out: Path) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), "--algo",
-               "top-sac,ctop-sac", "--seeds", "4", "--processes", "1", *cli_args(RESUME)]
+        cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), *train_args]
         return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, env=pythonpath_env())
 
     ref, killed, termed = tmp_path / "ref", tmp_path / "killed", tmp_path / "termed"
-    p_ref, p_kill, p_term = launch(ref), launch(killed), launch(termed)
+    p_kill, p_term = launch(killed), launch(termed)
     kill_after(p_kill, killed / MEMBERS[1] / "checkpoints" / "step_200.pt",
                killed / MEMBERS[1] / "episodes.csv", 250)
     signal_after(p_term, {termed / m: 250 for m in MEMBERS}, signal.SIGTERM)
@@ -239,7 +241,7 @@ def test_a_stack_resumes_to_the_uninterrupted_run_after_sigkill_and_sigterm(tmp_
                                      f"ctoprl train --resume {termed}")
         assert int(ckpt.read_agent_checkpoint(termed / member, step)["env_step"]) == step
         assert not rows_after(termed / member / "episodes.csv", step)
-    finish(p_ref)
+    assert main(["train", "--out", str(ref), *train_args]) == 0, capsys.readouterr().err
     for run in (killed, termed):
         assert main(["train", "--resume", str(run), "--no-progress"]) == 0, \
             capsys.readouterr().err
