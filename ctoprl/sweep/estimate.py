@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import heapq
-import multiprocessing as mp
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from ..learners import import_plugins, plugin_modules
 from ..learners.registry import CRITICS
 from ..process.device import resolve_device
 from ..runs.packing import StackJob
-from ..runs.workers import one_line
+from ..runs.workers import one_line, worker_context
 from ..training.builder import learner_spec
 from ..training.envs import env_dims, make_env
 from ..training.stack import Stack, make_stack
@@ -191,8 +190,10 @@ def calibrate(jobs: list[StackJob], workers: int) -> dict[tuple, CalibrationRate
 
 
 def _calibration_round(batch: list[tuple]) -> list[CalibrationRates]:
-    """Calibrate ``batch`` kinds at once, each in a fresh process (see calibrate)."""
-    ctx = mp.get_context("spawn")
+    """Calibrate ``batch`` kinds at once, each in a fresh process (see calibrate): a
+    worker's, forked from the preloaded forkserver, so that it does not import torch and
+    the training loop again (a spawned one did, ~3 CPU-s each)."""
+    ctx = worker_context()
     barrier = ctx.Barrier(len(batch))
     running, results = [], []
     try:
