@@ -11,6 +11,7 @@ from ctoprl import config as cfg
 from ctoprl.cli import main
 from ctoprl.config import TrainConfig
 from ctoprl.runs.packing import make_jobs
+from ctoprl.training.builder import no_updates_warning
 
 BASE = TrainConfig(algo="ctop", env="Hopper-v5").resolved()
 TRACKING = ("wandb", "wandb_project", "wandb_group", "wandb_tags")
@@ -143,17 +144,19 @@ def test_tracking_fields_are_per_agent_outside_identity_and_resume_mutable(name:
 
 
 def test_a_run_too_short_to_learn_warns_once_in_one_line(tmp_path, capsys):
-    """SAC's default learning_starts (10,000) past a 60-step run: one warning line, and
-    the run still trains (random steps only); a run that learns gets no warning."""
-    short = ["train", "--env", "Pendulum-v1", "--algo", "sac", "--seeds", "0,1",
+    """A learner's default learning_starts (TD3's 25,000; the SAC family's 10,000) past
+    a short run's last step: one warning line for the stack, and the run still trains
+    (random steps only); a run whose updates begin before its end gets none."""
+    short = ["train", "--env", "Pendulum-v1", "--algo", "td3", "--seeds", "0,1",
              "--total-steps", "60", "--batch-size", "8", "--actor-hidden", "8",
              "--critic-hidden", "8", "--eval-every", "60", "--eval-episodes", "1",
              "--no-compile", "--threads", "1", "--processes", "1", "--no-progress"]
     assert main([*short, "--out", str(tmp_path / "short")]) == 0
     warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
-    assert warned == ["ctoprl: warning: --learning-starts 10000 is not below --total-steps "
-                      "60: sac will make no update (set --learning-starts lower for a short "
+    assert warned == ["ctoprl: warning: --learning-starts 25000 is not below --total-steps "
+                      "60: td3 will make no update (set --learning-starts lower for a short "
                       "run)"]
-    assert main([*short, "--random-steps", "30", "--learning-starts", "30",
-                 "--out", str(tmp_path / "learns")]) == 0
-    assert "warning" not in capsys.readouterr().err
+    sac = TrainConfig(algo="sac", env="Pendulum-v1", total_steps=5000).resolved()
+    assert "--learning-starts 10000 is not below --total-steps 5000: sac" in \
+        no_updates_warning(sac)
+    assert no_updates_warning(replace(sac, learning_starts=1000)) is None
