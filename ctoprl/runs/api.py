@@ -3,7 +3,7 @@
 
 Each is a process's entry, as the command line is: it sets the process's torch options
 (:func:`~ctoprl.training.api.configure_torch`) and records stop signals while it runs
-(:func:`~ctoprl.training.signals.stop_on_signals`, once here). A resume goes through the
+(:func:`~ctoprl.process.signals.stop_on_signals`, once here). A resume goes through the
 one planner of ``train --resume`` and ``sweep`` (:func:`ctoprl.runs.resume.plan_runs`):
 the same identity and liveness checks, the same skip of a finished run (its result comes
 back without training it again), the step it chose restored, each checkpoint read once.
@@ -41,7 +41,7 @@ def train(config: TrainConfig, out: str | Path, overwrite: bool = False,
     ``ctoprl train --resume``'s planner; a run already done is not trained again.
 
     Called in the main thread, SIGINT, SIGTERM and SIGUSR1 stop the run after a checkpoint
-    of the current env step and raise :class:`ctoprl.training.signals.Stopped`; the
+    of the current env step and raise :class:`ctoprl.process.signals.Stopped`; the
     previous signal handlers are restored on return."""
     return train_group([config.resolved()], [Path(out)], resume=resume, overwrite=overwrite,
                        progress=progress, tensorboard=tensorboard, write_plots=write_plots,

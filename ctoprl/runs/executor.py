@@ -12,7 +12,7 @@ resume. So a signal to this process alone (Kubernetes signals PID 1) stops them 
 one to every process (SLURM, a terminal's Ctrl-C) stops each once.
 
 :func:`run_jobs` is ``ctoprl train``'s runner: one worker trains here, several in this
-executor; a stop raises :class:`~ctoprl.training.signals.Stopped`, a stack's error is
+executor; a stop raises :class:`~ctoprl.process.signals.Stopped`, a stack's error is
 raised again here.
 """
 

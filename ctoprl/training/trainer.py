@@ -198,11 +198,11 @@ class Trainer:
     # -- the run --
     def run(self) -> list[dict[str, Any]]:
         """Train to ``total_steps``. Stopped by a signal that
-        :func:`ctoprl.training.signals.stop_on_signals` records (SIGINT, SIGTERM or
+        :func:`ctoprl.process.signals.stop_on_signals` records (SIGINT, SIGTERM or
         SIGUSR1; installed once where the process starts: the command line, a worker
         process, ``ctoprl.train``/``train_group``; around a Trainer of your own, enter it
         yourself): the checkpoint of the current env step is written, every active agent
-        is marked interrupted, and :class:`ctoprl.training.signals.Stopped` is raised."""
+        is marked interrupted, and :class:`ctoprl.process.signals.Stopped` is raised."""
         self._t0 = time.perf_counter() - self.loop.wall_s
         try:
             self._open_logs()
