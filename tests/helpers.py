@@ -92,6 +92,60 @@ def ctoprl_cli(*args: str, env: dict | None = None, timeout: float = 300,
                           text=True, env=pythonpath_env(env), timeout=timeout, cwd=cwd)
 
 
+class ForkedCli:
+    """``ctoprl ARGS`` in a real process of its own session (a process group ``os.killpg``
+    reaches), forked from the preloaded forkserver of ctoprl's workers
+    (:func:`ctoprl.runs.workers.worker_context`) instead of a fresh interpreter: the same
+    ``main(ARGS)`` that ``python -m ctoprl`` runs, its exit status the process's (-9 when
+    SIGKILLed), without paying torch's, Gymnasium's and MuJoCo's imports (~3.5 CPU-s) at
+    each launch. For tests that launch many runs to kill them; a test of what a fresh
+    interpreter does (its start, its terminal) launches ``python -m ctoprl``. The API of the
+    :class:`subprocess.Popen` it replaces: ``pid``, ``poll``, ``communicate``,
+    ``returncode``; stdout and stderr together, from a file."""
+
+    def __init__(self, args: list[str], env: dict[str, str], log: Path) -> None:
+        from ctoprl.runs.workers import worker_context
+
+        self._log = log
+        self._process = worker_context().Process(target=_forked_main,
+                                                  args=(list(args), dict(env), str(log)))
+        self._process.start()
+        self.pid = self._process.pid
+
+    @property
+    def returncode(self) -> int | None:
+        return self._process.exitcode
+
+    def poll(self) -> int | None:
+        return self._process.exitcode
+
+    def communicate(self, timeout: float | None = None) -> tuple[str, str]:
+        self._process.join(timeout)
+        if self._process.exitcode is None:
+            raise subprocess.TimeoutExpired(f"ctoprl {self._process.name}", timeout or 0)
+        return self._log.read_text(errors="replace"), ""
+
+
+def _forked_main(args: list[str], env: dict[str, str], log: str) -> None:
+    """The body of a :class:`ForkedCli` process: a session of its own, its environment,
+    stdout and stderr into ``log``, then the command; its return value the exit status."""
+    os.setsid()
+    os.environ.clear()
+    os.environ.update(env)
+    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    from ctoprl.cli import main as cli_main
+
+    code = cli_main(args)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.exit(code)
+
+
 def cli_args(options: dict, **changes) -> list[str]:
     """``options`` (TrainConfig fields, with ``changes``) as ``ctoprl train`` options,
     plus ``--no-progress``."""

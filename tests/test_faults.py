@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -25,7 +23,7 @@ import pytest
 
 from ctoprl.storage.files import KILL_AT_ENV
 from ctoprl.storage.runfolder import read_status
-from tests.helpers import assert_same_model, pythonpath_env, without_wall
+from tests.helpers import ForkedCli, assert_same_model, pythonpath_env, without_wall
 
 pytestmark = pytest.mark.slow
 
@@ -56,13 +54,15 @@ def _env(kill_at: str | None = None) -> dict[str, str]:
     return env
 
 
-def start(args: list[str], kill_at: str | None = None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "ctoprl", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_env(kill_at),
-                            start_new_session=True)
+def start(args: list[str], logs: Path, kill_at: str | None = None) -> ForkedCli:
+    """``ctoprl ARGS`` in a real process (a session of its own) forked from the preloaded
+    forkserver, its output in a new file under ``logs``: 26 launches at ~3.5 CPU-s of
+    imports each are the cost a fresh interpreter would add."""
+    logs.mkdir(exist_ok=True)
+    return ForkedCli(args, _env(kill_at), logs / f"launch_{len(list(logs.iterdir()))}.log")
 
 
-def finish(proc: subprocess.Popen, timeout: float = 600) -> tuple[int, str]:
+def finish(proc: ForkedCli, timeout: float = 600) -> tuple[int, str]:
     out, err = proc.communicate(timeout=timeout)
     return proc.returncode, out + err
 
@@ -115,13 +115,14 @@ def status_step(run: Path, agent: str) -> int:
     return int((read_status(run / agent) or {}).get("env_step", 0) or 0)
 
 
-def run_with_kill(args: list[str], kill: str, run: Path, agents: tuple[str, ...]) -> int:
+def run_with_kill(args: list[str], kill: str, run: Path, agents: tuple[str, ...],
+                  logs: Path) -> int:
     """One launch of ``args`` ended by ``kill``; its exit code (-9 when the kill came)."""
     if not kill.startswith("step:"):
-        code, text = finish(start(args, kill))
+        code, text = finish(start(args, logs, kill))
         assert code in (0, -signal.SIGKILL), f"{kill}: exit {code}\n{text}"
         return code
-    proc, target = start(args), int(kill.split(":")[1])
+    proc, target = start(args, logs), int(kill.split(":")[1])
     deadline = time.monotonic() + 300
     while not trains_past({proc.pid}, run, agents, target):
         if proc.poll() is not None:
@@ -146,14 +147,15 @@ def assert_same_results(run: Path, ref: Path, agents: tuple[str, ...]) -> None:
 
 def test_a_stack_resumes_identically_after_20_kills(tmp_path):
     ref, run = tmp_path / "ref", tmp_path / "run"
-    reference = start([*TRAIN, "--out", str(ref)])
+    logs = tmp_path / "logs"
+    reference = start([*TRAIN, "--out", str(ref)], logs)
     outcomes = []
     for k, kill in enumerate(kill_schedule(2026)):
         args = [*TRAIN, "--out", str(run)] if k == 0 else ["train", "--resume", str(run),
                                                              "--no-progress"]
-        code = run_with_kill(args, kill, run, AGENTS)
+        code = run_with_kill(args, kill, run, AGENTS, logs)
         outcomes.append((kill, code, status_step(run, AGENTS[0])))
-    code, text = finish(start(["train", "--resume", str(run), "--no-progress"]))
+    code, text = finish(start(["train", "--resume", str(run), "--no-progress"], logs))
     assert code == 0, text
     code, text = finish(reference)
     assert code == 0, text
@@ -165,13 +167,13 @@ def test_a_stack_resumes_identically_after_20_kills(tmp_path):
 
 
 def test_a_sweep_whose_parent_is_killed_finishes_identically(tmp_path):
-    ref, out = tmp_path / "ref", tmp_path / "sweep"
-    code, text = finish(start([*SWEEP, "--out", str(ref)]))
+    ref, out, logs = tmp_path / "ref", tmp_path / "sweep", tmp_path / "logs"
+    code, text = finish(start([*SWEEP, "--out", str(ref)], logs))
     assert code == 0, text
     rng = np.random.default_rng(7)
     seen: set[int] = set()
     for target in sorted(int(t) for t in rng.integers(1, SWEEP_TOTAL, size=3)):
-        proc = start([*SWEEP, "--out", str(out)])
+        proc = start([*SWEEP, "--out", str(out)], logs)
         deadline = time.monotonic() + 300
         while proc.poll() is None:
             workers = {s.get("pid") for a in SWEEP_RUNS
@@ -184,7 +186,7 @@ def test_a_sweep_whose_parent_is_killed_finishes_identically(tmp_path):
         os.kill(proc.pid, signal.SIGKILL)  # the parent only: its workers must stop too
         code, text = finish(proc)
         assert code in (0, -signal.SIGKILL), text
-    code, text = finish(start([*SWEEP, "--out", str(out)]))
+    code, text = finish(start([*SWEEP, "--out", str(out)], logs))
     assert code == 0, text
     for a in SWEEP_RUNS:
         assert (out / a / "episodes.csv").read_bytes() == (ref / a / "episodes.csv").read_bytes()
