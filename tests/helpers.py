@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -98,17 +99,20 @@ class ForkedCli:
     (:func:`ctoprl.runs.workers.worker_context`) instead of a fresh interpreter: the same
     ``main(ARGS)`` that ``python -m ctoprl`` runs, its exit status the process's (-9 when
     SIGKILLed), without paying torch's, Gymnasium's and MuJoCo's imports (~3.5 CPU-s) at
-    each launch. For tests that launch many runs to kill them; a test of what a fresh
+    each launch. For tests that launch runs to signal or kill them; a test of what a fresh
     interpreter does (its start, its terminal) launches ``python -m ctoprl``. The API of the
-    :class:`subprocess.Popen` it replaces: ``pid``, ``poll``, ``communicate``,
-    ``returncode``; stdout and stderr together, from a file."""
+    :class:`subprocess.Popen` it replaces (``pid``, ``poll``, ``communicate``,
+    ``returncode``, ``send_signal``); stdout and stderr go to two files of a new folder
+    (``logs``, default a temporary one), read back by ``communicate``."""
 
-    def __init__(self, args: list[str], env: dict[str, str], log: Path) -> None:
+    def __init__(self, args: list[str], env: dict[str, str] | None = None,
+                 logs: Path | None = None) -> None:
         from ctoprl.runs.workers import worker_context
 
-        self._log = log
-        self._process = worker_context().Process(target=_forked_main,
-                                                  args=(list(args), dict(env), str(log)))
+        self._logs = Path(tempfile.mkdtemp(prefix="ctoprl-forked-", dir=logs))
+        env = pythonpath_env() if env is None else env
+        self._process = worker_context().Process(
+            target=_forked_main, args=(list(args), dict(env), str(self._logs)))
         self._process.start()
         self.pid = self._process.pid
 
@@ -123,21 +127,26 @@ class ForkedCli:
         self._process.join(timeout)
         if self._process.exitcode is None:
             raise subprocess.TimeoutExpired(f"ctoprl {self._process.name}", timeout or 0)
-        return self._log.read_text(errors="replace"), ""
+        out, err = ((self._logs / name).read_text(errors="replace") for name in ("out", "err"))
+        shutil.rmtree(self._logs, ignore_errors=True)
+        return out, err
+
+    def send_signal(self, sig: int) -> None:
+        os.kill(self.pid, sig)
 
 
-def _forked_main(args: list[str], env: dict[str, str], log: str) -> None:
+def _forked_main(args: list[str], env: dict[str, str], logs: str) -> None:
     """The body of a :class:`ForkedCli` process: a session of its own, its environment,
-    stdout and stderr into ``log``, then the command; its return value the exit status."""
+    stdout and stderr into ``logs``/out and ``logs``/err, then the command; its return
+    value the exit status."""
     os.setsid()
     os.environ.clear()
     os.environ.update(env)
-    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    for stream in (sys.stdout, sys.stderr):
+    for stream, name in ((sys.stdout, "out"), (sys.stderr, "err")):
         stream.flush()
-    os.dup2(fd, 1)
-    os.dup2(fd, 2)
-    os.close(fd)
+        fd = os.open(os.path.join(logs, name), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(fd, stream.fileno())
+        os.close(fd)
     from ctoprl.cli import main as cli_main
 
     code = cli_main(args)
@@ -268,16 +277,13 @@ def resume_args(**changes) -> list[str]:
     return cli_args(HOPPER_RESUME, **changes)
 
 
-def launch(out: Path, *extra: str, algo: str = "ctop",
-           new_session: bool = False) -> subprocess.Popen:
-    """``new_session``: the run leads its own process group (for ``os.killpg``)."""
-    cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), "--algo", algo,
-           *resume_args(), *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=new_session, env=pythonpath_env())
+def launch(out: Path, *extra: str, algo: str = "ctop") -> ForkedCli:
+    """``ctoprl train`` of HOPPER_RESUME into ``out``, in a real process (:class:`ForkedCli`:
+    it leads its own process group, for ``os.killpg``)."""
+    return ForkedCli(["train", "--out", str(out), "--algo", algo, *resume_args(), *extra])
 
 
-def finish(proc: subprocess.Popen) -> None:
+def finish(proc: ForkedCli) -> None:
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, f"exit {proc.returncode}\n{out}\n{err}"
 
@@ -289,7 +295,7 @@ def rows_after(path: Path, step: int) -> bool:
         return False
 
 
-def kill_after(proc: subprocess.Popen, ckpt_file: Path, log: Path, step: int) -> None:
+def kill_after(proc: ForkedCli, ckpt_file: Path, log: Path, step: int) -> None:
     """SIGKILL ``proc`` once ``ckpt_file`` exists and ``log`` has a row past ``step``."""
     deadline = time.monotonic() + 240
     while not (ckpt_file.exists() and rows_after(log, step)):
@@ -301,7 +307,7 @@ def kill_after(proc: subprocess.Popen, ckpt_file: Path, log: Path, step: int) ->
     assert proc.returncode == -signal.SIGKILL
 
 
-def signal_after(proc: subprocess.Popen, waits: dict[Path, int], sig: int,
+def signal_after(proc: ForkedCli | subprocess.Popen, waits: dict[Path, int], sig: int,
                  group: bool = False) -> None:
     """Send ``sig`` once every run folder ``d`` has logged an episode past ``waits[d]``;
     ``group``: to the run's whole process group, else to its main process alone."""

@@ -12,8 +12,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +32,7 @@ from tests.helpers import RESUME_EVERY as EVERY
 from tests.helpers import RESUME_MULTI as MULTI
 from tests.helpers import RESUME_TOTAL as TOTAL
 from tests.helpers import (
+    ForkedCli,
     assert_same_model,
     assert_same_run,
     copy_run,
@@ -50,9 +49,9 @@ def test_sigkilled_solo_run_resumes_identically(runs, capsys):
     assert rows_after(killed / "evals.csv", EVERY)  # rows past the checkpoint get redone
     assert cli_main(["status", str(killed)]) == 0
     assert "interrupted" in capsys.readouterr().out
-    proc = subprocess.run([sys.executable, "-m", "ctoprl", "train", "--resume", str(killed),
-                           "--no-progress"], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    proc = ForkedCli(["train", "--resume", str(killed), "--no-progress"])
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
     assert_same_run(runs["ref"], killed)
     assert cli_main(["status", str(killed)]) == 0
     line = capsys.readouterr().out.splitlines()[1].split()
@@ -73,9 +72,9 @@ def test_sigkilled_multi_agent_run_resumes_identically(runs, capsys):
     out = capsys.readouterr().out
     assert out.count("interrupted") == 2 and all(a in out for a in MULTI)
     assert "not started" in out
-    proc = subprocess.run([sys.executable, "-m", "ctoprl", "train", "--resume", str(mkilled),
-                           "--no-progress"], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    proc = ForkedCli(["train", "--resume", str(mkilled), "--no-progress"])
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
     for agent in MULTI:
         assert_same_run(mref / agent, mkilled / agent)
     assert cli_main(["status", str(mkilled)]) == 0
@@ -130,7 +129,7 @@ def test_sigterm_checkpoints_current_step_and_resumes_identically(runs, tmp_path
 TWO = ("Hopper-v5/ctop/seed_3", "Hopper-v5/td3/seed_3")
 
 
-def stop_workers(proc: subprocess.Popen, out: Path, previous: dict[Path, int], sig: int,
+def stop_workers(proc: ForkedCli, out: Path, previous: dict[Path, int], sig: int,
                  group: bool) -> dict[Path, int]:
     """Signal a run of two worker processes once both agents are some steps past their
     checkpoint of step ``previous``; check the exit code, the message and each agent's
@@ -154,11 +153,9 @@ def test_signals_stop_every_worker_at_its_step_and_resume_identically(runs, tmp_
     checkpoint of its step. A last resume repeats the uninterrupted runs."""
     out = tmp_path / "m"
     dirs = [out / a for a in TWO]
-    proc = launch(out, "--processes", "2", algo="ctop,td3", new_session=True)
+    proc = launch(out, "--processes", "2", algo="ctop,td3")
     steps = stop_workers(proc, out, {d: EVERY for d in dirs}, signal.SIGUSR1, group=False)
-    resume = [sys.executable, "-m", "ctoprl", "train", "--resume", str(out), "--no-progress"]
-    proc = subprocess.Popen(resume, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    proc = ForkedCli(["train", "--resume", str(out), "--no-progress"])
     steps = stop_workers(proc, out, steps, signal.SIGINT, group=True)
     assert cli_main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert_same_run(runs["ref"], dirs[0])

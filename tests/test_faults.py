@@ -56,10 +56,10 @@ def _env(kill_at: str | None = None) -> dict[str, str]:
 
 def start(args: list[str], logs: Path, kill_at: str | None = None) -> ForkedCli:
     """``ctoprl ARGS`` in a real process (a session of its own) forked from the preloaded
-    forkserver, its output in a new file under ``logs``: 26 launches at ~3.5 CPU-s of
+    forkserver, its output in a new folder under ``logs``: 26 launches at ~3.5 CPU-s of
     imports each are the cost a fresh interpreter would add."""
     logs.mkdir(exist_ok=True)
-    return ForkedCli(args, _env(kill_at), logs / f"launch_{len(list(logs.iterdir()))}.log")
+    return ForkedCli(args, _env(kill_at), logs)
 
 
 def finish(proc: ForkedCli, timeout: float = 600) -> tuple[int, str]:
