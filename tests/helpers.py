@@ -135,6 +135,15 @@ class ForkedCli:
         os.kill(self.pid, sig)
 
 
+def forked_run(*args: str, env: dict[str, str] | None = None, timeout: float = 300
+               ) -> subprocess.CompletedProcess:
+    """``ctoprl ARGS`` run to its end in a :class:`ForkedCli` process, as ``subprocess.run``
+    with ``capture_output`` returns it."""
+    proc = ForkedCli(list(args), env)
+    out, err = proc.communicate(timeout=timeout)
+    return subprocess.CompletedProcess(["ctoprl", *args], proc.returncode, out, err)
+
+
 def _forked_main(args: list[str], env: dict[str, str], logs: str) -> None:
     """The body of a :class:`ForkedCli` process: a session of its own, its environment,
     stdout and stderr into ``logs``/out and ``logs``/err, then the command; its return

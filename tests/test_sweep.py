@@ -32,7 +32,7 @@ from ctoprl.config import ConfigError, TrainConfig
 from ctoprl.hardware import describe
 from ctoprl.runs import locks, resume
 from ctoprl.storage import checkpoints as ckpt
-from tests.helpers import ROOT, pythonpath_env
+from tests.helpers import ROOT, ForkedCli, forked_run, pythonpath_env
 
 PY = sys.executable
 RUNS = ("td3/seed_0", "td3/seed_1", "ctop/seed_0", "ctop/seed_1")
@@ -54,13 +54,17 @@ def _env() -> dict[str, str]:
     return env
 
 
+def sweep_args(out: Path, *extra: str) -> list[str]:
+    return ["sweep", *TINY, "--no-calibrate", "--out", str(out), *extra]
+
+
 def sweep_cmd(out: Path, *extra: str) -> list[str]:
-    return [PY, "-m", "ctoprl", "sweep", *TINY, "--no-calibrate", "--out", str(out), *extra]
+    return [PY, "-m", "ctoprl", *sweep_args(out, *extra)]
 
 
 def run_sweep(out: Path, *extra: str) -> subprocess.CompletedProcess:
-    proc = subprocess.run(sweep_cmd(out, *extra), capture_output=True, text=True,
-                          env=_env(), timeout=SWEEP_TIMEOUT, cwd=ROOT)
+    """The tiny local sweep in a real process (forked from the preloaded forkserver)."""
+    proc = forked_run(*sweep_args(out, *extra), env=_env(), timeout=SWEEP_TIMEOUT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return proc
 
@@ -342,19 +346,18 @@ def test_interrupted_sweep_resumes_to_the_same_results(reference, tmp_path, sig)
     each checkpoints the env step its stack has reached, and a rerun resumes there."""
     ref, _ = reference
     out = tmp_path / "sweep"
-    proc = subprocess.Popen(sweep_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=_env(), cwd=ROOT)
+    proc = ForkedCli(sweep_args(out), _env())
     deadline = time.monotonic() + SWEEP_TIMEOUT
     # Signal once a stack has completed its periodic checkpoint at step 400 (its status.json
     # says so last, after the checkpoint files and the pruning), so that the stop lands
     # between periodic checkpoints: step_400.pt alone appears while that checkpoint is still
     # being written, and a stop then is (rightly) taken at step 400.
     while not any(s.get("checkpoint_step") == 400 for s in statuses(out).values()):
-        assert proc.poll() is None, proc.communicate()[0]
+        assert proc.poll() is None, "".join(proc.communicate())
         assert time.monotonic() < deadline
         time.sleep(0.05)
     proc.send_signal(sig)
-    log = proc.communicate(timeout=120)[0]
+    log = "".join(proc.communicate(timeout=120))
     assert proc.returncode == (-signal.SIGKILL if sig == signal.SIGKILL else 130), log
     if sig != signal.SIGKILL:
         assert "interrupted after" in log and "Run the same command again" in log
