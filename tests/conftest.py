@@ -15,8 +15,8 @@ from tests.helpers import (
     RESUME_EVAL,
     RESUME_EVERY,
     RESUME_MULTI,
-    ctoprl_cli,
     finish,
+    forked_run,
     kill_after,
     launch,
 )
@@ -58,7 +58,7 @@ def hopper_run(tmp_path_factory) -> Path:
     """One tiny real cTOP run on Hopper-v5 (helpers.HOPPER_CTOP_300), trained through the
     command line in a subprocess; tests that change it work on a copy."""
     out = tmp_path_factory.mktemp("hopper") / "run"
-    proc = ctoprl_cli(*HOPPER_CTOP_300, "--out", str(out))
+    proc = forked_run(*HOPPER_CTOP_300, "--out", str(out))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return out
 

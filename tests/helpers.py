@@ -146,8 +146,9 @@ def forked_run(*args: str, env: dict[str, str] | None = None, timeout: float = 3
 
 def _forked_main(args: list[str], env: dict[str, str], logs: str) -> None:
     """The body of a :class:`ForkedCli` process: a session of its own, its environment,
-    stdout and stderr into ``logs``/out and ``logs``/err, then the command; its return
-    value the exit status."""
+    stdout and stderr into ``logs``/out and ``logs``/err, ``sys.argv`` as ``python -m
+    ctoprl ARGS`` has it (a run records its command), then the command; its return value
+    the exit status."""
     os.setsid()
     os.environ.clear()
     os.environ.update(env)
@@ -156,9 +157,8 @@ def _forked_main(args: list[str], env: dict[str, str], logs: str) -> None:
         fd = os.open(os.path.join(logs, name), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.dup2(fd, stream.fileno())
         os.close(fd)
-    from ctoprl.cli import main as cli_main
-
-    code = cli_main(args)
+    sys.argv = [str(Path(ctoprl.__file__).with_name("__main__.py")), *args]  # as -m sets it
+    code = main(args)
     sys.stdout.flush()
     sys.stderr.flush()
     sys.exit(code)

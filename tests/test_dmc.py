@@ -38,6 +38,7 @@ from ctoprl.training.seeding import (  # noqa: E402
     set_env_rng_state,
 )
 from tests.helpers import (  # noqa: E402
+    ForkedCli,
     assert_same_model,
     evaluate_saved,
     pythonpath_env,
@@ -74,9 +75,9 @@ def in_process(*args: str) -> tuple[int, str]:
     return code, printed.getvalue()
 
 
-def train_cmd(out: Path) -> list[str]:
-    return [sys.executable, "-m", "ctoprl", "train", "--algo", "ctop,top-td3", "--seeds", "1",
-            "--env", TASK, "--processes", "1", "--out", str(out), *TINY]
+def train_args(out: Path) -> list[str]:
+    return ["train", "--algo", "ctop,top-td3", "--seeds", "1", "--env", TASK,
+            "--processes", "1", "--out", str(out), *TINY]
 
 
 # --------------------------------------------------------------------------- seeds
@@ -134,10 +135,7 @@ def runs(tmp_path_factory):
     written (in its 4th episode: the env was last reset from its RandomState), resumed."""
     root = tmp_path_factory.mktemp("dmc")
     ref, killed = root / "ref", root / "killed"
-    p_ref = subprocess.Popen(train_cmd(ref), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env=_env())
-    p_kill = subprocess.Popen(train_cmd(killed), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, env=_env())
+    p_ref, p_kill = ForkedCli(train_args(ref), _env()), ForkedCli(train_args(killed), _env())
     deadline = time.monotonic() + 240
     status = killed / AGENTS[1] / "status.json"
     while (read_status(killed / AGENTS[1]) or {}).get("checkpoint_step") != 2 * EVERY:

@@ -10,8 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import signal
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,12 +34,12 @@ from ctoprl.training.builder import learner_spec, make_controller, resolve_at_st
 from ctoprl.training.envs import make_env
 from ctoprl.training.evaluation import evaluate_policies
 from tests.helpers import (
+    ForkedCli,
     assert_same_model,
     assert_same_run,
     cli_args,
     expect_user_error,
     kill_after,
-    pythonpath_env,
     quiet_train,
     rows_after,
     signal_after,
@@ -217,10 +215,8 @@ def test_a_stack_resumes_to_the_uninterrupted_run_after_sigkill_and_sigterm(tmp_
     train_args = ["--algo", "top-sac,ctop-sac", "--seeds", "4", "--processes", "1",
                   *cli_args(RESUME)]
 
-    def launch(out: Path) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", "ctoprl", "train", "--out", str(out), *train_args]
-        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True, env=pythonpath_env())
+    def launch(out: Path) -> ForkedCli:
+        return ForkedCli(["train", "--out", str(out), *train_args])
 
     ref, killed, termed = tmp_path / "ref", tmp_path / "killed", tmp_path / "termed"
     p_kill, p_term = launch(killed), launch(termed)

@@ -20,7 +20,7 @@ import pytest
 from ctoprl.cli import main
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.runfolder import read_status
-from tests.helpers import assert_same_run, ctoprl_cli, without_wall
+from tests.helpers import assert_same_run, forked_run, without_wall
 
 AGENTS = [f"Pendulum-v1/ctop/seed_{s}" for s in range(3)]
 OPTIONS = ["--env", "Pendulum-v1", "--random-steps", "100", "--learning-starts", "100",
@@ -33,9 +33,9 @@ SWEEP = ["sweep", "--algos", "ctop", "--seeds", "0-2", "--no-calibrate", *OPTION
 
 def cli(capsys, *args: str) -> str:
     """``ctoprl ARGS``: ``train`` here (one worker: its stacks train in this process),
-    ``sweep`` in a subprocess; its stdout."""
+    ``sweep`` in a process of its own (ForkedCli); its stdout."""
     if args[0] == "sweep":
-        proc = ctoprl_cli(*args, timeout=600)
+        proc = forked_run(*args, timeout=600)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         return proc.stdout
     capsys.readouterr()
