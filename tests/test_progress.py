@@ -31,7 +31,7 @@ from ctoprl.runs.api import train
 from ctoprl.runs.packing import Disposition, StackJob
 from ctoprl.runs.progress import StackProgress
 from ctoprl.runs.resume import RunDecision
-from tests.helpers import pythonpath_env
+from tests.helpers import forked_run, pythonpath_env
 
 LINE = re.compile(r"^progress: (\d+)/(\d+) agent-steps \((\d+\.\d)%\), (\?|\d+) agent-steps/s, "
                   r"ETA (\S+)(?:, eval (-?\d+\.\d))?$")
@@ -157,9 +157,7 @@ def test_one_display_over_planned_stacks_by_hand(capsys):
 
 # --------------------------------------------------------------------------- ctoprl train
 def test_multi_process_train_prints_plain_lines_when_not_a_terminal(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "ctoprl", "train", "--out", str(tmp_path),
-                           *MULTI, "--progress-every", "0.2"],
-                          capture_output=True, text=True, timeout=300, env=pythonpath_env())
+    proc = forked_run("train", "--out", str(tmp_path), *MULTI, "--progress-every", "0.2")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "\r" not in proc.stdout and "\r" not in proc.stderr
     assert "%|" not in proc.stderr  # no tqdm bar, in the parent or a worker
@@ -176,9 +174,8 @@ def test_multi_process_train_prints_plain_lines_when_not_a_terminal(tmp_path):
 
 
 def test_no_progress_silences_the_plain_lines(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "ctoprl", "train", "--out", str(tmp_path),
-                           *MULTI, "--progress-every", "0.2", "--no-progress"],
-                          capture_output=True, text=True, timeout=300, env=pythonpath_env())
+    proc = forked_run("train", "--out", str(tmp_path), *MULTI, "--progress-every", "0.2",
+                      "--no-progress")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "progress:" not in proc.stdout and "%|" not in proc.stderr
     assert proc.stdout.count("finished: ") == 4
@@ -221,9 +218,7 @@ def test_sweep_prints_plain_lines_when_not_a_terminal(tmp_path):
     grid = ["--algos", "td3,ctop", "--envs", "Pendulum-v1", "--seeds", "0",
             *MULTI[MULTI.index("--total-steps"):], "--checkpoint-every", "100",
             "--no-calibrate"]
-    proc = subprocess.run([sys.executable, "-m", "ctoprl", "sweep", "--out", str(tmp_path),
-                           *grid, "--progress-every", "0.2"],
-                          capture_output=True, text=True, timeout=300, env=pythonpath_env())
+    proc = forked_run("sweep", "--out", str(tmp_path), *grid, "--progress-every", "0.2")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "\r" not in proc.stdout and "\r" not in proc.stderr and "%|" not in proc.stderr
     found = [LINE.match(line) for line in proc.stdout.splitlines()
