@@ -41,10 +41,11 @@ demo: setup
 # The suite on PYTEST_WORKERS pytest-xdist workers (default: one per core, at most 4; every
 # run a test makes is pinned to one thread, so the workers do not oversubscribe the cores;
 # 0: in the pytest process alone), each test file on one worker (--dist loadfile: a module
-# fixture is made once). A fixed order (pytest-randomly off; `make test-random` shuffles
-# it, its seed printed at the top), and the 15 slowest tests at the end.
+# fixture is made once). A fixed order, the heaviest files first (tests/conftest.py's
+# HEAVY_FIRST, so that the workers end together; pytest-randomly off; `make test-random`
+# shuffles it, its seed printed at the top), and the 15 slowest tests at the end.
 PYTEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
-PYTEST := $(PY) -m pytest -q -p no:randomly -n $(PYTEST_WORKERS) --dist loadfile
+PYTEST := $(PY) -m pytest -q -p no:randomly -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 test: setup
 	$(PYTEST) --durations=15

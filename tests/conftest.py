@@ -36,6 +36,30 @@ def pytest_configure(config):
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+# The heaviest test files, heaviest first (their seconds in a fresh clone's cold run). With
+# ``--dist loadfile --no-loadscope-reorder`` (``make test``) pytest-xdist hands files to the
+# workers in collection order, one at a time as each runs dry: the long ones start first and
+# the workers end together (longest-processing-time first), where xdist's own order (most
+# tests first) left one worker idle for the last minute. ``make test-random`` keeps its
+# random order.
+HEAVY_FIRST = (
+    "test_sweep.py", "test_faults.py", "test_sac_training.py", "test_training.py",
+    "test_checkpoint.py", "test_sac_math.py", "test_compiled.py", "test_progress.py",
+    "test_dmc.py", "test_wandb.py", "test_learner.py", "test_video.py", "test_grid_axes.py",
+    "test_stack_policy.py", "test_spsa_variants.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    missing = [name for name in HEAVY_FIRST if not (Path(__file__).parent / name).is_file()]
+    if missing:
+        raise pytest.UsageError(f"tests/conftest.py HEAVY_FIRST names no file {missing}")
+    if not config.pluginmanager.is_blocked("randomly"):
+        return  # pytest-randomly's shuffled order is the point of that run
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
+
+
 @pytest.fixture(autouse=True)
 def _threads_as_they_were():
     """Every test starts at TEST_THREADS: one that sets torch's threads (``train`` does)
