@@ -145,6 +145,7 @@ def stop_workers(proc: ForkedCli, out: Path, previous: dict[Path, int], sig: int
             for d, step in previous.items()}
 
 
+@pytest.mark.slow
 def test_signals_stop_every_worker_at_its_step_and_resume_identically(runs, tmp_path):
     """Two stacks in two worker processes, stopped twice. SIGUSR1 to the parent alone
     (Kubernetes signals PID 1) reaches both workers; resumed from those off-cadence

@@ -42,6 +42,7 @@ def test_a_dtype_change_is_a_new_entry_not_a_stale_graph():
     assert len(fn.entries) == 2
 
 
+@pytest.mark.slow
 def test_the_update_compiled_directly_equals_torch_compile_bit_for_bit():
     """The direct compile hands inductor the graph dynamo would: the same kernels, so the
     same bits after a critic-only and an actor update (bench/compile_ab.py times both).

@@ -302,6 +302,7 @@ def compiled_update():
     return make_update_fn(COMPILED_SPEC, compile=True)
 
 
+@pytest.mark.slow
 def test_compiled_update_matches_eager(compiled_update):
     """torch.compile (inductor) fuses kernels and reorders float reductions (sums of
     products, the loss means), so the compiled update equals the eager one only up to

@@ -201,6 +201,7 @@ def _run_in_pty(cmd: list[str]) -> tuple[int, str]:
     return proc.wait(timeout=60), b"".join(chunks).decode(errors="replace")
 
 
+@pytest.mark.slow
 def test_multi_process_train_on_a_terminal_draws_one_bar(tmp_path):
     rc, out = _run_in_pty([sys.executable, "-m", "ctoprl", "train", "--out", str(tmp_path),
                            *MULTI])
@@ -214,6 +215,7 @@ def test_multi_process_train_on_a_terminal_draws_one_bar(tmp_path):
 
 
 # --------------------------------------------------------------------------- ctoprl sweep
+@pytest.mark.slow
 def test_sweep_prints_plain_lines_when_not_a_terminal(tmp_path):
     grid = ["--algos", "td3,ctop", "--envs", "Pendulum-v1", "--seeds", "0",
             *MULTI[MULTI.index("--total-steps"):], "--checkpoint-every", "100",

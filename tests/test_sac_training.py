@@ -203,6 +203,7 @@ RESUME = {**PENDULUM_SAC, "total_steps": 600, "checkpoint_every": 200, "eval_eve
 MEMBERS = [Path("Pendulum-v1") / algo / "seed_4" for algo in ("top-sac", "ctop-sac")]
 
 
+@pytest.mark.slow
 def test_a_stack_resumes_to_the_uninterrupted_run_after_sigkill_and_sigterm(tmp_path,
                                                                            capsys):
     """TOP-SAC + cTOP-SAC as one stack in one process, three times at once: uninterrupted; SIGKILLed

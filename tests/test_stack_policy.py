@@ -66,7 +66,7 @@ def fail_and_damage(out: Path) -> list[list[str]]:
     return without_wall(out / AGENTS[2] / "evals.csv")
 
 
-@pytest.mark.parametrize("command", ["train", "sweep"])
+@pytest.mark.parametrize("command", ["train", pytest.param("sweep", marks=pytest.mark.slow)])
 def test_a_failed_and_a_corrupt_member_are_redone_and_the_rest_resumes(reference, tmp_path,
                                                                        capsys, command):
     out = tmp_path / command

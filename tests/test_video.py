@@ -42,6 +42,7 @@ def unset_mujoco_gl(monkeypatch) -> None:
     monkeypatch.delenv("MUJOCO_GL")
 
 
+@pytest.mark.slow
 def test_video_writes_an_mp4_of_each_real_episode(hopper_run, tmp_path, monkeypatch, capsys):
     videos = tmp_path / "videos"
     unset_mujoco_gl(monkeypatch)  # egl by default
