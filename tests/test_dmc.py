@@ -150,6 +150,7 @@ def runs(tmp_path_factory):
     return {"root": root, "ref": ref, "killed": killed, "out": out, "resumed": resumed}
 
 
+@pytest.mark.slow
 def test_a_dmc_stack_trains_and_resumes_byte_identically_after_kill_9(runs):
     ref, killed = runs["ref"], runs["killed"]
     assert runs["resumed"][0] == 0, runs["resumed"][1]
@@ -167,6 +168,7 @@ def test_a_dmc_stack_trains_and_resumes_byte_identically_after_kill_9(runs):
     assert config["env"] == TASK and json.loads(config["env_kwargs"]) == json.loads(KWARGS)
 
 
+@pytest.mark.slow
 def test_the_checkpointed_env_reset_is_the_legacy_random_state(runs):
     steps = [s for s, _ in ckpt.list_checkpoints(runs["ref"] / AGENTS[0])]
     assert steps == [TOTAL, 3 * EVERY]
@@ -176,6 +178,7 @@ def test_the_checkpointed_env_reset_is_the_legacy_random_state(runs):
     assert len(saved["env"]["actions"]) == 3 * EVERY - 400  # 50 steps into the 5th episode
 
 
+@pytest.mark.slow
 def test_evaluate_with_video_export_and_the_export_evaluates_the_same(runs, tmp_path):
     """The video in a fresh process without MUJOCO_GL: dm_control picks its GL backend once,
     when it is imported, after --video has set egl."""
@@ -201,6 +204,7 @@ def test_evaluate_with_video_export_and_the_export_evaluates_the_same(runs, tmp_
     assert evaluate_saved(export, episodes=1, seed=2) == (mean, std, _)
 
 
+@pytest.mark.slow
 def test_a_dmc_sweep_and_its_report(runs, tmp_path):
     out = tmp_path / "sweep"
     code, printed = in_process("sweep", "--algos", "td3", "--envs", TASK, "--seeds", "0",

@@ -156,6 +156,7 @@ def test_one_display_over_planned_stacks_by_hand(capsys):
 
 
 # --------------------------------------------------------------------------- ctoprl train
+@pytest.mark.slow
 def test_multi_process_train_prints_plain_lines_when_not_a_terminal(tmp_path):
     proc = forked_run("train", "--out", str(tmp_path), *MULTI, "--progress-every", "0.2")
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -173,6 +174,7 @@ def test_multi_process_train_prints_plain_lines_when_not_a_terminal(tmp_path):
     assert proc.stdout.count("finished: ") == 4
 
 
+@pytest.mark.slow
 def test_no_progress_silences_the_plain_lines(tmp_path):
     proc = forked_run("train", "--out", str(tmp_path), *MULTI, "--progress-every", "0.2",
                       "--no-progress")

@@ -106,6 +106,7 @@ def test_a_command_with_both_families_plans_separate_stacks():
 
 
 # --------------------------------------------------------------------------- training
+@pytest.mark.slow
 def test_train_writes_alpha_and_entropy_for_each_learner_and_the_report_shows_them(
         tmp_path, capsys):
     """The three learners with a grid over soft_target (TOP-SAC's and cTOP-SAC's option;

@@ -170,6 +170,7 @@ def no_wandb_files_in_home(env: dict[str, str]) -> None:
 
 # --------------------------------------------------------------------------- the real thing
 @needs_wandb
+@pytest.mark.slow
 def test_train_logs_evals_episodes_and_train_scalars_to_offline_wandb(tmp_path):
     """cTOP and TOP-TD3 as one stack (two W&B runs in one process), the W&B files in each
     run folder: W&B holds every evals.csv, episodes.csv and train.csv value at its env step,
@@ -205,6 +206,7 @@ def test_train_logs_evals_episodes_and_train_scalars_to_offline_wandb(tmp_path):
 
 
 @needs_wandb
+@pytest.mark.slow
 def test_a_resume_continues_the_same_wandb_run(tmp_path):
     """Extending a tracked run keeps tracking it (the saved config says --wandb) under the
     same W&B id; offline that is a second offline run of that id, which holds the rows the
