@@ -179,6 +179,10 @@ def test_functions_stay_short() -> None:
     ("ctoprl.errors", ("ctoprl.config", "ctoprl.hardware", "ctoprl.algo", "ctoprl.storage",
                        "ctoprl.training", "ctoprl.runs", "ctoprl.sweep", "ctoprl.report",
                        "ctoprl.cli")),
+    ("ctoprl.options", ("ctoprl.config", "ctoprl.learners", "ctoprl.variants",
+                        "ctoprl.hardware", "ctoprl.algo", "ctoprl.storage", "ctoprl.process",
+                        "ctoprl.training", "ctoprl.trained", "ctoprl.runs", "ctoprl.sweep",
+                        "ctoprl.report", "ctoprl.cli")),
     ("ctoprl.hardware", ("ctoprl.config", "ctoprl.algo", "ctoprl.storage", "ctoprl.training",
                          "ctoprl.runs", "ctoprl.sweep", "ctoprl.report", "ctoprl.cli")),
     ("ctoprl.variants", ("ctoprl.hardware", "ctoprl.algo", "ctoprl.storage",
@@ -255,8 +259,10 @@ def test_only_the_registry_and_the_learners_name_a_learner() -> None:
 
 def test_the_registry_imports_nothing_above_it(edges) -> None:
     # the registry and the learners' modules: the pure algorithm, the config's readers
-    # of text values and the errors, nothing that imports the config
-    allowed = ("ctoprl.learners", "ctoprl.algo", "ctoprl.config_values", "ctoprl.errors")
+    # of text values, the typed parts of a run's options and the errors, nothing that
+    # imports the config
+    allowed = ("ctoprl.learners", "ctoprl.algo", "ctoprl.config_values", "ctoprl.options",
+               "ctoprl.errors")
     members = [m for m in edges if m == "ctoprl.learners" or m.startswith("ctoprl.learners.")]
     assert len(members) >= 5
     up = [f"{m} -> {t}" for m in members for t in edges[m]

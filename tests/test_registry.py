@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +20,8 @@ from ctoprl import learners
 from ctoprl.algo.controllers import OptimismController
 from ctoprl.cli import build_parser, main
 from ctoprl.config import ConfigError, TrainConfig, stack_key
-from ctoprl.config_values import parse_beta_init
 from ctoprl.learners import Learner, ReportStyle
+from ctoprl.options import BetaInit, Part, flat
 from ctoprl.training.builder import learner_spec, make_controller
 from ctoprl.variants import inert_fields
 
@@ -42,18 +43,25 @@ class FixedBeta(OptimismController):
         return {"beta": self._beta}
 
 
-def toy_controller(config, rng) -> FixedBeta:
-    return FixedBeta(parse_beta_init(config.beta_init)[1])
+@dataclass(frozen=True)
+class ToyOptions(Part):
+    """What the toy's controller reads, typed: its beta, read from ``--beta-init``."""
+
+    beta: BetaInit = flat("beta_init", read=BetaInit.parse)
+
+
+def toy_controller(run, rng) -> FixedBeta:
+    return FixedBeta(run.controller.beta.low)
 
 
 def toy_check(config) -> None:
-    if parse_beta_init(config.beta_init)[0] == "uniform":
+    if BetaInit.parse(config.beta_init).drawn:
         raise ConfigError("toy-fixed needs a number for --beta-init")
 
 
 TOY = Learner(
     name="toy-fixed", label="Toy-fixed", card="toy-fixed (a test's own): TOP-TD3 at a fixed beta",
-    controller=toy_controller, critic="top", optimism="none",
+    controller=toy_controller, critic="top", optimism="none", options=ToyOptions,
     reads={"n_quantiles": None, "kappa": None, "sigma_eps": None, "beta_init": None},
     defaults=dict(random_steps=40, learning_starts=40, actor_hidden="8",
                   critic_hidden="8", beta_init="-0.5"),

@@ -5,29 +5,28 @@ from __future__ import annotations
 
 from ..algo.controllers import SPSAController
 from ..algo.spsa import ClockedSPSA
-from ..config_values import beta_bound, parse_beta_init
 from ..errors import ConfigError
+from ..options import SpsaOptions
 from .common import BETA_BAR_READS, TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
-def controller(config, rng) -> SPSAController | ClockedSPSA:
+def controller(run, rng) -> SPSAController | ClockedSPSA:
     """The paper's SPSAController under ewma with one side; ClockedSPSA otherwise."""
-    kind, lo, hi = parse_beta_init(config.beta_init)
-    common = dict(eta=config.spsa_lr, rho=config.spsa_decay, c=config.spsa_c,
-                  delta_clip=config.spsa_delta_clip,
-                  beta_init=(lo, hi) if kind == "uniform" else lo,
-                  window=config.feedback_window, beta_min=beta_bound(config.beta_min),
-                  beta_max=beta_bound(config.beta_max), rng=rng)
-    if config.spsa_schedule == "ewma" and config.spsa_sides == 1:  # SPEC 4, the paper
-        return SPSAController(**common)
-    if config.spsa_schedule == "spall" and config.spsa_stability is None:
-        raise ConfigError("spsa_stability is unresolved: resolve_at_start(config, env) "
+    spsa: SpsaOptions = run.controller
+    unresolved = [n for n, v in (("beta_init", spsa.beta_init), ("spsa_stability",
+                  spsa.stability if spsa.schedule == "spall" else 0.0)) if v is None]
+    if unresolved:
+        raise ConfigError(f"{unresolved[0]} is unresolved: resolve_at_start(config, env) "
                           "first")
-    return ClockedSPSA(schedule=config.spsa_schedule, sides=config.spsa_sides,
-                       perturbation=config.spsa_perturbation,
-                       stability=config.spsa_stability or 0.0,
-                       lr_min=config.spsa_lr_min, **common)
+    common = dict(eta=spsa.lr, rho=spsa.decay, c=spsa.c, delta_clip=spsa.delta_clip,
+                  beta_init=spsa.beta_init.value, window=spsa.window,
+                  beta_min=spsa.bounds.low, beta_max=spsa.bounds.high, rng=rng)
+    if spsa.schedule == "ewma" and spsa.sides == 1:  # SPEC 4, the paper
+        return SPSAController(**common)
+    return ClockedSPSA(schedule=spsa.schedule, sides=spsa.sides,
+                       perturbation=spsa.perturbation, stability=spsa.stability or 0.0,
+                       lr_min=spsa.lr_min, **common)
 
 
 def _spall(config) -> bool:
@@ -38,7 +37,7 @@ ENTRY = Learner(
     name="ctop", label="cTOP",
     card="cTOP (Bharadwaj, Lakshminarayan, Ravindran): TOP-TD3 whose optimism beta is "
          "learned online by one-sided SPSA",
-    controller=controller, critic="top", optimism="spsa",
+    controller=controller, critic="top", optimism="spsa", options=SpsaOptions,
     reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS, **BETA_BAR_READS,
            **dict.fromkeys(("feedback_window", "spsa_lr", "spsa_c", "spsa_schedule",
                             "spsa_sides")),

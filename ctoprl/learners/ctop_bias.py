@@ -4,20 +4,20 @@ from the critics' mean against the observed returns."""
 from __future__ import annotations
 
 from ..algo.controllers import BiasController
-from ..config_values import beta_bound, parse_beta_init
 from ..errors import ConfigError
+from ..options import BetaInit, BiasOptions
 from .common import ALPHA_LR, BETA_BAR_READS, TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
-def controller(config, rng) -> BiasController:
-    return BiasController(lr=config.bias_lr, beta_init=parse_beta_init(config.beta_init)[1],
-                          beta_min=beta_bound(config.beta_min),
-                          beta_max=beta_bound(config.beta_max))
+def controller(run, rng) -> BiasController:
+    bias: BiasOptions = run.controller
+    return BiasController(lr=bias.lr, beta_init=bias.beta_init.low,
+                          beta_min=bias.bounds.low, beta_max=bias.bounds.high)
 
 
 def check(config) -> None:
-    if parse_beta_init(config.beta_init)[0] == "uniform":
+    if BetaInit.parse(config.beta_init).drawn:
         raise ConfigError(f"--beta-init of ctop-bias must be a number, got {config.beta_init!r}")
     if not config.soft_target or config.alpha_lr != ALPHA_LR:  # SPEC 9.3
         raise ConfigError("ctop-bias is a TD3-family learner: its bias-calibrated beta is not "
@@ -30,7 +30,7 @@ ENTRY = Learner(
     name="ctop-bias", label="cTOP-bias",
     card="ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose optimism beta moves towards an "
          "unbiased critic, from the critics' mean against the observed returns",
-    controller=controller, critic="top", optimism="bias",
+    controller=controller, critic="top", optimism="bias", options=BiasOptions,
     reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS, **BETA_BAR_READS, "bias_lr": None},
     defaults=dict(TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"),
     report=ReportStyle(figure="beta"), check=check)

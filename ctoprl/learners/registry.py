@@ -44,16 +44,18 @@ class ReportStyle:
 class Learner:
     """One learner: what the package asks of it, in one place.
 
-    ``controller(config, rng)`` builds an agent's optimism controller from its resolved
-    config and the generator every controller draws from. ``reads`` names the options
-    that only some learners read, each with the condition (on the resolved config) under
-    which this one reads it (None: always); an option no entry names is read by all.
-    ``defaults`` fill the config's unset (None) fields. ``spec(config, obs_dim, act_dim)``,
-    where given, builds the learner's spec in place of its family's (a learner with an
+    ``controller(run, rng)`` builds an agent's optimism controller from its run's typed
+    options (a :class:`ctoprl.options.RunOptions`, whose ``controller`` is the part named
+    by ``options``, a :class:`ctoprl.options.Part` such as ``SpsaOptions``, or None) and
+    the generator every controller draws from. ``reads`` names the options that only some
+    learners read, each with the condition (on the resolved config) under which this one
+    reads it (None: always); an option no entry names is read by all. ``defaults`` fill
+    the config's unset (None) fields. ``spec(run, obs_dim, act_dim)``, where given, builds
+    the learner's spec from its typed options in place of its family's (a learner with an
     update or networks of its own, such as SAC's Gaussian actor: ``family`` names the
     update builder and stack kind that train it, and agents share a stack only within one
-    family and critic kind). ``check(config)`` refuses, in one line, a resolved config
-    this learner cannot train.
+    family and critic kind). ``check(config)`` refuses, in one line, a resolved (flat)
+    config this learner cannot train.
     """
 
     name: str
@@ -68,6 +70,7 @@ class Learner:
     report: ReportStyle = ReportStyle()
     spec: Callable[[Any, int, int], Any] | None = None
     check: Callable[[Any], None] | None = None
+    options: type | None = None  # the part of ctoprl.options its controller reads
 
     def __post_init__(self) -> None:
         if self.critic not in CRITICS:

@@ -6,35 +6,33 @@ from __future__ import annotations
 
 from ..algo.controllers import NoController
 from ..algo.sac import SACSpec
-from ..config_values import parse_sizes
 from .common import SAC_DEFAULTS, SAC_READS
 from .registry import Learner, ReportStyle
 
 
-def controller(config, rng) -> NoController:
+def controller(run, rng) -> NoController:
     return NoController()
 
 
-def family_spec(config, obs_dim: int, act_dim: int, top: bool) -> SACSpec:
-    """The SAC family's spec of a resolved config: scalar critics, or TOP's quantile
+def family_spec(run, obs_dim: int, act_dim: int, top: bool) -> SACSpec:
+    """The SAC family's spec of a run's typed options: scalar critics, or TOP's quantile
     critics (``top``); target entropy -act_dim."""
+    net, opt = run.networks, run.optimiser
     return SACSpec(
         kind="top" if top else "sac", obs_dim=obs_dim, act_dim=act_dim,
-        actor_hidden=parse_sizes(config.actor_hidden),
-        critic_hidden=parse_sizes(config.critic_hidden),
-        n_quantiles=config.n_quantiles if top else 1,
-        gamma=config.gamma, tau=config.tau, actor_lr=config.actor_lr,
-        critic_lr=config.critic_lr, alpha_lr=config.alpha_lr, kappa=config.kappa,
-        sigma_eps=config.sigma_eps, soft_target=bool(config.soft_target) if top else True,
-        precision=config.precision)
+        actor_hidden=net.actor_hidden, critic_hidden=net.critic_hidden,
+        n_quantiles=net.n_quantiles if top else 1,
+        gamma=opt.gamma, tau=opt.tau, actor_lr=opt.actor_lr, critic_lr=opt.critic_lr,
+        alpha_lr=opt.alpha_lr, kappa=opt.kappa, sigma_eps=opt.sigma_eps,
+        soft_target=bool(opt.soft_target) if top else True, precision=net.precision)
 
 
-def spec(config, obs_dim: int, act_dim: int) -> SACSpec:
-    return family_spec(config, obs_dim, act_dim, top=False)
+def spec(run, obs_dim: int, act_dim: int) -> SACSpec:
+    return family_spec(run, obs_dim, act_dim, top=False)
 
 
-def top_spec(config, obs_dim: int, act_dim: int) -> SACSpec:
-    return family_spec(config, obs_dim, act_dim, top=True)
+def top_spec(run, obs_dim: int, act_dim: int) -> SACSpec:
+    return family_spec(run, obs_dim, act_dim, top=True)
 
 
 ENTRY = Learner(

@@ -7,7 +7,7 @@ from .common import TD3_ACTOR_READS, TD3_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
-def controller(config, rng) -> NoController:
+def controller(run, rng) -> NoController:
     return NoController()
 
 

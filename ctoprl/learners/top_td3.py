@@ -4,21 +4,22 @@
 from __future__ import annotations
 
 from ..algo.controllers import ExpWeightsBandit
-from ..config_values import parse_arms
+from ..options import BanditOptions
 from .common import TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
-def controller(config, rng) -> ExpWeightsBandit:
-    return ExpWeightsBandit(parse_arms(config.bandit_arms), lr=config.bandit_lr,
-                            window=config.feedback_window, decay=config.bandit_decay, rng=rng)
+def controller(run, rng) -> ExpWeightsBandit:
+    bandit: BanditOptions = run.controller
+    return ExpWeightsBandit(bandit.arms, lr=bandit.lr, window=bandit.window,
+                            decay=bandit.decay, rng=rng)
 
 
 ENTRY = Learner(
     name="top-td3", label="TOP-TD3",
     card="TOP-TD3 (Moskovitz et al. 2021): TD3 with quantile critics and an optimism beta "
          "picked per episode by a bandit",
-    controller=controller, critic="top", optimism="bandit",
+    controller=controller, critic="top", optimism="bandit", options=BanditOptions,
     reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS,
            **dict.fromkeys(("bandit_arms", "bandit_lr", "bandit_decay", "feedback_window"))},
     defaults=TOP_DEFAULTS,

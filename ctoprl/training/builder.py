@@ -14,35 +14,38 @@ import numpy as np
 
 from ..algo.controllers import OptimismController
 from ..algo.learner import LearnerSpec
-from ..config import CLOCKED_BETA_INIT, TrainConfig, learner, parse_beta_init, parse_sizes
+from ..config import CLOCKED_BETA_INIT, TrainConfig, learner
+from ..options import BetaInit, RunOptions, run_options
 
 DEFAULT_EPISODE_STEPS = 1000  # H of SPEC 8.1 for an env without a time limit
+
+
+def options_of(config: TrainConfig) -> RunOptions:
+    """A resolved config's typed parts, its learner's own controller part among them."""
+    return run_options(config, learner(config.algo).options)
 
 
 def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec:
     """The shapes and the math of ``config``'s update for an env of these dimensions: the
     learner's own spec where its entry gives one, else its family's."""
-    entry = learner(config.algo)
+    entry, run = learner(config.algo), options_of(config)
     if entry.spec is not None:
-        return entry.spec(config, obs_dim, act_dim)
-    top = entry.critic == "top"
+        return entry.spec(run, obs_dim, act_dim)
+    net, opt = run.networks, run.optimiser
     return LearnerSpec(
-        kind=entry.critic,
-        obs_dim=obs_dim, act_dim=act_dim,
-        actor_hidden=parse_sizes(config.actor_hidden),
-        critic_hidden=parse_sizes(config.critic_hidden),
-        n_quantiles=config.n_quantiles if top else 1,
-        gamma=config.gamma, tau=config.tau,
-        actor_lr=config.actor_lr, critic_lr=config.critic_lr,
-        target_noise=config.target_noise, target_noise_clip=config.target_noise_clip,
-        kappa=config.kappa, sigma_eps=config.sigma_eps, precision=config.precision,
+        kind=entry.critic, obs_dim=obs_dim, act_dim=act_dim,
+        actor_hidden=net.actor_hidden, critic_hidden=net.critic_hidden,
+        n_quantiles=net.n_quantiles if entry.critic == "top" else 1,
+        gamma=opt.gamma, tau=opt.tau, actor_lr=opt.actor_lr, critic_lr=opt.critic_lr,
+        target_noise=opt.target_noise, target_noise_clip=opt.target_noise_clip,
+        kappa=opt.kappa, sigma_eps=opt.sigma_eps, precision=net.precision,
     )
 
 
 def make_controller(config: TrainConfig, rng: np.random.Generator) -> OptimismController:
     """The optimism controller of a resolved config's learner (its registry entry's
-    factory), drawing from ``rng``."""
-    return learner(config.algo).controller(config, rng)
+    factory, given the config's typed parts), drawing from ``rng``."""
+    return learner(config.algo).controller(options_of(config), rng)
 
 
 def default_stability(config: TrainConfig, episode_steps: int | None) -> float:
@@ -82,7 +85,7 @@ def no_updates_warning(config: TrainConfig) -> str | None:
 def held_draw_warning(config: TrainConfig) -> str | None:
     """The one-line warning for a drawn beta_init under spall, held through warm-up."""
     if not (config.beta_init_at_start and config.beta_init is not None
-            and parse_beta_init(config.beta_init)[0] == "uniform"):
+            and BetaInit.parse(config.beta_init).drawn):
         return None
     return (f"ctoprl: warning: --beta-init {config.beta_init} under --spsa-schedule spall "
             "draws a beta that is held, unperturbed, through the whole warm-up (SPEC 8.0); "
