@@ -14,13 +14,19 @@ lands in exactly one part.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
-from .config_values import beta_bound, parse_arms, parse_beta_init, parse_sizes, parse_tags
+from .config_values import (
+    beta_bound,
+    parse_arms,
+    parse_beta_init,
+    parse_env_kwargs,
+    parse_sizes,
+    parse_tags,
+)
 
 
 def flat(*names: str, read: Callable[..., Any] | None = None) -> Any:
@@ -63,7 +69,7 @@ def _bounds(low: float | str | None, high: float | str | None) -> Bounds:
 
 
 def _env_kwargs(text: str | dict) -> Mapping[str, Any]:
-    return MappingProxyType(dict(text) if isinstance(text, dict) else json.loads(text))
+    return MappingProxyType(parse_env_kwargs(text))
 
 
 class Part:

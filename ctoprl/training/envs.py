@@ -16,8 +16,9 @@ try:
 except (ImportError, RuntimeError):  # RuntimeError: a MUJOCO_GL that MuJoCo refuses
     mujoco = None  # (building a MuJoCo env then fails with that message, as a ConfigError)
 
-from ..config import ConfigError, TrainConfig, parse_env_kwargs
+from ..config import ConfigError, TrainConfig
 from ..errors import first_line
+from ..options import EnvOptions
 
 
 def _quiet_mujoco_deprecations() -> None:
@@ -141,7 +142,8 @@ def make_env(env_id: str, kwargs: dict[str, Any] | None = None,
 
 def config_env(config: TrainConfig) -> gym.Env:
     """The env of a config: its id with its ``env_kwargs``."""
-    return make_env(config.env, parse_env_kwargs(config.env_kwargs))
+    env = EnvOptions.of(config)
+    return make_env(env.id, dict(env.kwargs))
 
 
 def env_dims(env: gym.Env) -> tuple[int, int]:
