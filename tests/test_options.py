@@ -8,7 +8,7 @@ from dataclasses import fields
 
 import pytest
 
-from ctoprl.config import TrainConfig
+from ctoprl.config import TrainConfig, learner
 from ctoprl.options import (
     CONTROLLER_PARTS,
     OWN_FIELDS,
@@ -75,3 +75,18 @@ def test_a_learner_holds_its_own_controller_part_alone(algo, part):
     assert (type(run.controller) if run.controller is not None else None) is part
     if part is BanditOptions:
         assert run.controller.arms == (-1.0, 0.0, 0.5)
+
+
+def test_a_learner_reads_the_fields_of_its_controller_part():
+    """An entry's ``options`` part adds its fields to what the learner reads (a grid over
+    them multiplies its runs), but where ``reads`` gives a condition."""
+    spsa = set(SpsaOptions.flat_names())
+    ctop = learner("ctop")
+    ewma = ctop.read_options(TrainConfig(algo="ctop").resolved())
+    spall = ctop.read_options(TrainConfig(algo="ctop", spsa_schedule="spall").resolved())
+    assert spsa - ewma == {"spsa_stability", "spsa_lr_min", "spsa_perturbation"}
+    assert spsa - spall == {"spsa_decay", "spsa_delta_clip"}  # bernoulli Delta, no rho
+    top = learner("top-td3").read_options(TrainConfig(algo="top-td3").resolved())
+    assert set(BanditOptions.flat_names()) <= top and not (spsa - {"feedback_window"}) & top
+    bias = learner("ctop-bias").read_options(TrainConfig(algo="ctop-bias").resolved())
+    assert set(BiasOptions.flat_names()) <= bias

@@ -9,8 +9,6 @@ TOP_DEFAULTS = dict(random_steps=25_000, learning_starts=1_000,
                     actor_hidden="256,256,256", critic_hidden="256,256,256")
 # The options of TOP's quantile critics (SPEC section 3), read by every TOP learner.
 TOP_CRITIC_READS = dict.fromkeys(("n_quantiles", "kappa", "sigma_eps"))
-# A learned beta_bar's start and bounds (SPEC 4, 8.3).
-BETA_BAR_READS = dict.fromkeys(("beta_init", "beta_min", "beta_max"))
 # The TD3 family's deterministic actor: its delay and its noises (SPEC section 1), which the
 # SAC family does not read.
 TD3_ACTOR_READS = dict.fromkeys(("policy_delay", "exploration_noise", "target_noise",

@@ -7,7 +7,7 @@ from ..algo.controllers import SPSAController
 from ..algo.spsa import ClockedSPSA
 from ..errors import ConfigError
 from ..options import SpsaOptions
-from .common import BETA_BAR_READS, TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
+from .common import TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -38,10 +38,9 @@ ENTRY = Learner(
     card="cTOP (Bharadwaj, Lakshminarayan, Ravindran): TOP-TD3 whose optimism beta is "
          "learned online by one-sided SPSA",
     controller=controller, critic="top", optimism="spsa", options=SpsaOptions,
-    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS, **BETA_BAR_READS,
-           **dict.fromkeys(("feedback_window", "spsa_lr", "spsa_c", "spsa_schedule",
-                            "spsa_sides")),
-           "spsa_decay": lambda c: c.spsa_schedule == "ewma",  # rho
+    # SpsaOptions' fields (options=), read always but these: rho under ewma alone,
+    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS,
+           "spsa_decay": lambda c: c.spsa_schedule == "ewma",
            # spall's own gains and its choice of Delta (under ewma Delta is the normal)
            **dict.fromkeys(("spsa_stability", "spsa_lr_min", "spsa_perturbation"), _spall),
            "spsa_delta_clip": lambda c: c.spsa_perturbation == "normal"},

@@ -49,13 +49,14 @@ class Learner:
     by ``options``, a :class:`ctoprl.options.Part` such as ``SpsaOptions``, or None) and
     the generator every controller draws from. ``reads`` names the options that only some
     learners read, each with the condition (on the resolved config) under which this one
-    reads it (None: always); an option no entry names is read by all. ``defaults`` fill
-    the config's unset (None) fields. ``spec(run, obs_dim, act_dim)``, where given, builds
-    the learner's spec from its typed options in place of its family's (a learner with an
-    update or networks of its own, such as SAC's Gaussian actor: ``family`` names the
-    update builder and stack kind that train it, and agents share a stack only within one
-    family and critic kind). ``check(config)`` refuses, in one line, a resolved (flat)
-    config this learner cannot train.
+    reads it (None: always); an option no entry names is read by all; the fields that
+    ``options`` is read from are added (always read, unless ``reads`` gives a condition).
+    ``defaults`` fill the config's unset (None) fields. ``spec(run, obs_dim, act_dim)``,
+    where given, builds the learner's spec from its typed options in place of its
+    family's (a learner with an update or networks of its own, such as SAC's Gaussian
+    actor: ``family`` names the update builder and stack kind that train it, and agents
+    share a stack only within one family and critic kind). ``check(config)`` refuses, in
+    one line, a resolved (flat) config this learner cannot train.
     """
 
     name: str
@@ -79,7 +80,9 @@ class Learner:
             raise ValueError(f"learner {self.name!r}: optimism must be one of {OPTIMISM}")
         if self.report.figure not in FIGURES:
             raise ValueError(f"learner {self.name!r}: report figure must be one of {FIGURES}")
-        object.__setattr__(self, "reads", MappingProxyType(dict(self.reads)))
+        # what its controller's part is read from, it reads (unless ``reads`` says when)
+        own = dict.fromkeys(self.options.flat_names()) if self.options is not None else {}
+        object.__setattr__(self, "reads", MappingProxyType({**own, **self.reads}))
         object.__setattr__(self, "defaults", MappingProxyType(dict(self.defaults)))
 
     @property

@@ -14,7 +14,6 @@ ENTRY = Learner(
          "picked per episode by a bandit",
     controller=top_td3.controller, family="sac", critic="top", optimism="bandit",
     options=BanditOptions,
-    reads={**TOP_CRITIC_READS, **TOP_SAC_READS,
-           **dict.fromkeys(("bandit_arms", "bandit_lr", "bandit_decay", "feedback_window"))},
+    reads={**TOP_CRITIC_READS, **TOP_SAC_READS},  # and BanditOptions' fields
     defaults=TOP_SAC_DEFAULTS, spec=top_spec,
     report=ReportStyle(figure="arms"))

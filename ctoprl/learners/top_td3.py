@@ -20,7 +20,6 @@ ENTRY = Learner(
     card="TOP-TD3 (Moskovitz et al. 2021): TD3 with quantile critics and an optimism beta "
          "picked per episode by a bandit",
     controller=controller, critic="top", optimism="bandit", options=BanditOptions,
-    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS,
-           **dict.fromkeys(("bandit_arms", "bandit_lr", "bandit_decay", "feedback_window"))},
+    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS},  # and BanditOptions' fields
     defaults=TOP_DEFAULTS,
     report=ReportStyle(figure="arms", paper_column="top-td3", order=1))
