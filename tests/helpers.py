@@ -127,7 +127,8 @@ class ForkedCli:
         self._process.join(timeout)
         if self._process.exitcode is None:
             raise subprocess.TimeoutExpired(f"ctoprl {self._process.name}", timeout or 0)
-        out, err = ((self._logs / name).read_text(errors="replace") for name in ("out", "err"))
+        out, err = ((self._logs / name).read_text(errors="replace")  # none: killed before
+                    if (self._logs / name).exists() else "" for name in ("out", "err"))
         shutil.rmtree(self._logs, ignore_errors=True)
         return out, err
 
