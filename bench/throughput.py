@@ -40,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sbx_peers import sbx_sac_rate, sbx_td3_rate  # noqa: E402  (bench/, beside this file)
 
+from ctoprl.algo.families import is_sac  # noqa: E402
 from ctoprl.algo.networks import MLPLayout  # noqa: E402
 from ctoprl.config import ConfigError, TrainConfig, parse_sizes  # noqa: E402
 from ctoprl.hardware import describe  # noqa: E402
@@ -185,6 +186,29 @@ def run_case(name: str, configs: list[TrainConfig], processes: int, root: Path,
             "config": configs[0]}
 
 
+def profiled_update(spec, n_agents: int, batch_size: int, compile_options: dict):
+    """``(state, step)``: fresh agents of ``spec`` and ``step(state, i)``, one compiled
+    update on fixed random inputs (the TD3 family's actor every second step, SAC's every
+    step)."""
+    from ctoprl.algo.learner import init_agent_state, make_update_fn
+    from ctoprl.algo.sac import init_sac_state, make_sac_update_fn
+
+    n, b, obs_dim, act_dim = n_agents, batch_size, spec.obs_dim, spec.act_dim
+    gens = [torch.Generator().manual_seed(i) for i in range(n)]
+    batch = {"obs": torch.randn(n, b, obs_dim), "action": torch.rand(n, b, act_dim),
+             "reward": torch.randn(n, b), "next_obs": torch.randn(n, b, obs_dim),
+             "terminated": torch.zeros(n, b)}
+    beta, act_obs = torch.zeros(n), torch.randn(n, obs_dim)
+    if is_sac(spec):
+        update = make_sac_update_fn(spec, compile=True, compile_options=compile_options)
+        noise = torch.randn(n, 2, b, act_dim)
+        return init_sac_state(spec, gens), lambda s, i: update(s, batch, beta, noise, act_obs)
+    update = make_update_fn(spec, compile=True, compile_options=compile_options)
+    noise = torch.randn(n, b, act_dim)
+    return (init_agent_state(spec, gens),
+            lambda s, i: update(s, batch, beta, noise, i % 2 == 1, act_obs))
+
+
 def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
     """Where a compiled update's time goes, by kind of work, from torch.profiler.
 
@@ -196,7 +220,6 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
     import torch._inductor.config as inductor_config
     from torch.profiler import ProfilerActivity, profile
 
-    from ctoprl.algo.learner import init_agent_state, make_update_fn
     from ctoprl.training.builder import learner_spec
 
     c = config.resolved()
@@ -204,20 +227,13 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
     obs_dim, act_dim = env_dims(env)
     env.close()
     spec = learner_spec(c, obs_dim, act_dim)
-    state = init_agent_state(spec, [torch.Generator().manual_seed(i) for i in range(n_agents)])
-    b = c.batch_size
-    batch = {"obs": torch.randn(n_agents, b, obs_dim), "action": torch.rand(n_agents, b, act_dim),
-             "reward": torch.randn(n_agents, b), "next_obs": torch.randn(n_agents, b, obs_dim),
-             "terminated": torch.zeros(n_agents, b)}
-    beta, noise = torch.zeros(n_agents), torch.randn(n_agents, b, act_dim)
-    act_obs = torch.randn(n_agents, obs_dim)
     with inductor_config.patch({"cpp.enable_kernel_profile": True}):
-        update = make_update_fn(spec, compile=True, compile_options={"cpp_wrapper": False})
+        state, step = profiled_update(spec, n_agents, c.batch_size, {"cpp_wrapper": False})
         for i in range(4):
-            state, _ = update(state, batch, beta, noise, i % 2 == 1, act_obs)
+            state, _ = step(state, i)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for i in range(steps):
-            state, _ = update(state, batch, beta, noise, i % 2 == 1, act_obs)
+            state, _ = step(state, i)
     parts: collections.Counter = collections.Counter()
     kernels = []
     for event in prof.key_averages():
@@ -232,7 +248,9 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
         else:
             parts["other"] += us
     total = sum(parts.values())
-    lines = [f"{total / 1e3:.2f} ms per update (average of critic-only and actor steps)"]
+    every = ("each with an actor step" if is_sac(spec)
+             else "average of critic-only and actor steps")
+    lines = [f"{total / 1e3:.2f} ms per update ({every})"]
     lines += [f"  {name:34s} {us / 1e3:6.2f} ms  {100 * us / total:5.1f}%"
               for name, us in parts.most_common()]
     lines.append("  largest fused kernels (ms per update; Adam: 'lerp', quantile grid: 'abs'"
@@ -411,6 +429,12 @@ def main() -> None:
         if "td3" in args.cases:
             print("\nprofile of one TD3 update (compiled, 1 agent, Hopper shapes):")
             print(profile_update(bench_config(args, "td3", "Hopper-v5"), 1))
+        if "top-sac" in args.cases:
+            print("\nprofile of one TOP-SAC update (compiled, 1 agent, HalfCheetah shapes):")
+            print(profile_update(bench_config(args, "top-sac", "HalfCheetah-v5"), 1))
+        if "sac" in args.cases:
+            print("\nprofile of one SAC update (compiled, 1 agent, Hopper shapes):")
+            print(profile_update(bench_config(args, "sac", "Hopper-v5"), 1))
 
 
 if __name__ == "__main__":
