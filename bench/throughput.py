@@ -41,13 +41,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sbx_peers import sbx_sac_rate, sbx_td3_rate  # noqa: E402  (bench/, beside this file)
 
 from ctoprl.algo.families import is_sac  # noqa: E402
+from ctoprl.algo.learner import init_agent_state, make_update_fn  # noqa: E402
 from ctoprl.algo.networks import MLPLayout  # noqa: E402
+from ctoprl.algo.sac import init_sac_state, make_sac_update_fn  # noqa: E402
 from ctoprl.config import ConfigError, TrainConfig, parse_sizes  # noqa: E402
 from ctoprl.hardware import describe  # noqa: E402
 from ctoprl.learners import learner  # noqa: E402
 from ctoprl.process.device import check_precision  # noqa: E402
 from ctoprl.runs.executor import run_jobs  # noqa: E402
 from ctoprl.runs.packing import StackJob  # noqa: E402
+from ctoprl.training.builder import learner_spec  # noqa: E402
 from ctoprl.training.envs import env_dims, make_env  # noqa: E402
 
 WARMUP = 1000  # random steps == learning_starts: updates from step 1000 on
@@ -190,9 +193,6 @@ def profiled_update(spec, n_agents: int, batch_size: int, compile_options: dict)
     """``(state, step)``: fresh agents of ``spec`` and ``step(state, i)``, one compiled
     update on fixed random inputs (the TD3 family's actor every second step, SAC's every
     step)."""
-    from ctoprl.algo.learner import init_agent_state, make_update_fn
-    from ctoprl.algo.sac import init_sac_state, make_sac_update_fn
-
     n, b, obs_dim, act_dim = n_agents, batch_size, spec.obs_dim, spec.act_dim
     gens = [torch.Generator().manual_seed(i) for i in range(n)]
     batch = {"obs": torch.randn(n, b, obs_dim), "action": torch.rand(n, b, act_dim),
@@ -219,8 +219,6 @@ def profile_update(config: TrainConfig, n_agents: int, steps: int = 60) -> str:
 
     import torch._inductor.config as inductor_config
     from torch.profiler import ProfilerActivity, profile
-
-    from ctoprl.training.builder import learner_spec
 
     c = config.resolved()
     env = make_env(c.env)

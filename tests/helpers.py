@@ -22,6 +22,7 @@ import ctoprl
 from ctoprl.cli import main
 from ctoprl.config import TrainConfig
 from ctoprl.runs.api import train
+from ctoprl.runs.workers import worker_context
 from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.evaluate import evaluate_policy
 from ctoprl.trained.saved import load_model
@@ -107,8 +108,6 @@ class ForkedCli:
 
     def __init__(self, args: list[str], env: dict[str, str] | None = None,
                  logs: Path | None = None) -> None:
-        from ctoprl.runs.workers import worker_context
-
         self._logs = Path(tempfile.mkdtemp(prefix="ctoprl-forked-", dir=logs))
         env = pythonpath_env() if env is None else env
         self._process = worker_context().Process(
