@@ -20,12 +20,13 @@ import torch
 
 import ctoprl
 from ctoprl.cli import main
-from ctoprl.config import TrainConfig
+from ctoprl.config import TrainConfig, learner
 from ctoprl.runs.api import train
 from ctoprl.runs.workers import worker_context
 from ctoprl.storage.runfolder import read_status
 from ctoprl.trained.evaluate import evaluate_policy
 from ctoprl.trained.saved import load_model
+from ctoprl.training.builder import learner_spec
 from ctoprl.training.envs import make_env
 from ctoprl.training.seeding import eval_seed
 
@@ -66,6 +67,29 @@ HOPPER_CTOP_300 = [
     "--actor-hidden", "8", "--critic-hidden", "8", "--n-quantiles", "3",
     "--eval-every", "150", "--eval-episodes", "2", "--checkpoint-every", "150",
     "--no-compile", "--threads", "1", "--no-progress"]
+
+# --------------------------------------------------------------------------- compiled tests
+# Every compiled test of a family uses one configuration (Pendulum-v1's shapes, 64-unit
+# networks, batch 128: the learning tests'), so that a run of the suite compiles each of
+# its update graphs (a kind, a number of agents; with or without the actor step) once,
+# cold (~10-20 s each on 2 cores); every other test that makes the same graph loads it
+# from inductor's cache (TORCHINDUCTOR_CACHE_DIR: ~1-3 s). tests/test_compiled.py's bf16
+# graph stays its own.
+COMPILED_TD3 = {"env": "Pendulum-v1", "actor_hidden": "64,64", "critic_hidden": "64,64",
+                "batch_size": 128, "n_quantiles": 25, "actor_lr": 1e-3, "critic_lr": 1e-3,
+                "gamma": 0.98, "compile": True}
+COMPILED_SAC = {"env": "Pendulum-v1", "actor_hidden": "64,64", "critic_hidden": "64,64",
+                "batch_size": 128, "n_quantiles": 10, "actor_lr": 1e-3, "critic_lr": 1e-3,
+                "alpha_lr": 1e-3, "compile": True}
+COMPILED_OBS, COMPILED_ACT = 3, 1  # Pendulum-v1's
+
+
+def compiled_spec(algo: str):
+    """The update spec a run of ``algo`` under its family's compiled configuration has."""
+    options = COMPILED_TD3 if learner(algo).family == "td3" else COMPILED_SAC
+    config = TrainConfig(algo=algo, **options).resolved()
+    return learner_spec(config, COMPILED_OBS, COMPILED_ACT)
+
 
 # TrainConfig options. HOPPER_RESUME: Hopper-v5, 600 steps, 8-unit networks, batch 8,
 # eager updates, one thread, a checkpoint every 200 (tests/test_checkpoint*.py).

@@ -27,11 +27,8 @@ from ctoprl.storage.runfolder import pid_alive, read_status
 from ctoprl.training.envs import make_env
 from ctoprl.training.snapshot import restore_env
 from ctoprl.training.trainer import Trainer
-from tests.helpers import HOPPER_RESUME as OPTIONS
-from tests.helpers import RESUME_EVERY as EVERY
-from tests.helpers import RESUME_MULTI as MULTI
-from tests.helpers import RESUME_TOTAL as TOTAL
 from tests.helpers import (
+    COMPILED_TD3,
     ForkedCli,
     assert_same_model,
     assert_same_run,
@@ -41,6 +38,10 @@ from tests.helpers import (
     rows_after,
     signal_after,
 )
+from tests.helpers import HOPPER_RESUME as OPTIONS
+from tests.helpers import RESUME_EVERY as EVERY
+from tests.helpers import RESUME_MULTI as MULTI
+from tests.helpers import RESUME_TOTAL as TOTAL
 from tests.helpers import resume_config as config
 
 
@@ -272,8 +273,10 @@ def test_compiled_stack_resumes_identically(tmp_path):
     """With the compiled update too (inductor kernels, the C++ wrapper, the next action
     computed inside the update and saved in the checkpoint), a cTOP + TOP-TD3 stack
     resumed from its step-400 checkpoint repeats the uninterrupted stack (the kills of
-    tests/test_faults.py run eager: where a kill lands does not depend on the update)."""
-    configs = [config(algo, compile=True, eval_every=EVERY) for algo in ("ctop", "top-td3")]
+    tests/test_faults.py run eager: where a kill lands does not depend on the update). On
+    Pendulum-v1 with COMPILED_TD3's networks and batch: the graphs the suite compiles once."""
+    configs = [config(algo, **COMPILED_TD3, random_steps=200, learning_starts=200,
+                      eval_every=EVERY) for algo in ("ctop", "top-td3")]
     ref, run = tmp_path / "ref", tmp_path / "run"
     train_group(configs, [ref / c.algo for c in configs], progress=False, tensorboard=False,
                 write_plots=False)

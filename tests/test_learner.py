@@ -29,6 +29,7 @@ from ctoprl.algo.learner import (
 )
 from ctoprl.algo.losses import belief
 from ctoprl.config import TrainConfig
+from tests.helpers import COMPILED_ACT, COMPILED_OBS, COMPILED_TD3, compiled_spec
 
 OBS, ACT, B = 3, 2, 4
 
@@ -54,19 +55,21 @@ def make_state(spec: LearnerSpec, seeds=(0,)) -> dict:
     return init_agent_state(spec, [torch.Generator().manual_seed(s) for s in seeds])
 
 
-def make_batch(n: int, seed: int) -> dict[str, torch.Tensor]:
+def make_batch(n: int, seed: int, b: int = B, obs: int = OBS,
+               act: int = ACT) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    return {"obs": torch.randn(n, B, OBS, generator=g),
-            "action": torch.rand(n, B, ACT, generator=g) * 2 - 1,
-            "reward": torch.randn(n, B, generator=g),
-            "next_obs": torch.randn(n, B, OBS, generator=g),
-            # one terminal transition per agent: its target must not bootstrap
-            "terminated": torch.tensor([[0.0, 1.0, 0.0, 0.0]] * n)}
+    terminated = torch.zeros(n, b)
+    terminated[:, 1] = 1.0  # one terminal transition per agent: its target must not bootstrap
+    return {"obs": torch.randn(n, b, obs, generator=g),
+            "action": torch.rand(n, b, act, generator=g) * 2 - 1,
+            "reward": torch.randn(n, b, generator=g),
+            "next_obs": torch.randn(n, b, obs, generator=g),
+            "terminated": terminated}
 
 
-def make_noise(n: int, seed: int) -> torch.Tensor:
+def make_noise(n: int, seed: int, b: int = B, act: int = ACT) -> torch.Tensor:
     # Large enough that the 0.5 clip of the smoothing noise is hit.
-    return torch.randn(n, B, ACT, generator=torch.Generator().manual_seed(seed)) * 3
+    return torch.randn(n, b, act, generator=torch.Generator().manual_seed(seed)) * 3
 
 
 def flat(params: list[torch.Tensor]) -> torch.Tensor:
@@ -289,10 +292,19 @@ def test_policy_delay_through_trainer(tmp_path):
 
 # --------------------------------------------------------------------------- (d) compile
 # The compiled tests (d) and (g) share one spec, one input signature (two agents, act_obs
-# given) and one compiled update: its two graphs (critic-only, with the actor) are compiled
-# once per module, a cold inductor compile each.
-COMPILED_SPEC = make_spec("top", actor_hidden=(16,), critic_hidden=(16,))
-ACT_OBS = torch.randn(2, OBS, generator=torch.Generator().manual_seed(9))
+# given) and one compiled update: a TOP-TD3 + cTOP stack's under COMPILED_TD3 (tests/helpers.py),
+# whose two graphs (critic-only, with the actor) the suite compiles once.
+COMPILED_SPEC = compiled_spec("top-td3")
+COMPILED_B = COMPILED_TD3["batch_size"]
+ACT_OBS = torch.randn(2, COMPILED_OBS, generator=torch.Generator().manual_seed(9))
+
+
+def compiled_batch(n: int, seed: int) -> dict[str, torch.Tensor]:
+    return make_batch(n, seed, COMPILED_B, COMPILED_OBS, COMPILED_ACT)
+
+
+def compiled_noise(n: int, seed: int) -> torch.Tensor:
+    return make_noise(n, seed, COMPILED_B, COMPILED_ACT)
 
 
 @pytest.fixture(scope="module")
@@ -315,7 +327,7 @@ def test_compiled_update_matches_eager(compiled_update):
     se, sc = copy.deepcopy(state), copy.deepcopy(state)
     beta = torch.tensor([-1.0, 0.3])
     for step, actor in enumerate((False, True, False)):
-        batch, noise = make_batch(2, 10 + step), make_noise(2, 20 + step)
+        batch, noise = compiled_batch(2, 10 + step), compiled_noise(2, 20 + step)
         se, me = eager(se, batch, beta, noise, actor, ACT_OBS)
         sc, mc = compiled(sc, batch, beta, noise, actor, ACT_OBS)
         for key in ("critic_loss", "q_mean", "action"):
@@ -391,13 +403,14 @@ def test_update_computes_the_next_action_as_act_fn(compile: bool, request):
     update = (request.getfixturevalue("compiled_update") if compile
               else make_update_fn(spec, compile=False))
     act = make_act_fn(spec)
-    obs = ACT_OBS
+    obs = ACT_OBS if compile else torch.randn(2, OBS, generator=torch.Generator().manual_seed(9))
     for step, actor in enumerate((False, True)):
-        batch, noise = make_batch(2, 50 + step), make_noise(2, 60 + step)
+        batch, noise = ((compiled_batch(2, 50 + step), compiled_noise(2, 60 + step)) if compile
+                        else (make_batch(2, 50 + step), make_noise(2, 60 + step)))
         before = state["actor"]
         state, metrics = update(state, batch, torch.zeros(2), noise, actor, obs)
         expected = act(state["actor"], obs)
-        assert metrics["action"].shape == (2, ACT)
+        assert metrics["action"].shape == (2, spec.act_dim)
         if compile:
             torch.testing.assert_close(metrics["action"], expected, rtol=1e-5, atol=1e-6)
         else:

@@ -34,6 +34,7 @@ from ctoprl.algo.sac import (
     squashed_sample,
     update_noise,
 )
+from tests.helpers import COMPILED_SAC, compiled_spec
 
 OBS, ACT, B = 3, 2, 5
 
@@ -58,18 +59,20 @@ def make_state(spec: SACSpec, seeds=(0,)) -> dict:
     return init_sac_state(spec, [torch.Generator().manual_seed(s) for s in seeds])
 
 
-def make_batch(n: int, seed: int) -> dict[str, torch.Tensor]:
+def make_batch(n: int, seed: int, b: int = B, obs: int = OBS,
+               act: int = ACT) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    return {"obs": torch.randn(n, B, OBS, generator=g),
-            "action": torch.rand(n, B, ACT, generator=g) * 2 - 1,
-            "reward": torch.randn(n, B, generator=g),
-            "next_obs": torch.randn(n, B, OBS, generator=g),
-            # one terminal transition per agent: its target must not bootstrap
-            "terminated": torch.tensor([[0.0, 1.0, 0.0, 0.0, 0.0]] * n)}
+    terminated = torch.zeros(n, b)
+    terminated[:, 1] = 1.0  # one terminal transition per agent: its target must not bootstrap
+    return {"obs": torch.randn(n, b, obs, generator=g),
+            "action": torch.rand(n, b, act, generator=g) * 2 - 1,
+            "reward": torch.randn(n, b, generator=g),
+            "next_obs": torch.randn(n, b, obs, generator=g),
+            "terminated": terminated}
 
 
-def make_noise(n: int, seed: int) -> torch.Tensor:
-    return update_noise([torch.Generator().manual_seed(seed + i) for i in range(n)], B, ACT)
+def make_noise(n: int, seed: int, b: int = B, act: int = ACT) -> torch.Tensor:
+    return update_noise([torch.Generator().manual_seed(seed + i) for i in range(n)], b, act)
 
 
 def flat(params: list[torch.Tensor]) -> torch.Tensor:
@@ -350,12 +353,13 @@ def compiled_updates():
     return get
 
 
-def run_updates(spec, state, betas, steps, agents, update):
-    obs = torch.randn(2, OBS, generator=torch.Generator().manual_seed(99))
+def run_updates(spec, state, betas, steps, agents, update, b: int = B):
+    obs = torch.randn(2, spec.obs_dim, generator=torch.Generator().manual_seed(99))
     metrics = None
     for step in range(steps):
-        batch = {k: v[agents] for k, v in make_batch(2, 30 + step).items()}
-        noise = make_noise(2, 40 + 2 * step)[agents]
+        batch = {k: v[agents] for k, v in
+                 make_batch(2, 30 + step, b, spec.obs_dim, spec.act_dim).items()}
+        noise = make_noise(2, 40 + 2 * step, b, spec.act_dim)[agents]
         state, metrics = update(state, batch, torch.tensor(betas)[agents], noise, obs[agents])
     return state, metrics
 
@@ -385,22 +389,23 @@ def test_stacked_agents_equal_solo_agents_bit_for_bit(kind, betas, compile, requ
     assert not torch.equal(stack["actor"][0], stack["actor"][1])
 
 
-def test_compiled_update_matches_eager_and_returns_the_next_action(compiled_updates):
-    """The TOP spec and signature (two agents) of the compiled stacking test above: the
-    same compiled update, so its graph is compiled once per module."""
-    spec = make_spec("top")
+def test_compiled_update_matches_eager_and_returns_the_next_action():
+    """A TOP-SAC + cTOP-SAC stack under COMPILED_SAC (tests/helpers.py): the graph of
+    tests/test_sac_training.py's learning test, which the suite compiles once."""
+    spec, b = compiled_spec("top-sac"), COMPILED_SAC["batch_size"]
     state = make_state(spec, seeds=(5, 6))
     se, me = run_updates(spec, state, [-1.0, 0.3], 3, [0, 1],
-                         make_sac_update_fn(spec, compile=False))
-    sc, mc = run_updates(spec, state, [-1.0, 0.3], 3, [0, 1], compiled_updates("top"))
+                         make_sac_update_fn(spec, compile=False), b)
+    sc, mc = run_updates(spec, state, [-1.0, 0.3], 3, [0, 1],
+                         make_sac_update_fn(spec, compile=True), b)
     for key in SAC_PARAM_KEYS:
         assert_close(sc[key], se[key], atol=1e-6, rtol=1e-5)
     for key in ("critic_loss", "actor_loss", "q_mean", "alpha", "entropy", "action"):
         torch.testing.assert_close(mc[key], me[key], rtol=1e-5, atol=1e-6)
     # the action for act_obs is the updated actor's deterministic action, bit for bit eager
-    obs = torch.randn(2, OBS, generator=torch.Generator().manual_seed(99))
+    obs = torch.randn(2, spec.obs_dim, generator=torch.Generator().manual_seed(99))
     assert torch.equal(me["action"], make_sac_act_fn(spec)(se["actor"], obs))
-    assert me["action"].shape == (2, ACT)
+    assert me["action"].shape == (2, spec.act_dim)
 
 
 def test_select_agents_and_the_bias_diagnostic():

@@ -34,6 +34,7 @@ from ctoprl.training.builder import learner_spec, make_controller, resolve_at_st
 from ctoprl.training.envs import make_env
 from ctoprl.training.evaluation import evaluate_policies
 from tests.helpers import (
+    COMPILED_SAC,
     ForkedCli,
     assert_same_model,
     assert_same_run,
@@ -294,23 +295,22 @@ def test_evaluate_and_export_act_as_the_run_did(tmp_path, capsys):
 
 # --------------------------------------------------------------------------- learning
 # Pendulum-v1 from a random policy's ~-1200 to above -600 in 5,000 env steps (1,000 random),
-# with 64-unit networks and lr 1e-3 (rl-zoo's Pendulum rate); measured on 2 shared cores:
-# SAC -246, TOP-SAC -374, cTOP-SAC -242 at step 5,000. Broken on purpose, the test fails
-# (issue 25 item 4; measured, not kept): the temperature's gradient sign flipped (alpha grows
-# to ~35 by step 5,000) ends SAC at -1,434, TOP-SAC -1,426, cTOP-SAC -1,427 (no evaluation
-# above -1,107); the actor loss without its entropy term (alpha log pi dropped) ends them at
-# -1,493, -1,499 and -1,426 (none above -1,157).
-LEARN = dict(env="Pendulum-v1", seed=0, total_steps=5000, random_steps=1000,
-             learning_starts=1000, batch_size=128, actor_hidden="64,64",
-             critic_hidden="64,64", n_quantiles=10, compile=False, actor_lr=1e-3,
-             critic_lr=1e-3, alpha_lr=1e-3, eval_every=1000, eval_episodes=5, threads=1,
-             log_every=1000)
+# with 64-unit networks and lr 1e-3 (rl-zoo's Pendulum rate), compiled: COMPILED_SAC
+# (tests/helpers.py), whose graphs the suite compiles once. Measured: SAC -246, TOP-SAC -246,
+# cTOP-SAC -353 at step 5,000 (eager, before: -246, -374, -242). Broken on purpose, the test
+# fails (issue 25 item 4; measured, not kept): compiled, the temperature's gradient sign
+# flipped ends SAC at -1,447, TOP-SAC -1,432, cTOP-SAC -1,430 (no evaluation above -1,105);
+# eager, the same break ended them at -1,434, -1,426, -1,427, and the actor loss without its
+# entropy term (alpha log pi dropped) at -1,493, -1,499 and -1,426 (none above -1,157).
+LEARN = dict(COMPILED_SAC, seed=0, total_steps=5000, random_steps=1000, learning_starts=1000,
+             eval_every=1000, eval_episodes=5, threads=1, log_every=1000)
 LEARNED = -600.0
 
 
 @pytest.mark.slow
 def test_each_learner_learns_pendulum(tmp_path):
-    """~3 minutes on 2 cores: SAC alone, then TOP-SAC and cTOP-SAC in one stack."""
+    """SAC alone, then TOP-SAC and cTOP-SAC in one stack: ~45 s on 2 cores with a cold
+    inductor cache, ~20 s warm."""
     quiet_train(TrainConfig(algo="sac", **LEARN), tmp_path / "sac")
     train_group([TrainConfig(algo="top-sac", **LEARN), TrainConfig(algo="ctop-sac", **LEARN)],
                 [tmp_path / "top-sac", tmp_path / "ctop-sac"], progress=False,

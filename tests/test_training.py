@@ -19,7 +19,7 @@ from ctoprl.runs.api import train, train_group
 from ctoprl.trained.saved import load_model
 from ctoprl.training.seeding import agent_seeds
 from ctoprl.training.trainer import Trainer
-from tests.helpers import evaluate_saved
+from tests.helpers import COMPILED_TD3, evaluate_saved
 
 EPISODE_LEN = 5
 BF16_EMULATED = (f"bf16 matmuls are emulated on this CPU ({cpu_info().lacks()}): ~45x "
@@ -330,9 +330,10 @@ def test_episode_beta_column(tmp_path, algo):
 # scores -1607 -1645 -1651 -1720 -1777 at 1.6k ... 8k. cTOP seed 3: -256 -843 -563 -153
 # (it clears -400 at 10k, not at 8k), so TOP-TD3 + cTOP keep 10k.
 LEARN_STEPS = {"td3": 8000, "top-td3+ctop": 10_000}
-LEARN = dict(actor_hidden="64,64", critic_hidden="64,64", batch_size=128, compile=True,
-             n_quantiles=25, actor_lr=1e-3, critic_lr=1e-3, gamma=0.98, eval_every=2000,
-             eval_episodes=5, threads=1, random_steps=1000, learning_starts=1000)
+# The networks, batch and rates are COMPILED_TD3 (tests/helpers.py): the compiled tests'
+# one configuration, whose update graphs the suite compiles once.
+LEARN = dict(COMPILED_TD3, eval_every=2000, eval_episodes=5, threads=1, random_steps=1000,
+             learning_starts=1000)
 
 
 @pytest.mark.slow
@@ -341,7 +342,7 @@ def test_learns_pendulum(tmp_path, algos):
     """TOP-TD3 and cTOP learn as one stack (one process, one 2-agent update graph: a
     member of a stack equals its solo run bit for bit, tests/test_groups.py), TD3 alone."""
     steps = LEARN_STEPS["+".join(algos)]
-    configs = [TrainConfig(algo=a, env="Pendulum-v1", seed=0, total_steps=steps,
+    configs = [TrainConfig(algo=a, seed=0, total_steps=steps,
                            **{**LEARN, "eval_every": steps // 5}) for a in algos]
     results = train_group(configs, [tmp_path / a for a in algos], progress=False,
                           tensorboard=False, write_plots=False)
@@ -365,7 +366,7 @@ def test_bf16_learns_like_f32(tmp_path):
     """Three cTOP seeds, trained as one stack, in f32 and in bf16 reach the same band."""
     finals = {}
     for precision in ("f32", "bf16"):
-        configs = [TrainConfig(algo="ctop", env="Pendulum-v1", seed=s, total_steps=10_000,
+        configs = [TrainConfig(algo="ctop", seed=s, total_steps=10_000,
                                precision=precision, **LEARN) for s in (0, 1, 2)]
         dirs = [tmp_path / precision / str(s) for s in (0, 1, 2)]
         train_group(configs, dirs, progress=False, tensorboard=False)
