@@ -27,6 +27,7 @@ from typing import Any
 import torch
 
 from . import losses
+from .autodiff import grad_with_aux
 from .compiled import DirectCompiled
 from .networks import MLPLayout, Params, init_mlp, mlp_forward, stack_params
 
@@ -308,12 +309,12 @@ def make_update_fn(spec: LearnerSpec, compile: bool = True,
                    "critic_target": critic_layout.unflatten(state["critic_target"])}
         # Agents are independent, so the gradient of the summed loss w.r.t. one
         # agent's parameters is that agent's own gradient.
-        critic_grads, (critic_loss, q_mean) = torch.func.grad(critic_objective, has_aux=True)(
+        critic_grads, (critic_loss, q_mean) = grad_with_aux(critic_objective, compile)(
             critic_layout.unflatten(state["critic"]), targets, batch, beta, noise)
         new["critic"], new["critic_m"], new["critic_v"] = adam_layers(
             critic_layout, state, "critic", critic_grads, adam[0], adam[1])
         if update_actor:
-            actor_grads, actor_loss = torch.func.grad(actor_objective, has_aux=True)(
+            actor_grads, actor_loss = grad_with_aux(actor_objective, compile)(
                 actor_layout.unflatten(state["actor"]), critic_layout.unflatten(new["critic"]),
                 batch, beta)
             new["actor"], new["actor_m"], new["actor_v"] = adam_layers(

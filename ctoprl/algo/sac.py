@@ -32,6 +32,7 @@ from typing import Any
 import torch
 
 from . import losses
+from .autodiff import grad_with_aux
 from .compiled import DirectCompiled
 from .learner import (
     BATCH_KEYS,
@@ -293,11 +294,13 @@ def adam_layers(layout: MLPLayout, state: AgentState, key: str, grads: Params,
 
 def sac_tensor_update(spec: SACSpec, state: AgentState, batch: dict[str, torch.Tensor],
                       beta: torch.Tensor, noise: torch.Tensor, adam: torch.Tensor,
-                      act_obs: torch.Tensor | None) -> tuple[AgentState, dict[str, Any]]:
+                      act_obs: torch.Tensor | None,
+                      traced: bool = True) -> tuple[AgentState, dict[str, Any]]:
     """The tensor math of one update, SPEC 9.1's six steps; ``adam`` holds
-    :func:`~ctoprl.algo.learner.adam_scalars` of the critic, actor and temperature steps.
-    Agents are independent, so the gradient of the summed loss w.r.t. one agent's
-    parameters is that agent's own."""
+    :func:`~ctoprl.algo.learner.adam_scalars` of the critic, actor and temperature steps;
+    ``traced``: compiled (see :func:`~ctoprl.algo.autodiff.grad_with_aux`). Agents are
+    independent, so the gradient of the summed loss w.r.t. one agent's parameters is that
+    agent's own."""
     new = dict(state)
     al, cl = spec.actor_layout, spec.critic_layout
     actor = al.unflatten(state["actor"])
@@ -316,13 +319,13 @@ def sac_tensor_update(spec: SACSpec, state: AgentState, batch: dict[str, torch.T
     y = soft_target(spec, actor, cl.unflatten(state["critic_target"]), batch, alpha, beta,
                     noise[:, 1])
     # 4. the critics' step
-    critic_grads, (critic_loss, q_mean) = torch.func.grad(critic_objective, has_aux=True)(
+    critic_grads, (critic_loss, q_mean) = grad_with_aux(critic_objective, traced)(
         cl.unflatten(state["critic"]), y)
     new["critic"], new["critic_m"], new["critic_v"] = adam_layers(
         cl, state, "critic", critic_grads, adam[0], adam[1])
     # 1 and 5. a_pi and log pi of the batch's states (the actor before its step: the same
     # values step 1 computes), the actor's loss against the just-stepped critics
-    actor_grads, (actor_loss, logp) = torch.func.grad(actor_objective, has_aux=True)(
+    actor_grads, (actor_loss, logp) = grad_with_aux(actor_objective, traced)(
         actor, [p.detach() for p in cl.unflatten(new["critic"])])
     new["actor"], new["actor_m"], new["actor_v"] = adam_layers(
         al, state, "actor", actor_grads, adam[2], adam[3])
@@ -368,7 +371,8 @@ def make_sac_update_fn(spec: SACSpec, compile: bool = True,
         state = dict(zip(SAC_PARAM_KEYS, inputs[:n_state]))
         batch = dict(zip(BATCH_KEYS, inputs[n_state:n_state + n_batch]))
         beta, noise, adam, act_obs = inputs[n_state + n_batch:]
-        new, metrics = sac_tensor_update(spec, state, batch, beta, noise, adam, act_obs)
+        new, metrics = sac_tensor_update(spec, state, batch, beta, noise, adam, act_obs,
+                                         traced=compile)
         return {**new, **{f"metric/{k}": v for k, v in metrics.items()}}
 
     if compile:
