@@ -40,10 +40,11 @@ def pytest_configure(config):
 # ``--dist loadfile --no-loadscope-reorder`` (``make test``) pytest-xdist hands files to the
 # workers in collection order, one at a time as each runs dry: the long ones start first and
 # the workers end together (longest-processing-time first), where xdist's own order (most
-# tests first) left one worker idle for the last minute. ``make test-random`` keeps its
-# random order.
+# tests first) left one worker idle for the last minute. test_training.py's learning tests
+# come before the other compiled tests, which load their graphs (tests/helpers.py's
+# COMPILED_TD3) from the cache. ``make test-random`` keeps its random order.
 HEAVY_FIRST = (
-    "test_sweep.py", "test_faults.py", "test_sac_training.py", "test_training.py",
+    "test_sweep.py", "test_faults.py", "test_training.py", "test_sac_training.py",
     "test_checkpoint.py", "test_sac_math.py", "test_compiled.py", "test_progress.py",
     "test_dmc.py", "test_wandb.py", "test_learner.py", "test_video.py", "test_grid_axes.py",
     "test_stack_policy.py", "test_spsa_variants.py",
