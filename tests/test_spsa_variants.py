@@ -25,12 +25,14 @@ from ctoprl.cli.options import config_from_args
 from ctoprl.config import NO_BOUND, TrainConfig
 from ctoprl.report import figures
 from ctoprl.report.load import load_run
+from ctoprl.runs import resume
 from ctoprl.runs.api import train_group
+from ctoprl.runs.packing import StackJob
 from ctoprl.runs.resume import classify_run
 from ctoprl.storage import checkpoints as ckpt
 from ctoprl.storage.files import KILL_AT_ENV
 from ctoprl.training.builder import default_stability, make_controller, resolve_at_start
-from ctoprl.training.envs import make_env
+from ctoprl.training.envs import config_episode_limit, make_env
 from ctoprl.training.seeding import agent_seeds
 
 from .helpers import (
@@ -223,6 +225,27 @@ def test_stability_default_from_the_env_step_budget():
     assert default_stability(cfg, None) == 97.5  # no time limit: H = 1000
 
 
+def test_the_planner_resolves_a_and_beta_init_for_a_new_run_once(tmp_path, monkeypatch):
+    """Hopper-v5 under spall, 1M steps: the plan's config holds A = 97.5 and beta_init 0
+    before any worker starts (what config.json then keeps); the env is made once for the
+    two seeds, and not at all for an ewma run or a spall run whose A is given."""
+    made = []
+    monkeypatch.setattr(resume, "config_episode_limit",
+                        lambda c: made.append(c.seed) or config_episode_limit(c))
+    spall = [TrainConfig(algo="ctop", env="Hopper-v5", spsa_schedule="spall", seed=s).resolved()
+             for s in (0, 1)]
+    dirs = [tmp_path / str(s) for s in (0, 1)]
+    runs, jobs = resume.plan_runs([StackJob(spall, dirs, 1)])
+    assert [(r.config.spsa_stability, r.config.beta_init) for r in runs.values()] == [
+        (97.5, "0"), (97.5, "0")]
+    assert [c.spsa_stability for c in jobs[0].configs] == [97.5, 97.5] and made == [0]
+    others = [TrainConfig(algo="ctop", env="Hopper-v5").resolved(),
+              replace(spall[0], spsa_stability=3.0)]
+    runs, _ = resume.plan_runs([StackJob([c], [tmp_path / f"o{i}"], 1)
+                                for i, c in enumerate(others)])
+    assert [r.config.spsa_stability for r in runs.values()] == [None, 3.0] and made == [0]
+
+
 def test_an_extended_spall_run_keeps_its_resolved_a(two_sided, tmp_path):
     """300 -> 400 total steps: A stays 0.5 (the budget would now give 0.7), by the API and
     by the sweep's resume decision."""
@@ -230,6 +253,8 @@ def test_an_extended_spall_run_keeps_its_resolved_a(two_sided, tmp_path):
     longer = TrainConfig(**dict(SPALL_2, total_steps=400))
     decision = classify_run(longer.resolved(), run)
     assert decision.disposition == "resume" and decision.config.spsa_stability == 0.5
+    runs, _ = resume.plan_runs([StackJob([longer.resolved()], [run], 1)])
+    assert runs[run].config.spsa_stability == 0.5
     quiet_train(longer, run, resume=True)
     assert saved(run)["spsa_stability"] == 0.5 and saved(run)["total_steps"] == 400
     eps = rows(run / "episodes.csv")

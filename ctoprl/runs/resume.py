@@ -49,6 +49,8 @@ from ..storage.checkpoints import (
 from ..storage.files import read_json
 from ..storage.names import CONFIG_FILE
 from ..storage.runfolder import RunState, is_run_dir, read_status, running_elsewhere
+from ..training.builder import needs_env_values, resolve_from_env
+from ..training.envs import config_episode_limit
 from .manifest import run_configs, write_manifest
 from .packing import Disposition, StackJob, make_jobs
 
@@ -197,7 +199,23 @@ def plan_runs(canonical: list[StackJob], overwrite: bool = False, threads: int |
     (:func:`plan_stacks`)."""
     runs = {d: classify_run(c, d, overwrite, resume_failed) for j in canonical
             for c, d in zip(j.configs, j.run_dirs)}
+    limits: dict[tuple, int | None] = {}
+    for decision in runs.values():
+        if decision.disposition in (Disposition.NEW, Disposition.REDO):
+            decision.config = resolve_new(decision.config, limits)
     return runs, plan_stacks(canonical, runs, threads)
+
+
+def resolve_new(config: TrainConfig, limits: dict[tuple, int | None]) -> TrainConfig:
+    """A run trained from scratch with the values its env decides filled in
+    (:func:`~ctoprl.training.builder.resolve_from_env`), its env made only where one is
+    unset, once per env and kwargs (``limits`` keeps their episode limits)."""
+    if not needs_env_values(config):
+        return resolve_from_env(config, None)
+    key = (config.env, config.env_kwargs)
+    if key not in limits:
+        limits[key] = config_episode_limit(config)
+    return resolve_from_env(config, limits[key])
 
 
 def resume_jobs(run_dir: Path, changes: dict, processes: int | None = None

@@ -17,9 +17,10 @@ import torch
 
 from ..algo.controllers import OptimismController
 from ..config import TrainConfig
+from ..options import RunOptions
 from ..storage.logs import RunLogger
 from ..storage.runfolder import RunState
-from .builder import make_controller, resolve_at_start
+from .builder import make_controller, options_of, resolve_at_start
 from .envs import ActionScaler, config_env
 from .seeding import agent_seeds, env_rng_state, reset_seeded
 
@@ -60,6 +61,12 @@ class Agent:
     env_actions: list = field(default_factory=list)
     # The replay chunks on disk that hold this agent's buffer: [(first, end), ...].
     replay_chunks: list = field(default_factory=list)
+    # The config in typed parts (ctoprl.options): what the agent reads; ``config`` is the
+    # flat form that config.json keeps.
+    options: RunOptions = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.options = options_of(self.config)
 
     # -- the episode --
     def begin(self) -> None:
@@ -72,7 +79,7 @@ class Agent:
     def begin_controller_episode(self, start_step: int) -> None:
         """The beta of the episode that starts at env step ``start_step``; it counts for the
         learning clock (SPEC 8.0) once the random warm-up is over."""
-        counted = start_step >= (self.config.random_steps or 0)
+        counted = start_step >= (self.options.schedule.random_steps or 0)
         self.beta = self.controller.begin_episode(counted)
 
     def step_env(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool] | None:
@@ -115,20 +122,24 @@ class Agent:
         self.begin_controller_episode(env_step)
 
     # -- status --
+    @property
+    def total_steps(self) -> int:
+        return self.options.schedule.total_steps
+
     def fail(self, message: str, env_step: int) -> None:
         self.active, self.outcome, self.message = False, RunState.FAILED, message
-        self.logger.status(RunState.FAILED, env_step, self.config.total_steps, message)
+        self.logger.status(RunState.FAILED, env_step, self.total_steps, message)
         print(f"ctoprl: run {self.run_dir} failed: {message}", flush=True)
 
     def stop(self, message: str, env_step: int) -> None:
         """Stopped by an evaluation hook (:mod:`ctoprl.training.hooks`): done, not failed."""
         self.active, self.outcome, self.message = False, RunState.STOPPED, message
-        self.logger.status(RunState.STOPPED, env_step, self.config.total_steps, message,
+        self.logger.status(RunState.STOPPED, env_step, self.total_steps, message,
                            last_eval=self.last_eval)
 
     def report_running(self, env_step: int, **extra: Any) -> None:
         if self.active:
-            self.logger.status(RunState.RUNNING, env_step, self.config.total_steps,
+            self.logger.status(RunState.RUNNING, env_step, self.total_steps,
                                last_eval=self.last_eval, **extra)
 
     def finish(self, state: str, message: str) -> None:
@@ -136,7 +147,7 @@ class Agent:
         errors propagate: a stopped or failed one reports them and goes on closing."""
         try:
             if self.active:
-                self.logger.status(state, self.env_step, self.config.total_steps, message,
+                self.logger.status(state, self.env_step, self.total_steps, message,
                                    last_eval=self.last_eval)
         except OSError as exc:
             if state == RunState.FINISHED:
@@ -157,8 +168,8 @@ class Agent:
             env.close()
 
     def result(self) -> dict[str, Any]:
-        return {"run_dir": str(self.run_dir), "algo": self.config.algo,
-                "seed": self.config.seed, "env": self.config.env,
+        return {"run_dir": str(self.run_dir), "algo": self.options.algo,
+                "seed": self.options.seed, "env": self.options.env.id,
                 "final_eval": self.last_eval,
                 "state": RunState.FINISHED if self.active else self.outcome or RunState.FAILED,
                 "message": self.message}
@@ -171,7 +182,7 @@ def build_agent(config: TrainConfig, run_dir: Path) -> tuple[Agent, torch.Genera
     init_gen = torch.Generator().manual_seed(seeds["init"])
     env = config_env(config)
     config = resolve_at_start(config, env)  # a no-op where the trainer resolved it
-    eval_envs = [config_env(config) for _ in range(config.eval_episodes)]
+    eval_envs = [config_env(config) for _ in range(options_of(config).schedule.eval_episodes)]
     agent = Agent(config=config, run_dir=Path(run_dir), env=env, eval_envs=eval_envs,
                   scaler=ActionScaler(env.action_space),
                   controller=make_controller(config, np.random.default_rng(seeds["controller"])),

@@ -11,6 +11,7 @@ from typing import Any
 import torch
 
 from ..config import ConfigError, TrainConfig
+from ..options import NetworkOptions, ProcessOptions
 from .trainer import Trainer
 
 
@@ -22,8 +23,8 @@ def configure_torch(config: TrainConfig) -> None:
     the CLI and the sweep's workers call this first thing. In your own process call
     :func:`torch.set_flush_denormal` at the top of the script for the same effect.
     """
-    torch.set_num_threads(config.threads or os.cpu_count() or 1)
-    torch.set_flush_denormal(config.flush_denormal)
+    torch.set_num_threads(ProcessOptions.of(config).threads or os.cpu_count() or 1)
+    torch.set_flush_denormal(NetworkOptions.of(config).flush_denormal)
 
 
 def build_trainer(configs: list[TrainConfig], run_dirs: list[Path], resume: bool = False,

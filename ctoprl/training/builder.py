@@ -16,6 +16,7 @@ from ..algo.controllers import OptimismController
 from ..algo.learner import LearnerSpec
 from ..config import CLOCKED_BETA_INIT, TrainConfig, learner
 from ..options import BetaInit, RunOptions, run_options
+from .envs import episode_limit
 
 DEFAULT_EPISODE_STEPS = 1000  # H of SPEC 8.1 for an env without a time limit
 
@@ -56,18 +57,31 @@ def default_stability(config: TrainConfig, episode_steps: int | None) -> float:
     return 0.1 * (budget / (horizon * config.spsa_sides))
 
 
-def resolve_at_start(config: TrainConfig, env) -> TrainConfig:
+def needs_env_values(config: TrainConfig) -> bool:
+    """Whether ``config`` leaves unset a value its env decides: spall's A (SPEC 8.1)."""
+    return (learner(config.algo).optimism == "spsa" and config.spsa_schedule == "spall"
+            and config.spsa_stability is None)
+
+
+def resolve_from_env(config: TrainConfig, episode_steps: int | None) -> TrainConfig:
     """``config`` with the RESOLVED_AT_START fields it leaves unset filled in: spall's A
-    from ``env``'s episode limit, and its neutral beta_init (SPEC 8.0). Done once, where a
-    run starts; the values go into config.json and a resume keeps them."""
+    from its env's episode limit (``episode_steps``; None: none), and its neutral
+    beta_init (SPEC 8.0). Pure. The planner (:func:`ctoprl.runs.resume.plan_runs`) calls
+    it once for each run it trains from scratch, after comparing the run with a saved
+    one: a resumed or extended run keeps the values its config.json holds."""
     changes: dict = {}
     if config.beta_init is None and config.beta_init_at_start:
         changes["beta_init"] = CLOCKED_BETA_INIT
-    spall = learner(config.algo).optimism == "spsa" and config.spsa_schedule == "spall"
-    if spall and config.spsa_stability is None:
-        limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)
-        changes["spsa_stability"] = default_stability(config, limit)
+    if needs_env_values(config):
+        changes["spsa_stability"] = default_stability(config, episode_steps)
     return dataclasses.replace(config, **changes) if changes else config
+
+
+def resolve_at_start(config: TrainConfig, env) -> TrainConfig:
+    """:func:`resolve_from_env` with ``env``'s episode limit, where a run starts: a no-op
+    for what the planner resolved (``train``, ``sweep``, the Python API's ``train``), kept
+    for a :class:`~ctoprl.training.trainer.Trainer` built directly."""
+    return resolve_from_env(config, episode_limit(env))
 
 
 def no_updates_warning(config: TrainConfig) -> str | None:

@@ -146,6 +146,20 @@ def config_env(config: TrainConfig) -> gym.Env:
     return make_env(env.id, dict(env.kwargs))
 
 
+def episode_limit(env: gym.Env) -> int | None:
+    """The episode limit of an env's registration (its TimeLimit), None if it has none."""
+    return getattr(getattr(env, "spec", None), "max_episode_steps", None)
+
+
+def config_episode_limit(config: TrainConfig) -> int | None:
+    """The episode limit of a config's env (the env made and closed again)."""
+    env = config_env(config)
+    try:
+        return episode_limit(env)
+    finally:
+        env.close()
+
+
 def env_dims(env: gym.Env) -> tuple[int, int]:
     obs_dim = int(np.prod(env.observation_space.shape))
     act_dim = int(np.prod(env.action_space.shape))

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import TrainConfig
+from ..options import HookOptions
 from ..storage.names import BEST_MODEL
 
 
@@ -87,10 +88,11 @@ class StopAtReturn:
 def builtin_callbacks(config: TrainConfig) -> list[Callback]:
     """The callbacks an agent's config asks for, in their order: the best model first."""
     callbacks: list[Callback] = []
-    if config.save_best:
+    hooks = HookOptions.of(config)
+    if hooks.save_best:
         callbacks.append(SaveBest())
-    if config.stop_at_return is not None:
-        callbacks.append(StopAtReturn(config.stop_at_return))
+    if hooks.stop_at_return is not None:
+        callbacks.append(StopAtReturn(hooks.stop_at_return))
     return callbacks
 
 

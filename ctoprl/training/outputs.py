@@ -44,7 +44,7 @@ class RunOutputs:
                                       {**self.dims, "variant": variant_record(agent.config)},
                                       self.device)
             agent.logger.tracker = start_agent_run(agent.config, agent.run_dir, self.dims, False)
-            agent.logger.status(RunState.RUNNING, 0, agent.config.total_steps)
+            agent.logger.status(RunState.RUNNING, 0, agent.total_steps)
             agent.begin()
 
     def reopen(self, step: int, positions: list[dict[str, int]]) -> None:

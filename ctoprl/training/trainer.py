@@ -42,9 +42,15 @@ from ..storage.schema import Snapshot
 from ..storage.tracking import require_tracking
 from .agent import Agent, build_agent
 from .bias import EpisodeBias
-from .builder import held_draw_warning, learner_spec, no_updates_warning, resolve_at_start
+from .builder import (
+    held_draw_warning,
+    learner_spec,
+    no_updates_warning,
+    options_of,
+    resolve_at_start,
+)
 from .checkpointer import Checkpointer
-from .envs import config_env, env_dims
+from .envs import config_env, env_dims, episode_limit
 from .evaluation import evaluate_policies
 from .hooks import Callback, Evaluation, check_callbacks, stop_reason
 from .metrics import TrainMetrics
@@ -93,14 +99,16 @@ class Trainer:
         self.resume_hint = resume_hint or (
             f"resume with ctoprl train --resume {self.run_dirs[0]}" if len(self.run_dirs) == 1
             else "resume with train_group(..., resume=True)")
-        self.c0 = self.configs[0]
-        self.device = resolve_device(self.c0.device)
-        probe = config_env(self.c0)  # checks the env id, its kwargs and its spaces
+        probe = config_env(self.configs[0])  # checks the env id, its kwargs and its spaces
         self.obs_dim, self.act_dim = env_dims(probe)
-        # spall's A, from the env's episode limit, once: config.json keeps it for a resume
+        # A no-op for a planned run (the planner resolved it); a Trainer built directly
+        # resolves spall's A from the env's episode limit here: config.json keeps it.
         self.configs = [resolve_at_start(c, probe) for c in self.configs]
         self.c0 = self.configs[0]
-        max_episode_steps = getattr(probe.spec, "max_episode_steps", None)
+        # The stack's options in typed parts: what the loop reads (its members share them).
+        self.options = options_of(self.c0)
+        self.device = resolve_device(self.options.execution.device)
+        max_episode_steps = episode_limit(probe)
         probe.close()
         for d in self.run_dirs:
             if d.exists() and not d.is_dir():
@@ -112,12 +120,14 @@ class Trainer:
             self.agents.append(agent)
             init_gens.append(init_gen)
         self.spec = learner_spec(self.c0, self.obs_dim, self.act_dim)
+        schedule = self.options.schedule
         self.stack = make_stack(self.spec, init_gens, [a.update_gen for a in self.agents],
-                                min(self.c0.buffer_size, self.c0.total_steps), self.device,
-                                compile=self.c0.compile)
+                                min(schedule.buffer_size, schedule.total_steps), self.device,
+                                compile=self.options.execution.compile)
         # The critic's bias at each episode's end (SPEC 8.3, 8.4): reads the stack only.
-        self.episode_bias = EpisodeBias(self.stack, self.c0.random_steps, self.c0.gamma,
-                                        self.c0.env, max_episode_steps)
+        self.episode_bias = EpisodeBias(self.stack, schedule.random_steps,
+                                        self.options.optimiser.gamma, self.options.env.id,
+                                        max_episode_steps)
         self.loop = LoopCounters()
         self.metrics = TrainMetrics(self.n, self.stack.extra_metrics)
         # The deterministic actions for the agents' current observations, when the last
@@ -233,7 +243,7 @@ class Trainer:
         self.outputs.reopen(step, positions)
 
     def _loop(self) -> None:
-        total = self.c0.total_steps
+        total = self.options.schedule.total_steps
         bar = self._progress_bar()
         self.metrics.start_timing()
         try:
@@ -276,13 +286,13 @@ class Trainer:
         return ended, next_obs
 
     def _actions(self, t: int) -> np.ndarray:
-        if t < self.c0.random_steps:
+        if t < self.options.schedule.random_steps:
             return np.stack([a.explore_rng.uniform(-1.0, 1.0, self.act_dim)
                              for a in self.agents]).astype(np.float32)
         # next_action: the policy at these obs as the last update computed it, or None
         return self.stack.explore(self.next_action, np.stack([a.obs for a in self.agents]),
                                   [a.explore_rng for a in self.agents],
-                                  self.c0.exploration_noise)
+                                  self.options.schedule.exploration_noise)
 
     def _step_envs(self, t: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray,
                                                               np.ndarray, list[int]]:
@@ -308,22 +318,25 @@ class Trainer:
     def _learn(self, next_obs: np.ndarray) -> None:
         """One update per env step once enough is stored (beta: the running episode's)."""
         self.next_action = None
-        if self.stack.replay.size < self.c0.learning_starts:
+        if self.stack.replay.size < self.options.schedule.learning_starts:
             return
         betas = torch.tensor([a.beta for a in self.agents], dtype=torch.float32)
-        metrics = self.stack.update(self.c0.batch_size, self.c0.policy_delay, betas, next_obs)
+        optimiser = self.options.optimiser
+        metrics = self.stack.update(optimiser.batch_size, optimiser.policy_delay, betas,
+                                    next_obs)
         self.metrics.add(metrics)
         self.next_action = self.stack.policy_cache(metrics)
 
     def _periodic(self, bar) -> None:
         """The work due at this env step: train.csv, evaluation, checkpoint, progress."""
-        c0, step, total = self.c0, self.env_step, self.c0.total_steps
+        schedule, step = self.options.schedule, self.env_step
+        total = schedule.total_steps
         self.metrics.steps += 1
-        if step % c0.log_every == 0 and self.metrics.counts[0] > 0:
+        if step % schedule.log_every == 0 and self.metrics.counts[0] > 0:
             self._log_train()
-        if step % c0.eval_every == 0 or step == total:
+        if step % schedule.eval_every == 0 or step == total:
             self._evaluate()
-        if step % c0.checkpoint_every == 0 or step == total:
+        if step % self.options.execution.checkpoint_every == 0 or step == total:
             self._checkpoint()
         if step % 100 == 0 or step == total:
             self._show_progress(bar)
@@ -389,9 +402,10 @@ class Trainer:
     def _progress_bar(self) -> ProgressDisplay | None:
         if self.display is None:
             return None
-        return ProgressDisplay(self.c0.total_steps, initial=self.env_step, unit="step",
-                               desc=f"{'+'.join(sorted({a.config.algo for a in self.agents}))}"
-                                    f" {self.c0.env}", every_s=self.display.every_s)
+        algos = "+".join(sorted({a.config.algo for a in self.agents}))
+        return ProgressDisplay(self.options.schedule.total_steps, initial=self.env_step,
+                               unit="step", desc=f"{algos} {self.options.env.id}",
+                               every_s=self.display.every_s)
 
     def _show_progress(self, bar: ProgressDisplay | None) -> None:
         """The display of this process, or the report to another's (reads counts only)."""
