@@ -84,6 +84,19 @@ COMPILED_SAC = {"env": "Pendulum-v1", "actor_hidden": "64,64", "critic_hidden": 
 COMPILED_OBS, COMPILED_ACT = 3, 1  # Pendulum-v1's
 
 
+def random_batch(n: int, seed: int, b: int, obs: int, act: int) -> dict[str, torch.Tensor]:
+    """A replay batch of ``n`` agents x ``b`` transitions drawn from ``seed``, with one
+    terminal transition per agent (its target must not bootstrap)."""
+    g = torch.Generator().manual_seed(seed)
+    terminated = torch.zeros(n, b)
+    terminated[:, 1] = 1.0
+    return {"obs": torch.randn(n, b, obs, generator=g),
+            "action": torch.rand(n, b, act, generator=g) * 2 - 1,
+            "reward": torch.randn(n, b, generator=g),
+            "next_obs": torch.randn(n, b, obs, generator=g),
+            "terminated": terminated}
+
+
 def compiled_spec(algo: str):
     """The update spec a run of ``algo`` under its family's compiled configuration has."""
     options = COMPILED_TD3 if learner(algo).family == "td3" else COMPILED_SAC

@@ -29,7 +29,7 @@ from ctoprl.algo.learner import (
 )
 from ctoprl.algo.losses import belief
 from ctoprl.config import TrainConfig
-from tests.helpers import COMPILED_ACT, COMPILED_OBS, COMPILED_TD3, compiled_spec
+from tests.helpers import COMPILED_ACT, COMPILED_OBS, COMPILED_TD3, compiled_spec, random_batch
 
 OBS, ACT, B = 3, 2, 4
 
@@ -57,14 +57,7 @@ def make_state(spec: LearnerSpec, seeds=(0,)) -> dict:
 
 def make_batch(n: int, seed: int, b: int = B, obs: int = OBS,
                act: int = ACT) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    terminated = torch.zeros(n, b)
-    terminated[:, 1] = 1.0  # one terminal transition per agent: its target must not bootstrap
-    return {"obs": torch.randn(n, b, obs, generator=g),
-            "action": torch.rand(n, b, act, generator=g) * 2 - 1,
-            "reward": torch.randn(n, b, generator=g),
-            "next_obs": torch.randn(n, b, obs, generator=g),
-            "terminated": terminated}
+    return random_batch(n, seed, b, obs, act)
 
 
 def make_noise(n: int, seed: int, b: int = B, act: int = ACT) -> torch.Tensor:
