@@ -25,6 +25,7 @@ from ctoprl.cli.options import config_from_args
 from ctoprl.config import NO_BOUND, TrainConfig
 from ctoprl.report import figures
 from ctoprl.report.load import load_run
+from ctoprl.runs import api as runs_api
 from ctoprl.runs import resume
 from ctoprl.runs.api import train_group
 from ctoprl.runs.packing import StackJob
@@ -244,6 +245,15 @@ def test_the_planner_resolves_a_and_beta_init_for_a_new_run_once(tmp_path, monke
     runs, _ = resume.plan_runs([StackJob([c], [tmp_path / f"o{i}"], 1)
                                 for i, c in enumerate(others)])
     assert [r.config.spsa_stability for r in runs.values()] == [None, 3.0] and made == [0]
+
+
+def test_the_apis_fresh_train_group_resolves_a_before_the_trainer(tmp_path, monkeypatch):
+    seen = []
+    monkeypatch.setattr(runs_api, "train_stack",
+                        lambda configs, dirs, **kw: seen.extend(configs) or [])
+    spall = TrainConfig(algo="ctop", env="Hopper-v5", spsa_schedule="spall", threads=1)
+    runs_api.train_group([spall], [tmp_path / "run"], progress=False)
+    assert [(c.spsa_stability, c.beta_init) for c in seen] == [(97.5, "0")]
 
 
 def test_an_extended_spall_run_keeps_its_resolved_a(two_sided, tmp_path):

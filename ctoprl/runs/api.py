@@ -21,7 +21,7 @@ from ..storage.checkpoints import CheckpointError, checkpoint_dir
 from ..training.api import configure_torch, train_stack
 from ..training.hooks import Callback
 from .packing import Disposition, StackJob
-from .resume import plan_runs
+from .resume import plan_runs, resolve_new
 from .workers import skipped_results
 
 
@@ -60,7 +60,9 @@ def train_group(configs: list[TrainConfig], run_dirs: Sequence[str | Path],
     run_dirs = [Path(d) for d in run_dirs]
     configure_torch(configs[0])
     with stop_on_signals():  # from here: a stop signal while the envs are built counts too
-        if not resume:
+        if not resume:  # new runs (Trainer.fresh refuses a folder holding one)
+            limits: dict = {}
+            configs = [resolve_new(c.resolved(), limits) for c in configs]
             return train_stack(configs, run_dirs, overwrite=overwrite, **options)
         return _resume(configs, run_dirs, options)
 

@@ -79,9 +79,9 @@ def resolve_from_env(config: TrainConfig, episode_steps: int | None) -> TrainCon
 
 def resolve_at_start(config: TrainConfig, env) -> TrainConfig:
     """:func:`resolve_from_env` with ``env``'s episode limit, where a run starts: a no-op
-    for what the planner resolved (``train``, ``train --resume``, ``sweep``, the Python
-    API's resume), the resolution of a fresh ``train_group`` call (which plans nothing)
-    and of a :class:`~ctoprl.training.trainer.Trainer` built directly."""
+    for what the planner or the Python API resolved (``train``, ``sweep``, ``train`` and
+    ``train_group``), the resolution of a :class:`~ctoprl.training.trainer.Trainer` built
+    directly."""
     return resolve_from_env(config, episode_limit(env))
 
 

@@ -101,8 +101,8 @@ class Trainer:
             else "resume with train_group(..., resume=True)")
         probe = config_env(self.configs[0])  # checks the env id, its kwargs and its spaces
         self.obs_dim, self.act_dim = env_dims(probe)
-        # A no-op for a planned run (the planner resolved it); a fresh train_group call or
-        # a Trainer built directly resolves spall's A from the env's episode limit here.
+        # A no-op for a planned run (the planner resolved it); a Trainer built directly
+        # resolves spall's A from the env's episode limit here: config.json keeps it.
         self.configs = [resolve_at_start(c, probe) for c in self.configs]
         self.c0 = self.configs[0]
         # The stack's options in typed parts: what the loop reads (its members share them).
