@@ -283,9 +283,9 @@ class TrainConfig:
 
     @property
     def beta_init_at_start(self) -> bool:
-        """An SPSA learner under spall: its unset beta_init is CLOCKED_BETA_INIT, resolved at
-        the run's start (ctoprl.training.builder.resolve_at_start), so a resumed run keeps
-        its own."""
+        """An SPSA learner under spall: its unset beta_init is CLOCKED_BETA_INIT, filled in
+        when a new run is planned (ctoprl.training.builder.resolve_from_env), so a resumed
+        run keeps its own."""
         return learner(self.algo).optimism == "spsa" and self.spsa_schedule == "spall"
 
     def resolved(self) -> TrainConfig:
@@ -332,7 +332,7 @@ class TrainConfig:
         parse_sizes(self.actor_hidden, "actor-hidden")
         parse_sizes(self.critic_hidden, "critic-hidden")
         parse_arms(self.bandit_arms)
-        if self.beta_init is not None:  # None: resolved where the run starts
+        if self.beta_init is not None:  # None: resolved when a new run is planned
             parse_beta_init(self.beta_init)
         entry = find_learner(self.algo)
         if entry is not None and entry.check is not None:
@@ -426,7 +426,8 @@ IDENTITY_FIELDS = tuple(n for n in field_names(*ROLES)
                         if n not in field_names(*NOT_IDENTITY_ROLES))
 
 
-# Fields a run resolves when it starts (ctoprl.training.builder.resolve_at_start) and keeps:
+# Fields resolved for a new run when it is planned (ctoprl.training.builder.resolve_from_env,
+# called by ctoprl.runs.resume.plan_runs) and kept in its config.json:
 # a config that leaves one unset takes the run's value, so an extended run keeps its A, and a
 # spall run begun before beta_init's default of 0 keeps the draw it started from.
 RESOLVED_AT_START = ("spsa_stability", "beta_init")
