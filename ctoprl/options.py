@@ -1,15 +1,16 @@
 """A resolved run config in typed parts, by role: the env, the schedule, the networks, the
-optimiser, each optimism controller's options, execution, hooks, tracking and the process.
+optimiser, each family's, critic's and optimism controller's options, execution, hooks,
+tracking and the process.
 
 :class:`~ctoprl.config.TrainConfig` stays the flat form a user writes (one field per
 command-line option, the keys of ``config.json``); :func:`run_options` reads a resolved one
 into these parts once, so that what reads a run's options gets real values: tuples for
 hidden sizes and bandit arms, a :class:`BetaInit`, :class:`Bounds` whose ``None`` is "no
 bound" (the word ``none`` is the flat form's), a mapping of env kwargs, a tuple of tags.
-A learner's :class:`RunOptions` holds only its own controller's part (its registry entry's
-``options``), not the others'. Each part's field names the flat field it is read from
-(:func:`flat`), so the mapping lives in one place and a test checks that every flat field
-lands in exactly one part.
+A learner's :class:`RunOptions` holds only its own family's, critic's and controller's
+parts (those its registry entry names), not the others'. Each part's field names the flat
+field it is read from (:func:`flat`), so the mapping lives in one place and a test checks
+that every flat field lands in exactly one part.
 """
 
 from __future__ import annotations
@@ -108,7 +109,6 @@ class ScheduleOptions(Part):
     random_steps: int = flat("random_steps")
     learning_starts: int = flat("learning_starts")
     buffer_size: int = flat("buffer_size")
-    exploration_noise: float = flat("exploration_noise")
     eval_every: int = flat("eval_every")
     eval_episodes: int = flat("eval_episodes")
     log_every: int = flat("log_every")
@@ -118,26 +118,55 @@ class ScheduleOptions(Part):
 class NetworkOptions(Part):
     actor_hidden: tuple[int, ...] = flat("actor_hidden", read=parse_sizes)
     critic_hidden: tuple[int, ...] = flat("critic_hidden", read=parse_sizes)
-    n_quantiles: int = flat("n_quantiles")
     precision: str = flat("precision")
     flush_denormal: bool = flat("flush_denormal")
 
 
 @dataclass(frozen=True)
 class OptimiserOptions(Part):
-    """The update's math: the minibatch, the discount, the rates, the targets, the losses."""
+    """What every update reads: the minibatch, the discount, the rates, the targets' rate."""
 
     batch_size: int = flat("batch_size")
     gamma: float = flat("gamma")
     tau: float = flat("tau")
     actor_lr: float = flat("actor_lr")
     critic_lr: float = flat("critic_lr")
-    alpha_lr: float = flat("alpha_lr")
+
+
+# The families' parts: what one family's update and stack read and the other's do not.
+@dataclass(frozen=True)
+class Td3Options(Part):
+    """The TD3 family's deterministic actor (SPEC section 1): its delay, the exploring
+    noise, the target policy smoothing."""
+
     policy_delay: int = flat("policy_delay")
+    exploration_noise: float = flat("exploration_noise")
     target_noise: float = flat("target_noise")
     target_noise_clip: float = flat("target_noise_clip")
+
+
+@dataclass(frozen=True)
+class SacOptions(Part):
+    """The SAC family's learned temperature (SPEC 9.1)."""
+
+    alpha_lr: float = flat("alpha_lr")
+
+
+# The critics' parts: a scalar critic reads none.
+@dataclass(frozen=True)
+class QuantileOptions(Part):
+    """TOP's quantile critics and their belief (SPEC section 3)."""
+
+    n_quantiles: int = flat("n_quantiles")
     kappa: float = flat("kappa")
     sigma_eps: float = flat("sigma_eps")
+
+
+@dataclass(frozen=True)
+class SoftQuantileOptions(QuantileOptions):
+    """The SAC family's quantile critics: TOP's, and whether their target holds the
+    entropy term (SPEC 9.2)."""
+
     soft_target: bool = flat("soft_target")
 
 
@@ -194,10 +223,20 @@ class HookOptions(Part):
 
 @dataclass(frozen=True)
 class TrackingOptions(Part):
-    wandb: bool | None = flat("wandb")
+    """Whether a run is copied to W&B, and where. ``wandb`` is decided here, once: the flat
+    form's None (neither --wandb nor --no-wandb) means on where any --wandb-* option is
+    given."""
+
+    wandb: bool = flat("wandb")
     project: str | None = flat("wandb_project")
     group: str | None = flat("wandb_group")
-    tags: tuple[str, ...] | None = flat("wandb_tags", read=parse_tags)
+    tags: tuple[str, ...] = flat("wandb_tags", read=parse_tags)
+
+    def __post_init__(self) -> None:
+        tags = tuple(self.tags or ())
+        asked = (self.project, self.group, tags) != (None, None, ())
+        object.__setattr__(self, "tags", tags)
+        object.__setattr__(self, "wandb", bool(asked if self.wandb is None else self.wandb))
 
 
 @dataclass(frozen=True)
@@ -206,9 +245,12 @@ class ProcessOptions(Part):
     allow_slow_bf16: bool = flat("allow_slow_bf16")
 
 
-# The controllers' parts: a learner's registry entry names the one it reads (``options``).
+# The learners' own parts: a learner's registry entry names the ones it reads (its
+# controller's ``options``, its ``family_options`` and its ``critic_options``).
 CONTROLLER_PARTS = (BanditOptions, SpsaOptions, BiasOptions)
-# Every part but the controllers', each read whatever the learner.
+FAMILY_PARTS = (Td3Options, SacOptions)
+CRITIC_PARTS = (QuantileOptions, SoftQuantileOptions)
+# Every other part, each read whatever the learner.
 SHARED_PARTS = {"env": EnvOptions, "schedule": ScheduleOptions, "networks": NetworkOptions,
                 "optimiser": OptimiserOptions, "execution": ExecutionOptions,
                 "hooks": HookOptions, "tracking": TrackingOptions, "process": ProcessOptions}
@@ -217,8 +259,8 @@ OWN_FIELDS = ("algo", "seed", "variant")  # who the agent is: RunOptions' own fi
 
 @dataclass(frozen=True)
 class RunOptions:
-    """One resolved run's options in parts; ``controller`` is its learner's own part (None
-    for a learner without options of its own)."""
+    """One resolved run's options in parts; ``controller``, ``family`` and ``critic`` are
+    the parts its learner names (None: it names none, as a scalar critic has no part)."""
 
     algo: str
     seed: int
@@ -227,6 +269,8 @@ class RunOptions:
     schedule: ScheduleOptions
     networks: NetworkOptions
     optimiser: OptimiserOptions
+    family: Td3Options | SacOptions | Any | None
+    critic: QuantileOptions | Any | None
     controller: BanditOptions | SpsaOptions | BiasOptions | Any | None
     execution: ExecutionOptions
     hooks: HookOptions
@@ -234,10 +278,14 @@ class RunOptions:
     process: ProcessOptions
 
 
-def run_options(config: Any, controller_part: type | None = None) -> RunOptions:
-    """A resolved config's typed parts; ``controller_part``: the part its learner reads
-    (:attr:`ctoprl.learners.Learner.options`; None: none)."""
+def run_options(config: Any, controller: type | None = None, family: type | None = None,
+                critic: type | None = None) -> RunOptions:
+    """A resolved config's typed parts; ``controller``, ``family``, ``critic``: the parts its
+    learner reads (:class:`ctoprl.learners.Learner`'s ``options``, ``family_options`` and
+    ``critic_options``; None: none)."""
     parts = {name: part.of(config) for name, part in SHARED_PARTS.items()}
-    controller = controller_part.of(config) if controller_part is not None else None
+    own = {name: part.of(config) if part is not None else None
+           for name, part in (("controller", controller), ("family", family),
+                              ("critic", critic))}
     return RunOptions(algo=config.algo, seed=config.seed, variant=config.variant,
-                      controller=controller, **parts)
+                      **parts, **own)

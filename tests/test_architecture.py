@@ -268,5 +268,8 @@ def test_the_registry_imports_nothing_above_it(edges) -> None:
     up = [f"{m} -> {t}" for m in members for t in edges[m]
           if not any(t == a or t.startswith(a + ".") for a in allowed)]
     assert not up, "\n".join(up)
+    # the registry itself: the errors and the typed parts (an entry's default family
+    # part), which read text values alone
     registry = edges["ctoprl.learners.registry"]
-    assert registry <= {"ctoprl.errors"}, registry
+    assert registry <= {"ctoprl.errors", "ctoprl.options"}, registry
+    assert edges["ctoprl.options"] <= {"ctoprl.config_values", "ctoprl.errors"}

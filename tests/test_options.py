@@ -4,34 +4,47 @@ its own controller's part alone."""
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import asdict, fields
 
 import pytest
 
+from ctoprl.algo.families import update_fields
 from ctoprl.config import TrainConfig, learner
 from ctoprl.options import (
     CONTROLLER_PARTS,
+    CRITIC_PARTS,
+    FAMILY_PARTS,
     OWN_FIELDS,
     SHARED_PARTS,
     BanditOptions,
     BetaInit,
     BiasOptions,
     Bounds,
+    QuantileOptions,
+    SacOptions,
+    SoftQuantileOptions,
     SpsaOptions,
+    Td3Options,
+    TrackingOptions,
 )
-from ctoprl.training.builder import options_of
+from ctoprl.storage.tracking import Tracking
+from ctoprl.training.builder import learner_spec, options_of
 
 
 def test_every_flat_field_has_one_home():
-    """Each TrainConfig field is read by one shared part, or by the controllers' parts
-    (an agent has one controller, so two controllers may share a field such as
-    feedback_window), or is RunOptions' own (who the agent is)."""
+    """Each TrainConfig field is read by one shared part, or by the learners' own parts
+    (an agent has one controller, one family and one critic, so two controllers may
+    share a field such as feedback_window, and SAC's quantile part extends TOP's), or is
+    RunOptions' own (who the agent is)."""
     every = [f.name for f in fields(TrainConfig)]
     shared = [n for part in SHARED_PARTS.values() for n in part.flat_names()]
-    controllers = {n for part in CONTROLLER_PARTS for n in part.flat_names()}
+    own = [{n for part in kind for n in part.flat_names()}
+           for kind in (CONTROLLER_PARTS, FAMILY_PARTS, CRITIC_PARTS)]
+    learners = set().union(*own)
     assert len(shared) == len(set(shared))  # no field in two shared parts
-    assert not set(shared) & controllers and not set(OWN_FIELDS) & (set(shared) | controllers)
-    assert sorted([*shared, *controllers, *OWN_FIELDS]) == sorted(every)
+    assert sum(map(len, own)) == len(learners)  # no field of two kinds of part
+    assert not set(shared) & learners and not set(OWN_FIELDS) & (set(shared) | learners)
+    assert sorted([*shared, *learners, *OWN_FIELDS]) == sorted(every)
 
 
 def test_the_parts_hold_typed_values():
@@ -75,6 +88,61 @@ def test_a_learner_holds_its_own_controller_part_alone(algo, part):
     assert (type(run.controller) if run.controller is not None else None) is part
     if part is BanditOptions:
         assert run.controller.arms == (-1.0, 0.0, 0.5)
+
+
+@pytest.mark.parametrize("algo, family, critic", [
+    ("td3", Td3Options, None), ("top-td3", Td3Options, QuantileOptions),
+    ("ctop", Td3Options, QuantileOptions), ("ctop-bias", Td3Options, QuantileOptions),
+    ("sac", SacOptions, None), ("top-sac", SacOptions, SoftQuantileOptions),
+    ("ctop-sac", SacOptions, SoftQuantileOptions)])
+def test_a_learner_holds_its_own_family_and_critic_parts_alone(algo, family, critic):
+    """A TD3 run holds no temperature and no quantile option; a SAC run no policy delay
+    or smoothing noise; a scalar critic no part."""
+    run = options_of(TrainConfig(algo=algo, n_quantiles=7, policy_delay=3).resolved())
+    assert type(run.family) is family
+    assert (type(run.critic) if run.critic is not None else None) is critic
+    if family is Td3Options:
+        assert (run.family.policy_delay, run.family.exploration_noise) == (3, 0.1)
+        assert not hasattr(run.family, "alpha_lr")
+    else:
+        assert run.family.alpha_lr == 3e-4 and not hasattr(run.family, "policy_delay")
+    if critic is not None:
+        assert run.critic.n_quantiles == 7 and run.critic.kappa == 1.0
+        assert hasattr(run.critic, "soft_target") == (critic is SoftQuantileOptions)
+    for part in (run.networks, run.optimiser, run.schedule):  # the shared parts: neither
+        assert not {"n_quantiles", "alpha_lr", "policy_delay", "exploration_noise"} & set(
+            vars(part))
+
+
+def test_a_scalar_critic_spec_is_compared_without_quantile_options():
+    """Resume compares a checkpoint's spec as its update reads it: a TD3 or SAC spec's
+    kappa and sigma_eps (recorded from the config before the typed parts) are not read."""
+    td3 = learner_spec(TrainConfig(algo="td3", kappa=2.0).resolved(), 3, 1)
+    assert (td3.kappa, td3.sigma_eps, td3.n_quantiles) == (1.0, 1e-4, 1)  # not read: defaults
+    saved = dict(asdict(td3), kappa=2.0, actor_hidden=[256, 256])  # an old checkpoint's
+    assert update_fields(saved) == update_fields(asdict(td3))
+    assert update_fields(dict(saved, gamma=0.9)) != update_fields(asdict(td3))
+    top = asdict(learner_spec(TrainConfig(algo="top-td3", kappa=2.0).resolved(), 3, 1))
+    assert top["kappa"] == 2.0 and update_fields(dict(top, kappa=1.0)) != update_fields(top)
+    sac = learner_spec(TrainConfig(algo="sac", kappa=2.0).resolved(), 3, 1)
+    assert (sac.kappa, sac.soft_target) == (1.0, True)
+    top_sac = learner_spec(TrainConfig(algo="top-sac", kappa=2.0, soft_target=False
+                                       ).resolved(), 3, 1)
+    assert (top_sac.kappa, top_sac.soft_target, top_sac.n_quantiles) == (2.0, False, 50)
+
+
+@pytest.mark.parametrize("wandb, project, tags, on", [
+    (None, None, None, False), (None, "p", None, True), (None, None, "a", True),
+    (True, None, None, True), (False, "p", "a", False)])
+def test_tracking_is_decided_once_on_or_off(wandb, project, tags, on):
+    """The flat form's None (neither --wandb nor --no-wandb): on where a --wandb-* option
+    is given; the typed part holds a bool and a tuple of tags."""
+    part = TrackingOptions.of(TrainConfig(wandb=wandb, wandb_project=project,
+                                          wandb_tags=tags).resolved())
+    assert part.wandb is on and part.tags == (("a",) if tags else ())
+    assert Tracking.of(TrainConfig(wandb=wandb, wandb_project=project,
+                                   wandb_tags=tags)) == (Tracking(project, None, part.tags)
+                                                         if on else None)
 
 
 def test_a_learner_reads_the_fields_of_its_controller_part():

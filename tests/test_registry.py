@@ -21,8 +21,8 @@ from ctoprl.algo.controllers import OptimismController
 from ctoprl.cli import build_parser, main
 from ctoprl.config import ConfigError, TrainConfig, stack_key
 from ctoprl.learners import Learner, ReportStyle
-from ctoprl.options import BetaInit, Part, flat
-from ctoprl.training.builder import learner_spec, make_controller
+from ctoprl.options import BetaInit, Part, QuantileOptions, Td3Options, flat
+from ctoprl.training.builder import learner_spec, make_controller, options_of
 from ctoprl.variants import inert_fields
 
 
@@ -62,7 +62,7 @@ def toy_check(config) -> None:
 TOY = Learner(
     name="toy-fixed", label="Toy-fixed", card="toy-fixed (a test's own): TOP-TD3 at a fixed beta",
     controller=toy_controller, critic="top", optimism="none", options=ToyOptions,
-    reads={"n_quantiles": None, "kappa": None, "sigma_eps": None, "beta_init": None},
+    critic_options=QuantileOptions,
     defaults=dict(random_steps=40, learning_starts=40, actor_hidden="8",
                   critic_hidden="8", beta_init="-0.5"),
     report=ReportStyle(), check=toy_check)
@@ -108,6 +108,13 @@ def test_builtin_entries_say_what_was_asked_by_name() -> None:
         TrainConfig(algo="dqn").resolved()
 
 
+def test_a_quantile_critic_without_its_part_is_refused_when_registered() -> None:
+    with pytest.raises(ValueError, match="'toy-bare': a quantile critic reads its part: "
+                                         "give critic_options"):
+        Learner(name="toy-bare", label="Toy", card="-", controller=toy_controller,
+                critic="top")
+
+
 def test_a_registered_learner_is_a_config_a_spec_and_a_controller(toy) -> None:
     config = TrainConfig(algo="toy-fixed", batch_size=8).resolved()
     assert (config.random_steps, config.actor_hidden, config.beta_init) == (40, "8", "-0.5")
@@ -115,9 +122,14 @@ def test_a_registered_learner_is_a_config_a_spec_and_a_controller(toy) -> None:
     assert (spec.kind, spec.n_quantiles, spec.actor_hidden) == ("top", 50, (8,))
     ctl = make_controller(config, np.random.default_rng(0))
     assert isinstance(ctl, FixedBeta) and ctl.begin_episode() == -0.5
-    # it reads the critic's options and beta_init; the bandit's and SPSA's are inert
+    # it reads its parts (the TD3 family's, TOP's critic's, its own beta_init); the
+    # bandit's, SPSA's and the SAC family's are inert
+    run = options_of(config)
+    assert (type(run.family), type(run.critic), run.critic.n_quantiles) == (
+        Td3Options, QuantileOptions, 50)
     inert = inert_fields(config)
-    assert "n_quantiles" not in inert and "beta_init" not in inert
+    assert not {"n_quantiles", "beta_init", "policy_delay", "target_noise"} & inert
+    assert {"alpha_lr", "soft_target"} <= inert
     assert {"bandit_lr", "spsa_lr", "bias_lr", "beta_min"} <= inert
     with pytest.raises(ConfigError, match="toy-fixed needs a number"):
         TrainConfig(algo="toy-fixed", batch_size=8, beta_init="uniform(-1,1)").resolved()

@@ -59,3 +59,18 @@ def spec_from_fields(fields: dict[str, Any]) -> Spec:
     for key in ("actor_hidden", "critic_hidden"):
         spec_fields[key] = tuple(int(n) for n in spec_fields[key])
     return SACSpec(**spec_fields) if "alpha_lr" in spec_fields else LearnerSpec(**spec_fields)
+
+
+# The quantile critics' options in a spec: a scalar critic's update never reads them.
+QUANTILE_SPEC_FIELDS = ("kappa", "sigma_eps", "soft_target")
+
+
+def update_fields(fields: dict[str, Any]) -> dict[str, Any]:
+    """A saved ``asdict(spec)`` as far as its update reads it (hidden sizes as tuples): a
+    scalar critic's without the quantile options, which specs before the typed parts
+    recorded from the config."""
+    kept = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+    if kept.get("kind") != "top":
+        for key in QUANTILE_SPEC_FIELDS:
+            kept.pop(key, None)
+    return kept

@@ -61,8 +61,8 @@ class LearnerSpec:
     critic_lr: float
     target_noise: float
     target_noise_clip: float
-    kappa: float
-    sigma_eps: float
+    kappa: float = 1.0  # the quantile critics' (TOP's) alone, as is sigma_eps
+    sigma_eps: float = 1e-4
     precision: str = "f32"
 
     @property

@@ -6,8 +6,8 @@ from __future__ import annotations
 from ..algo.controllers import SPSAController
 from ..algo.spsa import ClockedSPSA
 from ..errors import ConfigError
-from ..options import SpsaOptions
-from .common import TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
+from ..options import QuantileOptions, SpsaOptions
+from .common import TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -33,16 +33,18 @@ def _spall(config) -> bool:
     return config.spsa_schedule == "spall"
 
 
+# SpsaOptions' fields are read always (options=) but these: rho under ewma alone, spall's
+# own gains and its choice of Delta (under ewma Delta is the normal), Delta's clip under
+# the normal alone. cTOP-SAC reads them alike.
+SPSA_READS = {"spsa_decay": lambda c: c.spsa_schedule == "ewma",
+              **dict.fromkeys(("spsa_stability", "spsa_lr_min", "spsa_perturbation"), _spall),
+              "spsa_delta_clip": lambda c: c.spsa_perturbation == "normal"}
+
+
 ENTRY = Learner(
     name="ctop", label="cTOP",
     card="cTOP (Bharadwaj, Lakshminarayan, Ravindran): TOP-TD3 whose optimism beta is "
          "learned online by one-sided SPSA",
     controller=controller, critic="top", optimism="spsa", options=SpsaOptions,
-    # SpsaOptions' fields (options=), read always but these: rho under ewma alone,
-    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS,
-           "spsa_decay": lambda c: c.spsa_schedule == "ewma",
-           # spall's own gains and its choice of Delta (under ewma Delta is the normal)
-           **dict.fromkeys(("spsa_stability", "spsa_lr_min", "spsa_perturbation"), _spall),
-           "spsa_delta_clip": lambda c: c.spsa_perturbation == "normal"},
-    defaults=TOP_DEFAULTS,
+    critic_options=QuantileOptions, reads=SPSA_READS, defaults=TOP_DEFAULTS,
     report=ReportStyle(figure="beta", paper_column="ctop", order=0, headline=True))

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from ..algo.controllers import BiasController
 from ..errors import ConfigError
-from ..options import BetaInit, BiasOptions
-from .common import ALPHA_LR, TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
+from ..options import BetaInit, BiasOptions, QuantileOptions
+from .common import ALPHA_LR, TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -31,6 +31,6 @@ ENTRY = Learner(
     card="ctop-bias (ctoprl, SPEC 8.3): TOP-TD3 whose optimism beta moves towards an "
          "unbiased critic, from the critics' mean against the observed returns",
     controller=controller, critic="top", optimism="bias", options=BiasOptions,
-    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS},  # and BiasOptions' fields
+    critic_options=QuantileOptions,
     defaults=dict(TOP_DEFAULTS, beta_min=-2.0, beta_max=1.0, beta_init="0"),
     report=ReportStyle(figure="beta"), check=check)

@@ -3,9 +3,9 @@
 
 from __future__ import annotations
 
-from ..options import SpsaOptions
+from ..options import SacOptions, SoftQuantileOptions, SpsaOptions
 from . import ctop
-from .common import TD3_ACTOR_READS, TOP_SAC_DEFAULTS, TOP_SAC_READS
+from .common import TOP_SAC_DEFAULTS
 from .registry import Learner, ReportStyle
 from .sac import top_spec
 
@@ -14,9 +14,7 @@ ENTRY = Learner(
     card="cTOP-SAC (ctoprl SPEC 9.3): TOP-SAC whose optimism beta is learned online by "
          "SPSA",
     controller=ctop.controller, family="sac", critic="top", optimism="spsa",
-    options=SpsaOptions,
-    # cTOP's options (its SPSA and TOP's critics) but its actor's, and the temperature's
-    reads={**{k: v for k, v in ctop.ENTRY.reads.items() if k not in TD3_ACTOR_READS},
-           **TOP_SAC_READS},
+    options=SpsaOptions, family_options=SacOptions, critic_options=SoftQuantileOptions,
+    reads=ctop.SPSA_READS,
     defaults=TOP_SAC_DEFAULTS, spec=top_spec,
     report=ReportStyle(figure="beta"))

@@ -3,8 +3,9 @@ of the package asks about it (name, label, family, critic kind, optimism control
 options it reads, its defaults, its model card text, how the report shows it).
 
 This module sits low (beside :mod:`ctoprl.config`, which reads it) and imports nothing
-of ctoprl but :mod:`ctoprl.errors`: an entry's callables take a resolved config and the
-controller's generator as plain arguments. The built-in entries are defined in the
+of ctoprl but :mod:`ctoprl.errors` and the typed parts (:mod:`ctoprl.options`): an
+entry's callables take a resolved config and the controller's generator as plain
+arguments. The built-in entries are defined in the
 learners' own modules (``ctoprl/learners/td3.py``, ...), registered when
 :mod:`ctoprl.learners` is imported; a learner of one's own is one :func:`register` call
 (README, "A learner of your own").
@@ -19,6 +20,7 @@ from types import MappingProxyType
 from typing import Any
 
 from ..errors import ConfigError
+from ..options import Td3Options
 
 DEFAULT = "ctop"  # the learner of a config that names none (SPEC section 7)
 CRITICS = ("td3", "top")  # scalar critics with an MSE loss | quantile critics, the belief
@@ -47,10 +49,14 @@ class Learner:
     ``controller(run, rng)`` builds an agent's optimism controller from its run's typed
     options (a :class:`ctoprl.options.RunOptions`, whose ``controller`` is the part named
     by ``options``, a :class:`ctoprl.options.Part` such as ``SpsaOptions``, or None) and
-    the generator every controller draws from. ``reads`` names the options that only some
-    learners read, each with the condition (on the resolved config) under which this one
-    reads it (None: always); an option no entry names is read by all; the fields that
-    ``options`` is read from are added (always read, unless ``reads`` gives a condition).
+    the generator every controller draws from. The entry names the run's other own parts
+    too: ``family_options``, what its family's update and stack read (the TD3 family's
+    ``Td3Options`` by default), and ``critic_options``, what its critic reads (a quantile
+    critic's ``QuantileOptions``; a scalar critic none). ``reads`` names the options that
+    only some learners read, each with the condition (on the resolved config) under which
+    this one reads it (None: always); an option no entry names is read by all; the fields
+    that the entry's three parts are read from are added (always read, unless ``reads``
+    gives a condition).
     ``defaults`` fill the config's unset (None) fields. ``spec(run, obs_dim, act_dim)``,
     where given, builds the learner's spec from its typed options in place of its
     family's (a learner with an update or networks of its own, such as SAC's Gaussian
@@ -72,6 +78,8 @@ class Learner:
     spec: Callable[[Any, int, int], Any] | None = None
     check: Callable[[Any], None] | None = None
     options: type | None = None  # the part of ctoprl.options its controller reads
+    family_options: type | None = Td3Options  # the part its family's update reads
+    critic_options: type | None = None  # the part its critic reads (None: a scalar critic)
 
     def __post_init__(self) -> None:
         if self.critic not in CRITICS:
@@ -80,10 +88,19 @@ class Learner:
             raise ValueError(f"learner {self.name!r}: optimism must be one of {OPTIMISM}")
         if self.report.figure not in FIGURES:
             raise ValueError(f"learner {self.name!r}: report figure must be one of {FIGURES}")
-        # what its controller's part is read from, it reads (unless ``reads`` says when)
-        own = dict.fromkeys(self.options.flat_names()) if self.options is not None else {}
+        if self.critic == CRITICS[1] and self.critic_options is None:
+            raise ValueError(f"learner {self.name!r}: a quantile critic reads its part: give "
+                             "critic_options (ctoprl.options.QuantileOptions)")
+        # what its own parts are read from, it reads (unless ``reads`` says when)
+        own = dict.fromkeys(n for part in self.parts for n in part.flat_names())
         object.__setattr__(self, "reads", MappingProxyType({**own, **self.reads}))
         object.__setattr__(self, "defaults", MappingProxyType(dict(self.defaults)))
+
+    @property
+    def parts(self) -> tuple[type, ...]:
+        """The typed parts of its own that a run of this learner holds."""
+        return tuple(p for p in (self.family_options, self.critic_options, self.options)
+                     if p is not None)
 
     @property
     def stack_kind(self) -> tuple[str, str]:

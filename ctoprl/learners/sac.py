@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from ..algo.controllers import NoController
 from ..algo.sac import SACSpec
-from .common import SAC_DEFAULTS, SAC_READS
+from ..options import SacOptions
+from .common import SAC_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -16,15 +17,17 @@ def controller(run, rng) -> NoController:
 
 def family_spec(run, obs_dim: int, act_dim: int, top: bool) -> SACSpec:
     """The SAC family's spec of a run's typed options: scalar critics, or TOP's quantile
-    critics (``top``); target entropy -act_dim."""
+    critics (``top``, from its critic part); target entropy -act_dim. A scalar critic
+    reads no quantile option: its spec keeps SACSpec's defaults for them."""
     net, opt = run.networks, run.optimiser
+    quantile = dict(n_quantiles=run.critic.n_quantiles, kappa=run.critic.kappa,
+                    sigma_eps=run.critic.sigma_eps, soft_target=bool(run.critic.soft_target)
+                    ) if top else dict(n_quantiles=1)
     return SACSpec(
         kind="top" if top else "sac", obs_dim=obs_dim, act_dim=act_dim,
         actor_hidden=net.actor_hidden, critic_hidden=net.critic_hidden,
-        n_quantiles=net.n_quantiles if top else 1,
         gamma=opt.gamma, tau=opt.tau, actor_lr=opt.actor_lr, critic_lr=opt.critic_lr,
-        alpha_lr=opt.alpha_lr, kappa=opt.kappa, sigma_eps=opt.sigma_eps,
-        soft_target=bool(opt.soft_target) if top else True, precision=net.precision)
+        alpha_lr=run.family.alpha_lr, precision=net.precision, **quantile)
 
 
 def spec(run, obs_dim: int, act_dim: int) -> SACSpec:
@@ -40,5 +43,5 @@ ENTRY = Learner(
     card="SAC (Haarnoja et al. 2018) with a learned temperature and Stable-Baselines3's "
          "defaults (ctoprl SPEC 9.1)",
     controller=controller, family="sac", critic="td3", optimism="none",
-    reads=SAC_READS, defaults=SAC_DEFAULTS, spec=spec,
+    family_options=SacOptions, defaults=SAC_DEFAULTS, spec=spec,
     report=ReportStyle())

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..algo.controllers import NoController
-from .common import TD3_ACTOR_READS, TD3_DEFAULTS
+from .common import TD3_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -13,5 +13,5 @@ def controller(run, rng) -> NoController:
 
 ENTRY = Learner(
     name="td3", label="TD3", card="TD3 (Fujimoto et al. 2018)", controller=controller,
-    critic="td3", optimism="none", reads=TD3_ACTOR_READS, defaults=TD3_DEFAULTS,
+    critic="td3", optimism="none", defaults=TD3_DEFAULTS,
     report=ReportStyle(paper_column="td3", order=2, baseline=True))

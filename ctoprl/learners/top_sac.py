@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ..options import BanditOptions
+from ..options import BanditOptions, SacOptions, SoftQuantileOptions
 from . import top_td3
-from .common import TOP_CRITIC_READS, TOP_SAC_DEFAULTS, TOP_SAC_READS
+from .common import TOP_SAC_DEFAULTS
 from .registry import Learner, ReportStyle
 from .sac import top_spec
 
@@ -13,7 +13,6 @@ ENTRY = Learner(
     card="TOP-SAC (ctoprl SPEC 9.2): SAC with TOP's quantile critics and an optimism beta "
          "picked per episode by a bandit",
     controller=top_td3.controller, family="sac", critic="top", optimism="bandit",
-    options=BanditOptions,
-    reads={**TOP_CRITIC_READS, **TOP_SAC_READS},  # and BanditOptions' fields
+    options=BanditOptions, family_options=SacOptions, critic_options=SoftQuantileOptions,
     defaults=TOP_SAC_DEFAULTS, spec=top_spec,
     report=ReportStyle(figure="arms"))

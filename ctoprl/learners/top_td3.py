@@ -4,8 +4,8 @@
 from __future__ import annotations
 
 from ..algo.controllers import ExpWeightsBandit
-from ..options import BanditOptions
-from .common import TD3_ACTOR_READS, TOP_CRITIC_READS, TOP_DEFAULTS
+from ..options import BanditOptions, QuantileOptions
+from .common import TOP_DEFAULTS
 from .registry import Learner, ReportStyle
 
 
@@ -20,6 +20,5 @@ ENTRY = Learner(
     card="TOP-TD3 (Moskovitz et al. 2021): TD3 with quantile critics and an optimism beta "
          "picked per episode by a bandit",
     controller=controller, critic="top", optimism="bandit", options=BanditOptions,
-    reads={**TOP_CRITIC_READS, **TD3_ACTOR_READS},  # and BanditOptions' fields
-    defaults=TOP_DEFAULTS,
+    critic_options=QuantileOptions, defaults=TOP_DEFAULTS,
     report=ReportStyle(figure="arms", paper_column="top-td3", order=1))

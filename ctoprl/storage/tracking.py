@@ -33,6 +33,7 @@ from typing import Any
 
 from ..config import ConfigError, TrainConfig, parse_tags
 from ..errors import describe
+from ..options import TrackingOptions
 from ..variants import variant_name
 from .files import read_json, write_json_atomic
 from .runfolder import WANDB_ID_FILE, env_folder
@@ -74,17 +75,18 @@ class Tracking:
     @classmethod
     def asked(cls, wandb: bool | None, project: str | None, group: str | None,
               tags: str | None) -> Tracking | None:
-        """The tracking of ``--wandb`` and the ``--wandb-*`` options, or None: on with
-        --wandb, or with any --wandb-* option unless --no-wandb (``wandb`` False)."""
-        if not (wandb if wandb is not None else (project, group, tags) != (None,) * 3):
-            return None
-        return cls(project, group, parse_tags(tags))
+        """The tracking of ``--wandb`` and the ``--wandb-*`` options, or None (off: the
+        rule of :class:`ctoprl.options.TrackingOptions`)."""
+        return cls.of_options(TrackingOptions(wandb, project, group, parse_tags(tags)))
 
     @classmethod
     def of(cls, config: TrainConfig) -> Tracking | None:
         """The tracking a config asks for, or None."""
-        return cls.asked(config.wandb, config.wandb_project, config.wandb_group,
-                         config.wandb_tags)
+        return cls.of_options(TrackingOptions.of(config))
+
+    @classmethod
+    def of_options(cls, options: TrackingOptions) -> Tracking | None:
+        return cls(options.project, options.group, options.tags) if options.wandb else None
 
 
 def run_names(run_dir: Path, config: TrainConfig) -> tuple[str, str | None]:

@@ -20,7 +20,7 @@ from ..learners.registry import CRITICS
 from ..process.device import resolve_device
 from ..runs.packing import StackJob
 from ..runs.workers import one_line, worker_context
-from ..training.builder import learner_spec
+from ..training.builder import learner_spec, options_of
 from ..training.envs import env_dims, make_env
 from ..training.stack import Stack, make_stack
 from .plan import Plan, order_jobs
@@ -106,11 +106,13 @@ def calibrate_kind(config: TrainConfig, n: int, threads: int, envs: list[str],
     add_s = _fill_replay(stack, rng)
     betas, act_obs = torch.zeros(n), np.zeros((n, obs_dim), dtype=np.float32)
 
+    family = options_of(config).family
+
     def one() -> None:
-        stack.update(config.batch_size, config.policy_delay, betas, act_obs)
+        stack.update(config.batch_size, family, betas, act_obs)
 
     t0 = time.perf_counter()
-    for _ in range(2 * config.policy_delay):  # both variants (with and without the actor)
+    for _ in range(2 * stack.actor_period(family)):  # with and without the actor
         one()
     warm_s = time.perf_counter() - t0
     if ready is not None:

@@ -22,8 +22,10 @@ DEFAULT_EPISODE_STEPS = 1000  # H of SPEC 8.1 for an env without a time limit
 
 
 def options_of(config: TrainConfig) -> RunOptions:
-    """A resolved config's typed parts, its learner's own controller part among them."""
-    return run_options(config, learner(config.algo).options)
+    """A resolved config's typed parts, its learner's own (controller, family, critic)
+    among them."""
+    entry = learner(config.algo)
+    return run_options(config, entry.options, entry.family_options, entry.critic_options)
 
 
 def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec:
@@ -32,14 +34,17 @@ def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec
     entry, run = learner(config.algo), options_of(config)
     if entry.spec is not None:
         return entry.spec(run, obs_dim, act_dim)
-    net, opt = run.networks, run.optimiser
+    net, opt, actor = run.networks, run.optimiser, run.family
+    # a scalar critic reads no quantile option: its spec keeps LearnerSpec's defaults
+    quantile = dict(n_quantiles=run.critic.n_quantiles, kappa=run.critic.kappa,
+                    sigma_eps=run.critic.sigma_eps) if run.critic is not None \
+        else dict(n_quantiles=1)
     return LearnerSpec(
         kind=entry.critic, obs_dim=obs_dim, act_dim=act_dim,
         actor_hidden=net.actor_hidden, critic_hidden=net.critic_hidden,
-        n_quantiles=net.n_quantiles if entry.critic == "top" else 1,
         gamma=opt.gamma, tau=opt.tau, actor_lr=opt.actor_lr, critic_lr=opt.critic_lr,
-        target_noise=opt.target_noise, target_noise_clip=opt.target_noise_clip,
-        kappa=opt.kappa, sigma_eps=opt.sigma_eps, precision=net.precision,
+        target_noise=actor.target_noise, target_noise_clip=actor.target_noise_clip,
+        precision=net.precision, **quantile,
     )
 
 

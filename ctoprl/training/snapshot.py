@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..algo.families import Spec
+from ..algo.families import Spec, update_fields
 from ..algo.learner import AgentState
 from ..config import TrainConfig, check_resume_config
 from ..storage.checkpoints import (
@@ -190,9 +190,9 @@ def check_snapshots(configs: list[TrainConfig], spec: Spec, run_dirs: list[Path]
     paths = [str(checkpoint_path(d, step)) for d in run_dirs]
     for config, p, path in zip(configs, snapshots, paths):
         check_resume_config(p.config, config, path, p.env_step)
-    want = _plain_spec(asdict(spec))
+    want = update_fields(asdict(spec))
     for p, path in zip(snapshots, paths):
-        if _plain_spec(p.spec) != want:
+        if update_fields(p.spec) != want:
             raise CheckpointError(f"checkpoint {path!r} holds other networks than this stack's")
     for key in ("env_step", "n_updates", "eval_index"):
         if len({getattr(p.loop, key) for p in snapshots}) != 1:
@@ -202,10 +202,6 @@ def check_snapshots(configs: list[TrainConfig], spec: Spec, run_dirs: list[Path]
             raise CheckpointError(f"the checkpoints {', '.join(paths)} disagree on the replay")
     for d, p, path in zip(run_dirs, snapshots, paths):
         _check_logs(Path(d), p.logs, path)
-
-
-def _plain_spec(spec: dict[str, Any]) -> dict[str, Any]:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}
 
 
 def _check_logs(run_dir: Path, positions: dict[str, int], path: str) -> None:

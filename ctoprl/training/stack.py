@@ -25,6 +25,7 @@ from ..algo.sac import (
     make_sac_update_fn,
     update_noise,
 )
+from ..options import SacOptions, Td3Options
 from .replay import StackedReplay
 
 
@@ -49,18 +50,18 @@ class Stack:
     def n(self) -> int:
         return len(self.generators)
 
-    def update(self, batch_size: int, policy_delay: int, betas: torch.Tensor,
+    def update(self, batch_size: int, family: Td3Options, betas: torch.Tensor,
                next_obs: np.ndarray) -> dict[str, torch.Tensor]:
         """One update of every agent (the actor's and the targets' on every
-        ``policy_delay``-th): returns the metrics on the host, with ``action`` the updated
-        actors' deterministic actions for ``next_obs`` and ``actor_update`` when the actor
-        stepped."""
+        ``family.policy_delay``-th): returns the metrics on the host, with ``action`` the
+        updated actors' deterministic actions for ``next_obs`` and ``actor_update`` when
+        the actor stepped."""
         indices = self.replay.sample_indices(batch_size, self.generators)
         noise = torch.stack([torch.randn(batch_size, self.spec.act_dim, generator=g)
                              for g in self.generators]).to(self.device)
         batch = self.replay.gather(indices)
         self.n_updates += 1
-        update_actor = self.n_updates % policy_delay == 0
+        update_actor = self.n_updates % self.actor_period(family) == 0
         self.state, metrics = self.update_fn(self.state, batch, betas.to(self.device), noise,
                                              update_actor,
                                              torch.as_tensor(next_obs, device=self.device))
@@ -68,6 +69,10 @@ class Stack:
         if update_actor:
             metrics["actor_update"] = torch.ones(1)
         return metrics
+
+    def actor_period(self, family: Td3Options) -> int:
+        """The actor steps on every this many updates (SPEC section 1's policy delay)."""
+        return family.policy_delay
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The agents' deterministic actions for ``obs`` (``[n, obs]`` or ``[n, k, obs]``)."""
@@ -83,10 +88,12 @@ class Stack:
         return metrics["action"].numpy()
 
     def explore(self, cached: np.ndarray | None, obs: np.ndarray,
-                rngs: list[np.random.Generator], noise_std: float) -> np.ndarray:
-        """The exploring actions: clip(pi(s) + N(0, noise_std^2), -1, 1) (SPEC 1)."""
+                rngs: list[np.random.Generator], family: Td3Options) -> np.ndarray:
+        """The exploring actions: clip(pi(s) + N(0, sigma^2), -1, 1), sigma the family's
+        exploration noise (SPEC 1)."""
         mean = cached if cached is not None else self.act(obs)
-        noise = np.stack([rng.normal(0.0, noise_std, self.spec.act_dim) for rng in rngs])
+        noise = np.stack([rng.normal(0.0, family.exploration_noise, self.spec.act_dim)
+                          for rng in rngs])
         return np.clip(mean + noise, -1.0, 1.0).astype(np.float32)
 
     def select(self, indices: list[int]) -> AgentState:
@@ -120,9 +127,13 @@ class SACStack(Stack):
         self.gaussian_fn = make_sac_act_fn(spec, deterministic=False)
         self.n_updates = 0
 
-    def update(self, batch_size: int, policy_delay: int, betas: torch.Tensor,
+    def actor_period(self, family: SacOptions) -> int:
+        return 1  # no policy delay (SPEC 9.1)
+
+    def update(self, batch_size: int, family: SacOptions, betas: torch.Tensor,
                next_obs: np.ndarray) -> dict[str, torch.Tensor]:
-        """One update of every agent (policy delay 1: ``policy_delay`` is not read)."""
+        """One update of every agent, its actor's too (``family`` is not read: the
+        temperature's rate is in the spec)."""
         indices = self.replay.sample_indices(batch_size, self.generators)
         noise = update_noise(self.generators, batch_size, self.spec.act_dim, self.device)
         batch = self.replay.gather(indices)
@@ -138,8 +149,8 @@ class SACStack(Stack):
         return torch.cat([metrics["mean"], metrics["log_std"]], dim=-1).numpy()
 
     def explore(self, cached: np.ndarray | None, obs: np.ndarray,
-                rngs: list[np.random.Generator], noise_std: float) -> np.ndarray:
-        """a ~ pi(.|s) (SPEC 9.1; ``noise_std`` is not read)."""
+                rngs: list[np.random.Generator], family: SacOptions) -> np.ndarray:
+        """a ~ pi(.|s) (SPEC 9.1; ``family`` is not read)."""
         if cached is None:
             mean, log_std = self.gaussian_fn(self.state["actor"],
                                              torch.as_tensor(obs, device=self.device))

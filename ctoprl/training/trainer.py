@@ -291,8 +291,7 @@ class Trainer:
                              for a in self.agents]).astype(np.float32)
         # next_action: the policy at these obs as the last update computed it, or None
         return self.stack.explore(self.next_action, np.stack([a.obs for a in self.agents]),
-                                  [a.explore_rng for a in self.agents],
-                                  self.options.schedule.exploration_noise)
+                                  [a.explore_rng for a in self.agents], self.options.family)
 
     def _step_envs(self, t: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray,
                                                               np.ndarray, list[int]]:
@@ -321,9 +320,8 @@ class Trainer:
         if self.stack.replay.size < self.options.schedule.learning_starts:
             return
         betas = torch.tensor([a.beta for a in self.agents], dtype=torch.float32)
-        optimiser = self.options.optimiser
-        metrics = self.stack.update(optimiser.batch_size, optimiser.policy_delay, betas,
-                                    next_obs)
+        metrics = self.stack.update(self.options.optimiser.batch_size, self.options.family,
+                                    betas, next_obs)
         self.metrics.add(metrics)
         self.next_action = self.stack.policy_cache(metrics)
 
