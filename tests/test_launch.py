@@ -147,3 +147,34 @@ def test_the_api_resume_goes_through_the_planner(tmp_path, monkeypatch) -> None:
     results = api.train_group(longer, dirs, resume=True, **quiet)
     assert restored == [60] and [r["state"] for r in results] == ["finished", "finished"]
     assert json.loads((dirs[1] / "status.json").read_text())["env_step"] == 120
+
+
+def test_a_fresh_api_run_is_planned_and_refused_by_trains_own_rule(tmp_path, monkeypatch,
+                                                                   capsys) -> None:
+    """train_group(fresh) goes through plan_runs(fresh=True), as `ctoprl train` does: a
+    folder holding a run is refused in one line by the planner before anything is read or
+    written (one rule, storage.runfolder.check_new_run_dir); --overwrite redoes it."""
+    configs = [TrainConfig(algo=a, seed=s, **TINY) for a, s in (("ctop", 0), ("top-td3", 1))]
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    planned = []
+    real_plan = api.plan_runs
+    monkeypatch.setattr(api, "plan_runs", lambda *a, **k: planned.append(k) or
+                        real_plan(*a, **k))
+    quiet = dict(progress=False, tensorboard=False, write_plots=False)
+    train_group(configs, dirs, **quiet)
+    assert planned == [{"overwrite": False, "fresh": True}]
+    before = {p: p.stat().st_mtime_ns for d in dirs for p in d.rglob("*")}
+    with pytest.raises(ConfigError, match=r"'.*b' already holds a run; pass --overwrite"):
+        train_group([configs[0], replace(configs[1], seed=5)], [tmp_path / "c", dirs[1]],
+                    **quiet)
+    assert not (tmp_path / "c").exists()  # nothing of the other member written
+    assert {p: p.stat().st_mtime_ns for d in dirs for p in d.rglob("*")} == before
+    # the command line's words for the same folder are the same rule's
+    with pytest.raises(ConfigError, match=r"'.*a' already holds a run; pass --overwrite"):
+        cli_train.plan_runs(make_jobs([configs[0].resolved()], [dirs[0]], 1), fresh=True)
+    results = train_group(configs, dirs, overwrite=True, **quiet)
+    assert [r["state"] for r in results] == ["finished", "finished"]
+    with pytest.raises(ConfigError, match="must share env, shapes and schedule"):
+        train_group([configs[0], TrainConfig(algo="td3", seed=2, **TINY)],
+                    [tmp_path / "d", tmp_path / "e"], **quiet)
+    assert not (tmp_path / "d").exists()

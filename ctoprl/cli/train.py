@@ -23,7 +23,7 @@ from ..runs.plan_text import train_plan_text
 from ..runs.request import check_runs, expand_runs, request_runs
 from ..runs.resume import RunDecision, plan_runs, resume_changes, resume_jobs
 from ..runs.workers import skipped_results
-from ..storage.runfolder import DONE_STATES, RunState, check_new_run_dir
+from ..storage.runfolder import DONE_STATES, RunState
 from ..variants import single_values, variant_name
 from .options import add_config_options, config_from_args, explicit_options, grid_axes
 
@@ -82,10 +82,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     run_dirs = [out] if solo else [agent_dir(out, c) for c in configs]
     canonical, workers = lay_out(configs, run_dirs, args.processes)  # as a sweep's
     processes = args.processes or workers
-    for d in run_dirs:
-        check_new_run_dir(d, args.overwrite)
-    # A sweep of one grid: every agent new (or redone with --overwrite), the same planner.
-    runs, jobs = plan_runs(canonical, overwrite=args.overwrite)
+    # A sweep of one grid: every agent new (a folder holding a run refused, unless
+    # --overwrite redoes it), the same planner.
+    runs, jobs = plan_runs(canonical, overwrite=args.overwrite, fresh=True)
     check_jobs_memory(jobs)
     if not solo or args.verbose:
         print(train_plan_text(list(runs.values()), jobs, processes, out), flush=True)

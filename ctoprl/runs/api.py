@@ -3,8 +3,10 @@
 
 Each is a process's entry, as the command line is: it sets the process's torch options
 (:func:`~ctoprl.training.api.configure_torch`) and records stop signals while it runs
-(:func:`~ctoprl.process.signals.stop_on_signals`, once here). A resume goes through the
-one planner of ``train --resume`` and ``sweep`` (:func:`ctoprl.runs.resume.plan_runs`):
+(:func:`~ctoprl.process.signals.stop_on_signals`, once here). Both go through the one
+planner of ``train``, ``train --resume`` and ``sweep``
+(:func:`ctoprl.runs.resume.plan_runs`): a new run as ``train`` plans it (a folder holding
+a run refused unless ``overwrite``; the values its env decides resolved), a resume with
 the same identity and liveness checks, the same skip of a finished run (its result comes
 back without training it again), the step it chose restored, each checkpoint read once.
 """
@@ -21,7 +23,7 @@ from ..storage.checkpoints import CheckpointError, checkpoint_dir
 from ..training.api import configure_torch, train_stack
 from ..training.hooks import Callback
 from .packing import Disposition, StackJob
-from .resume import plan_runs, resolve_new
+from .resume import plan_runs
 from .workers import skipped_results
 
 
@@ -60,17 +62,23 @@ def train_group(configs: list[TrainConfig], run_dirs: Sequence[str | Path],
     run_dirs = [Path(d) for d in run_dirs]
     configure_torch(configs[0])
     with stop_on_signals():  # from here: a stop signal while the envs are built counts too
-        if not resume:  # new runs (Trainer.fresh refuses a folder holding one)
-            limits: dict = {}
-            configs = [resolve_new(c.resolved(), limits) for c in configs]
-            return train_stack(configs, run_dirs, overwrite=overwrite, **options)
-        return _resume(configs, run_dirs, options)
+        stack = StackJob([c.resolved() for c in configs], run_dirs, configs[0].threads or 0)
+        if not resume:
+            return _fresh(stack, overwrite, options)
+        return _resume(stack, options)
 
 
-def _resume(configs: list[TrainConfig], run_dirs: list[Path], options: dict) -> list[dict]:
+def _fresh(stack: StackJob, overwrite: bool, options: dict) -> list[dict]:
+    """New runs of one stack, planned as ``train`` plans them."""
+    _, jobs = plan_runs([stack], overwrite=overwrite, fresh=True)
+    if len(jobs) != 1:  # members of two stack kinds: the trainer's own line
+        raise ConfigError("agents of one stack must share env, shapes and schedule")
+    return train_stack(jobs[0].configs, jobs[0].run_dirs, overwrite=overwrite, **options)
+
+
+def _resume(stack: StackJob, options: dict) -> list[dict]:
     """The planned resume of one stack: its parts that go on from their planned step,
     those done left as they are (their results read back)."""
-    stack = StackJob([c.resolved() for c in configs], run_dirs, configs[0].threads or 0)
     runs, jobs = plan_runs([stack], resume_failed=True)
     for job in jobs:
         if job.disposition != Disposition.RESUME:  # nothing to go on from
@@ -81,5 +89,5 @@ def _resume(configs: list[TrainConfig], run_dirs: list[Path], options: dict) -> 
     for job in jobs:
         results += train_stack(job.configs, job.run_dirs, resume=True, step=job.step,
                                **options)
-    order = {str(d): k for k, d in enumerate(run_dirs)}
+    order = {str(d): k for k, d in enumerate(stack.run_dirs)}
     return sorted(results, key=lambda r: order[str(r["run_dir"])])

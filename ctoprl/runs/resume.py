@@ -48,7 +48,14 @@ from ..storage.checkpoints import (
 )
 from ..storage.files import read_json
 from ..storage.names import CONFIG_FILE
-from ..storage.runfolder import RunState, is_run_dir, read_status, running_elsewhere
+from ..storage.runfolder import (
+    RunState,
+    check_new_run_dir,
+    check_run_path,
+    is_run_dir,
+    read_status,
+    running_elsewhere,
+)
 from ..training.builder import needs_env_values, resolve_from_env
 from ..training.envs import config_episode_limit
 from .manifest import run_configs, write_manifest
@@ -77,12 +84,15 @@ class RunDecision:
 
 
 def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False,
-                 resume_failed: bool = False) -> RunDecision:
+                 resume_failed: bool = False, fresh: bool = False) -> RunDecision:
     """What to do with one run folder to train ``config`` there (see the module docstring;
     ``resume_failed``: a failed run resumes from its newest intact checkpoint too, as the
-    Python API's ``train(..., resume=True)`` does after a full disk)."""
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ConfigError(f"output path {str(run_dir)!r} exists and is not a folder")
+    Python API's ``train(..., resume=True)`` does after a full disk; ``fresh``: a new run
+    is asked for, so a folder holding one is refused unless ``overwrite``, as a fresh
+    ``train`` refuses it)."""
+    if fresh:
+        check_new_run_dir(run_dir, overwrite)
+    check_run_path(run_dir)
     if not run_dir.is_dir() or not is_run_dir(run_dir):
         return RunDecision(config, run_dir, Disposition.NEW)
     if overwrite:
@@ -192,12 +202,14 @@ def _intact(run_dir: Path, step: int) -> bool:
 
 
 def plan_runs(canonical: list[StackJob], overwrite: bool = False, threads: int | None = None,
-              resume_failed: bool = False) -> tuple[dict[Path, RunDecision], list[StackJob]]:
-    """The one planner of ``train`` (fresh or ``--resume``), ``sweep`` and the Python API's
-    resume (``resume_failed``, see :func:`classify_run`): every member of the stacks as
-    laid out classified (by folder, in the stacks' order), and the stacks left to train
-    (:func:`plan_stacks`)."""
-    runs = {d: classify_run(c, d, overwrite, resume_failed) for j in canonical
+              resume_failed: bool = False, fresh: bool = False
+              ) -> tuple[dict[Path, RunDecision], list[StackJob]]:
+    """The one planner of ``train`` (``fresh``, or ``--resume``), ``sweep`` and the Python
+    API (``train_group``: ``fresh``, or its resume with ``resume_failed``; see
+    :func:`classify_run`): every member of the stacks as laid out classified (by folder,
+    in the stacks' order; every folder checked before any is planned), and the stacks
+    left to train (:func:`plan_stacks`)."""
+    runs = {d: classify_run(c, d, overwrite, resume_failed, fresh) for j in canonical
             for c, d in zip(j.configs, j.run_dirs)}
     limits: dict[tuple, int | None] = {}
     for decision in runs.values():

@@ -44,12 +44,18 @@ def is_run_dir(path: Path) -> bool:
     return any((Path(path) / m).exists() for m in RUN_MARKERS)
 
 
-def check_new_run_dir(run_dir: Path, overwrite: bool = False) -> None:
-    """ConfigError unless a new run may be written to ``run_dir``: not a file, and not
-    holding a run already unless ``overwrite``."""
-    run_dir = Path(run_dir)
-    if run_dir.exists() and not run_dir.is_dir():
+def check_run_path(run_dir: Path) -> None:
+    """ConfigError where ``run_dir`` is a file: a run folder can never be made there."""
+    if Path(run_dir).exists() and not Path(run_dir).is_dir():
         raise ConfigError(f"output path {str(run_dir)!r} exists and is not a folder")
+
+
+def check_new_run_dir(run_dir: Path, overwrite: bool = False) -> None:
+    """The rule for a new run's folder (the planner's fresh mode, and a Trainer built
+    directly): ConfigError unless a new run may be written to ``run_dir``: not a file,
+    and not holding a run already unless ``overwrite``."""
+    run_dir = Path(run_dir)
+    check_run_path(run_dir)
     if run_dir.is_dir() and is_run_dir(run_dir) and not overwrite:
         raise ConfigError(f"output folder {str(run_dir)!r} already holds a run; "
                           "pass --overwrite to replace it (or --resume it)")
