@@ -241,8 +241,11 @@ class TrackingOptions(Part):
 
 @dataclass(frozen=True)
 class ProcessOptions(Part):
-    threads: int | None = flat("threads")  # None or 0: all cores of the process
+    threads: int = flat("threads")  # 0: all cores of the process (the flat form's None too)
     allow_slow_bf16: bool = flat("allow_slow_bf16")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "threads", int(self.threads or 0))
 
 
 # The learners' own parts: a learner's registry entry names the ones it reads (its

@@ -157,12 +157,15 @@ def test_a_fresh_api_run_is_planned_and_refused_by_trains_own_rule(tmp_path, mon
     configs = [TrainConfig(algo=a, seed=s, **TINY) for a, s in (("ctop", 0), ("top-td3", 1))]
     dirs = [tmp_path / "a", tmp_path / "b"]
     planned = []
-    real_plan = api.plan_runs
+    real_plan, real_check = api.plan_runs, api.check_runs
     monkeypatch.setattr(api, "plan_runs", lambda *a, **k: planned.append(k) or
                         real_plan(*a, **k))
+    monkeypatch.setattr(api, "check_runs", lambda c, **k: planned.append(("checked", len(c)))
+                        or real_check(c, **k))
     quiet = dict(progress=False, tensorboard=False, write_plots=False)
     train_group(configs, dirs, **quiet)
-    assert planned == [{"overwrite": False, "fresh": True}]
+    # the request's checks (W&B, bf16, the env), as the CLI's, then the one planner
+    assert planned == [("checked", 2), {"overwrite": False, "fresh": True}]
     before = {p: p.stat().st_mtime_ns for d in dirs for p in d.rglob("*")}
     with pytest.raises(ConfigError, match=r"'.*b' already holds a run; pass --overwrite"):
         train_group([configs[0], replace(configs[1], seed=5)], [tmp_path / "c", dirs[1]],

@@ -20,6 +20,7 @@ from ctoprl.options import (
     BetaInit,
     BiasOptions,
     Bounds,
+    ProcessOptions,
     QuantileOptions,
     SacOptions,
     SoftQuantileOptions,
@@ -158,3 +159,8 @@ def test_a_learner_reads_the_fields_of_its_controller_part():
     assert set(BanditOptions.flat_names()) <= top and not (spsa - {"feedback_window"}) & top
     bias = learner("ctop-bias").read_options(TrainConfig(algo="ctop-bias").resolved())
     assert set(BiasOptions.flat_names()) <= bias
+
+
+def test_the_process_threads_say_all_cores_with_zero():
+    assert [ProcessOptions.of(TrainConfig(threads=t).resolved()).threads
+            for t in (None, 0, 3)] == [0, 0, 3]

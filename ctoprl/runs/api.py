@@ -5,10 +5,12 @@ Each is a process's entry, as the command line is: it sets the process's torch o
 (:func:`~ctoprl.training.api.configure_torch`) and records stop signals while it runs
 (:func:`~ctoprl.process.signals.stop_on_signals`, once here). Both go through the one
 planner of ``train``, ``train --resume`` and ``sweep``
-(:func:`ctoprl.runs.resume.plan_runs`): a new run as ``train`` plans it (a folder holding
-a run refused unless ``overwrite``; the values its env decides resolved), a resume with
-the same identity and liveness checks, the same skip of a finished run (its result comes
-back without training it again), the step it chose restored, each checkpoint read once.
+(:func:`ctoprl.runs.resume.plan_runs`), after the same checks
+(:func:`ctoprl.runs.request.check_runs`: W&B, bf16, the env): a new run as ``train`` plans
+it (a folder holding a run refused unless ``overwrite``; the values its env decides
+resolved), a resume with the same identity and liveness checks, the same skip of a finished
+run (its result comes back without training it again), the step it chose restored, each
+checkpoint read once.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from ..storage.checkpoints import CheckpointError, checkpoint_dir
 from ..training.api import configure_torch, train_stack
 from ..training.hooks import Callback
 from .packing import Disposition, StackJob
+from .request import check_runs
 from .resume import plan_runs
 from .workers import skipped_results
 
@@ -63,6 +66,7 @@ def train_group(configs: list[TrainConfig], run_dirs: Sequence[str | Path],
     configure_torch(configs[0])
     with stop_on_signals():  # from here: a stop signal while the envs are built counts too
         stack = StackJob([c.resolved() for c in configs], run_dirs, configs[0].threads or 0)
+        check_runs(stack.configs, resume=resume)  # the request's checks, as the CLI's
         if not resume:
             return _fresh(stack, overwrite, options)
         return _resume(stack, options)
