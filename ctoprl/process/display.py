@@ -172,11 +172,12 @@ class OwnDisplay:
     every_s: float | None = None
 
 
-Report = Callable[[int, float, int], None]
+ProgressCallback = Callable[[int, float, int], None]
 # What a trainer does with its progress: True (its own display, OwnDisplay()), an
-# OwnDisplay, False (nothing), or a Report called every 100 env steps with its agents' env
-# steps, the sum of their last evaluations and how many, for a display elsewhere.
-ProgressOption = bool | OwnDisplay | Report
+# OwnDisplay, False (nothing), or a ProgressCallback called every 100 env steps with its
+# agents' env steps, the sum of their last evaluations and how many, for a display
+# elsewhere.
+ProgressOption = bool | OwnDisplay | ProgressCallback
 
 
 def own_display(progress: ProgressOption) -> OwnDisplay | None:

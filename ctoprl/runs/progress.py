@@ -18,16 +18,17 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from ..process.display import ProgressDisplay, Report
+from ..process.display import ProgressCallback, ProgressDisplay
 from ..storage.runfolder import DONE_STATES, RunState, read_status
 from .packing import Disposition, StackJob
 from .resume import RunDecision
 
 SLOTS = 3  # per stack: agent env steps, sum of the last evaluations, how many
-# Report (process.display): a stack's (env steps, sum of last evaluations, how many)
+# ProgressCallback (process.display): a stack's (env steps, sum of last evaluations,
+# how many)
 
 
-def slot_reporter(array, index: int) -> Report:
+def slot_reporter(array, index: int) -> ProgressCallback:
     """What a stack's trainer calls to store its progress in slot ``index`` of ``array``."""
 
     def report(steps: int, eval_sum: float, eval_n: int) -> None:

@@ -32,7 +32,7 @@ from ..storage.runfolder import RunState, read_status
 from ..training.api import train_stack
 from .locks import lock_runs, release
 from .packing import Disposition, StackJob
-from .progress import Report, slot_reporter
+from .progress import ProgressCallback, slot_reporter
 from .resume import RunDecision
 
 
@@ -92,7 +92,7 @@ def follow_parent(alive, sig: int) -> None:
 
 def run_job(job: StackJob, progress: bool = False, overwrite: bool = False,
             hint: str | None = None, progress_every: float | None = None,
-            report: Report | None = None) -> list[dict]:
+            report: ProgressCallback | None = None) -> list[dict]:
     """Carry out one planned stack: resume it, or train it from scratch ("redo", or
     "new" replacing what is there only with ``overwrite``). ``report``: the stack's
     progress goes there instead of a display of its own (see :class:`Trainer`)."""
@@ -170,7 +170,7 @@ SWEEP_WORKER = WorkerOptions(hint=SWEEP_RESUME_HINT, lock=True, ignore_sigint=Tr
 
 
 def run_stack(job: StackJob, hint: str | None = SWEEP_RESUME_HINT, overwrite: bool = False,
-              lock: bool = True, report: Report | None = None) -> list[dict]:
+              lock: bool = True, report: ProgressCallback | None = None) -> list[dict]:
     """Train one planned stack here (``lock``: holding the lock of each of its runs)."""
     fds = lock_runs(job.run_dirs) if lock else []
     try:
@@ -181,7 +181,7 @@ def run_stack(job: StackJob, hint: str | None = SWEEP_RESUME_HINT, overwrite: bo
 
 
 def stack_task(job: StackJob, options: WorkerOptions = SWEEP_WORKER,
-               report: Report | None = None) -> tuple[str, Any]:
+               report: ProgressCallback | None = None) -> tuple[str, Any]:
     """One stack, its outcome as data: ("done", results), ("stopped", signal number) or
     ("error", (one line, the exception where it can be sent back)). The entry of a Ray
     task: stop signals are recorded from here (a ray.cancel is a SIGINT); in a worker

@@ -357,7 +357,7 @@ class Trainer:
         scores = evaluate_policies(self.stack.act_fn, self.stack.state["actor"],
                                    [a.eval_envs for a in self.agents],
                                    [a.scaler for a in self.agents],
-                                   [a.config.seed for a in self.agents],
+                                   [a.options.seed for a in self.agents],
                                    self.loop.eval_index, self.device)
         for i, (agent, returns) in enumerate(zip(self.agents, scores)):
             if not agent.active:
@@ -400,7 +400,7 @@ class Trainer:
     def _progress_bar(self) -> ProgressDisplay | None:
         if self.display is None:
             return None
-        algos = "+".join(sorted({a.config.algo for a in self.agents}))
+        algos = "+".join(sorted({a.options.algo for a in self.agents}))
         return ProgressDisplay(self.options.schedule.total_steps, initial=self.env_step,
                                unit="step", desc=f"{algos} {self.options.env.id}",
                                every_s=self.display.every_s)
