@@ -142,8 +142,9 @@ def test_one_liveness_rule_for_the_planner_and_a_resumed_trainer(tmp_path):
     assert [running_elsewhere(read_status(r), remote_counts=True)
             for r in (live, mine, remote)] == [True, False, True]
     assert decide(remote)[0] == Disposition.RESUME  # the planner: the lock decides
-    for run in (live, remote):
-        with pytest.raises(ConfigError, match=r"is still running \(pid \d+\); stop it"):
+    for run in (live, remote):  # in the planner's words (storage.runfolder.check_not_running)
+        with pytest.raises(ConfigError, match=r"is being trained by process \d+; stop it "
+                                              "before training it again"):
             Trainer.resumed([config().resolved()], [run])
 
 

@@ -51,10 +51,10 @@ from ..storage.names import CONFIG_FILE
 from ..storage.runfolder import (
     RunState,
     check_new_run_dir,
+    check_not_running,
     check_run_path,
     is_run_dir,
     read_status,
-    running_elsewhere,
 )
 from ..training.builder import needs_env_values, resolve_from_env
 from ..training.envs import config_episode_limit
@@ -112,9 +112,7 @@ def classify_run(config: TrainConfig, run_dir: Path, overwrite: bool = False,
     if state == RunState.FAILED and not resume_failed:
         return RunDecision(config, run_dir, Disposition.REDO,
                            f"failed: {status.get('message') or '?'}")
-    if running_elsewhere(status):
-        raise ConfigError(f"run {str(run_dir)!r} is being trained by process "
-                          f"{status.get('pid')}; stop it before training it again")
+    check_not_running(run_dir, status)
     found = latest_checkpoint(run_dir, warn=warn_stderr)  # a damaged newest: one line
     if found is None:
         return RunDecision(config, run_dir, Disposition.REDO, f"{state}, no checkpoint")

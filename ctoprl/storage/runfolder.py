@@ -151,6 +151,14 @@ def effective_state(status: dict[str, Any] | None) -> str:
     return state
 
 
+def check_not_running(run_dir: Path, status: dict[str, Any] | None,
+                      remote_counts: bool = False) -> None:
+    """ConfigError, in one wording, where :func:`running_elsewhere` says the run is live."""
+    if running_elsewhere(status, remote_counts):
+        raise ConfigError(f"run {str(run_dir)!r} is being trained by process "
+                          f"{status.get('pid')}; stop it before training it again")
+
+
 def running_elsewhere(status: dict[str, Any] | None, remote_counts: bool = False) -> bool:
     """The one rule that keeps a resume or a sweep off a live run: a "running" status
     whose writer lives and is not this process. A status from another host cannot be

@@ -35,8 +35,9 @@ from ..storage.names import CONFIG_FILE
 from ..storage.runfolder import (
     RunState,
     check_new_run_dir,
+    check_not_running,
+    check_run_path,
     read_status,
-    running_elsewhere,
 )
 from ..storage.schema import Snapshot
 from ..storage.tracking import require_tracking
@@ -111,8 +112,7 @@ class Trainer:
         max_episode_steps = episode_limit(probe)
         probe.close()
         for d in self.run_dirs:
-            if d.exists() and not d.is_dir():
-                raise ConfigError(f"output path {str(d)!r} exists and is not a folder")
+            check_run_path(d)
         self.agents: list[Agent] = []
         init_gens = []
         for config, run_dir in zip(self.configs, self.run_dirs):
@@ -160,8 +160,8 @@ class Trainer:
         or without one of the newest env step all of them hold (ConfigError if one has
         none, or if a config differs from its run's in anything but a larger
         ``total_steps``), to go on from there."""
-        for d in map(Path, run_dirs):
-            _check_not_running(d)
+        for d in map(Path, run_dirs):  # the planner's rule; another host's run counts too
+            check_not_running(d, read_status(d), remote_counts=True)
         # an unset A is the run's own (resolved when it started), not one of the new budget
         configs = [keep_run_values(c, (read_json(Path(d) / CONFIG_FILE) or {}).get("config"))
                    for c, d in zip(configs, run_dirs)]
@@ -442,8 +442,3 @@ def _checked_stack(configs: list[TrainConfig], run_dirs: list[Path]
     return configs, run_dirs
 
 
-def _check_not_running(run_dir: Path) -> None:
-    status = read_status(run_dir)
-    if running_elsewhere(status, remote_counts=True):
-        raise ConfigError(f"run {str(run_dir)!r} is still running (pid {status['pid']}); "
-                          "stop it before resuming")
