@@ -167,7 +167,7 @@ class SoftQuantileOptions(QuantileOptions):
     """The SAC family's quantile critics: TOP's, and whether their target holds the
     entropy term (SPEC 9.2)."""
 
-    soft_target: bool = flat("soft_target")
+    soft_target: bool = flat("soft_target", read=bool)
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,8 @@ TOP-SAC and cTOP-SAC build too."""
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 from ..algo.controllers import NoController
 from ..algo.sac import SACSpec
 from ..options import SacOptions
@@ -20,9 +22,7 @@ def family_spec(run, obs_dim: int, act_dim: int, top: bool) -> SACSpec:
     critics (``top``, from its critic part); target entropy -act_dim. A scalar critic
     reads no quantile option: its spec keeps SACSpec's defaults for them."""
     net, opt = run.networks, run.optimiser
-    quantile = dict(n_quantiles=run.critic.n_quantiles, kappa=run.critic.kappa,
-                    sigma_eps=run.critic.sigma_eps, soft_target=bool(run.critic.soft_target)
-                    ) if top else dict(n_quantiles=1)
+    quantile = asdict(run.critic) if top else dict(n_quantiles=1)  # its part: the spec's fields
     return SACSpec(
         kind="top" if top else "sac", obs_dim=obs_dim, act_dim=act_dim,
         actor_hidden=net.actor_hidden, critic_hidden=net.critic_hidden,

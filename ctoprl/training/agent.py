@@ -20,7 +20,7 @@ from ..config import TrainConfig
 from ..options import RunOptions
 from ..storage.logs import RunLogger
 from ..storage.runfolder import RunState
-from .builder import make_controller, options_of, resolve_at_start
+from .builder import make_controller, options_of
 from .envs import ActionScaler, config_env
 from .seeding import agent_seeds, env_rng_state, reset_seeded
 
@@ -180,8 +180,7 @@ def build_agent(config: TrainConfig, run_dir: Path) -> tuple[Agent, torch.Genera
     initialises its networks (every stream derives from its seed alone)."""
     seeds = agent_seeds(config.seed)
     init_gen = torch.Generator().manual_seed(seeds["init"])
-    env = config_env(config)
-    config = resolve_at_start(config, env)  # a no-op where the trainer resolved it
+    env = config_env(config)  # the config comes resolved (the trainer's resolve_at_start)
     eval_envs = [config_env(config) for _ in range(options_of(config).schedule.eval_episodes)]
     agent = Agent(config=config, run_dir=Path(run_dir), env=env, eval_envs=eval_envs,
                   scaler=ActionScaler(env.action_space),

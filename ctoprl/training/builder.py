@@ -9,6 +9,7 @@ its controller's factory.
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import asdict
 
 import numpy as np
 
@@ -36,9 +37,7 @@ def learner_spec(config: TrainConfig, obs_dim: int, act_dim: int) -> LearnerSpec
         return entry.spec(run, obs_dim, act_dim)
     net, opt, actor = run.networks, run.optimiser, run.family
     # a scalar critic reads no quantile option: its spec keeps LearnerSpec's defaults
-    quantile = dict(n_quantiles=run.critic.n_quantiles, kappa=run.critic.kappa,
-                    sigma_eps=run.critic.sigma_eps) if run.critic is not None \
-        else dict(n_quantiles=1)
+    quantile = asdict(run.critic) if run.critic is not None else dict(n_quantiles=1)
     return LearnerSpec(
         kind=entry.critic, obs_dim=obs_dim, act_dim=act_dim,
         actor_hidden=net.actor_hidden, critic_hidden=net.critic_hidden,
